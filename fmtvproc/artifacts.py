@@ -1,0 +1,190 @@
+"""Artifact I/O (DESIGN.md §1): Parquet tables with units, provenance and schema metadata.
+
+Writes are atomic (a temporary file in the target folder, flushed, then renamed over the target) and
+deterministic (the same table and metadata give byte-identical files). Reads check the schema name and the
+required columns and say what is missing. CSV with the same header is accepted wherever a table is read.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from fmtvproc import __version__
+from fmtvproc.errors import ArtifactError, InputDataError
+from fmtvproc.units import unit_of
+
+META_SCHEMA = "fmtvproc.schema"
+META_VERSION = "fmtvproc.version"
+META_UNITS = "fmtvproc.units"
+META_SOURCES = "fmtvproc.sources"
+META_CONFIG = "fmtvproc.config"
+META_EXTRA = "fmtvproc.meta"
+
+
+@dataclass(frozen=True)
+class Artifact:
+    """A table read back from an artifact, with its metadata."""
+
+    table: pd.DataFrame
+    schema: str
+    units: Mapping[str, str]
+    sources: list
+    config: Mapping
+    meta: Mapping
+    path: Path
+
+
+def sha256_of(path: str | Path) -> str:
+    """SHA-256 hex digest of a file, read in 1 MiB blocks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def source_entries(paths: Iterable[str | Path]) -> list[dict]:
+    """The ``fmtvproc.sources`` entries of input files: file name and SHA-256, sorted by name.
+
+    Only the file name is recorded, not the folder, so a campaign processed in another folder gives the same
+    bytes."""
+    entries = [{"file": Path(p).name, "sha256": sha256_of(p)} for p in paths]
+    return sorted(entries, key=lambda e: (e["file"], e["sha256"]))
+
+
+def _json(obj) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, default=str)
+
+
+def units_for(columns: Iterable[str], overrides: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Units of the columns from their names (DESIGN.md §6), with explicit overrides.
+
+    Raises ArtifactError for a column that looks physical but has no unit suffix and no override."""
+    overrides = dict(overrides or {})
+    units = {}
+    for col in columns:
+        unit = overrides.get(col, unit_of(col))
+        if unit is None:
+            raise ArtifactError(f"column '{col}' looks physical but has no unit suffix (DESIGN.md §6)",
+                                hint="rename it with its unit suffix, e.g. _kph, _nm, _s")
+        units[col] = unit
+    return units
+
+
+def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: Iterable[Mapping] = (),
+                units: Mapping[str, str] | None = None, config: Mapping | None = None,
+                meta: Mapping | None = None) -> Path:
+    """Write ``table`` to ``path`` as a Parquet artifact, atomically and deterministically.
+
+    Parameters
+    ----------
+    table : the data; its index is dropped (keep what matters in columns).
+    path : target file; its folder is created when missing.
+    schema : ``"<name>/<version>"``, e.g. ``"decoded/1"``.
+    sources : entries from :func:`source_entries` (input file names with SHA-256).
+    units : unit overrides; all other units follow from the column names.
+    config : the config used (JSON-serialisable mapping), stored as ``fmtvproc.config``.
+    meta : further key-value metadata of the stage (JSON-serialisable), stored as ``fmtvproc.meta``.
+    """
+    path = Path(path)
+    if "/" not in schema:
+        raise ArtifactError(f"schema '{schema}' is not '<name>/<version>'", path=path)
+    column_units = units_for(table.columns, units)
+    arrow = pa.Table.from_pandas(table, preserve_index=False)
+    metadata = {
+        META_SCHEMA: schema,
+        META_VERSION: __version__,
+        META_UNITS: _json(column_units),
+        META_SOURCES: _json(list(sources)),
+        META_CONFIG: _json(dict(config or {})),
+        META_EXTRA: _json(dict(meta or {})),
+    }
+    # keep pandas' own metadata out: it records the pandas version and index details that would make the
+    # bytes depend on the environment rather than on the data
+    arrow = arrow.replace_schema_metadata({k.encode(): v.encode() for k, v in metadata.items()})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            pq.write_table(arrow, fh, compression="zstd", write_statistics=True)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp_name, path)
+    except BaseException as exc:
+        Path(tmp_name).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise ArtifactError(f"cannot write artifact: {exc.strerror or exc}", path=path,
+                                hint="check the folder exists and is writable, and the disk is not full") from exc
+        raise
+    return path
+
+
+def read_table(path: str | Path, *, schema: str | None = None, required: Iterable[str] = ()) -> Artifact:
+    """Read an artifact (Parquet) or a CSV with the same header, checking schema and required columns.
+
+    Parameters
+    ----------
+    schema : expected schema name (without version), e.g. ``"decoded"``; None accepts any.
+    required : columns that must be present.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputDataError("file not found", path=path, hint="check the path, or run the stage that writes it")
+    if path.suffix.lower() == ".csv":
+        return _read_csv(path, required)
+    try:
+        pf = pq.ParquetFile(path)
+        arrow = pf.read()
+    except (pa.ArrowException, OSError) as exc:
+        raise InputDataError(f"not a readable Parquet file ({exc})", path=path,
+                             hint="rerun the stage that writes it") from exc
+    raw = {k.decode(): v.decode() for k, v in (arrow.schema.metadata or {}).items()}
+    found_schema = raw.get(META_SCHEMA)
+    if found_schema is None:
+        raise InputDataError("not an fmtvproc artifact (no fmtvproc.schema metadata)", path=path,
+                             hint="write it with fmtvproc, or give a CSV with the canonical header")
+    if schema is not None and found_schema.split("/")[0] != schema:
+        raise InputDataError(f"schema is '{found_schema}', expected '{schema}'", path=path,
+                             hint="give the artifact this stage reads")
+    table = arrow.to_pandas()
+    _check_required(table, required, path)
+    try:
+        return Artifact(table=table, schema=found_schema, units=json.loads(raw.get(META_UNITS, "{}")),
+                        sources=json.loads(raw.get(META_SOURCES, "[]")),
+                        config=json.loads(raw.get(META_CONFIG, "{}")), meta=json.loads(raw.get(META_EXTRA, "{}")),
+                        path=path)
+    except json.JSONDecodeError as exc:
+        raise InputDataError(f"corrupt fmtvproc metadata ({exc})", path=path,
+                             hint="rerun the stage that writes it") from exc
+
+
+def _read_csv(path: Path, required: Iterable[str]) -> Artifact:
+    try:
+        table = pd.read_csv(path, comment="#")
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise InputDataError(f"not a readable CSV table ({exc})", path=path,
+                             hint="give a CSV with one header line of canonical column names") from exc
+    _check_required(table, required, path)
+    try:
+        units = units_for(table.columns)
+    except ArtifactError as exc:
+        raise InputDataError(exc.what, path=path, hint=exc.hint) from exc
+    return Artifact(table=table, schema="csv", units=units, sources=[{"file": path.name, "sha256": sha256_of(path)}],
+                    config={}, meta={}, path=path)
+
+
+def _check_required(table: pd.DataFrame, required: Iterable[str], path: Path) -> None:
+    missing = [c for c in required if c not in table.columns]
+    if missing:
+        raise InputDataError(f"missing column(s) {', '.join(missing)}", path=path,
+                             hint="give a table with these columns, or rerun the stage that writes it")

@@ -1,0 +1,34 @@
+"""Configs in TOML, loaded into validated, immutable objects (see configs/README.md for the file convention)."""
+
+from fmtvproc.config.cycle import DriveCycle, load_cycle
+from fmtvproc.config.engine import EngineConfig, load_engine
+from fmtvproc.config.fuel import Fuel, load_fuel
+from fmtvproc.config.model import VehicleModel, check_schedule_fits, load_model
+from fmtvproc.config.registry import KINDS, available, configs_root, resolve
+from fmtvproc.config.shift_schedule import ShiftSchedule, load_shift_schedule, order_problems
+from fmtvproc.config.track import Track, load_track
+from fmtvproc.config.transmission import TransmissionConfig, load_transmission
+from fmtvproc.config.vehicle import VehicleConfig, load_vehicle
+
+LOADERS = {
+    "vehicles": load_vehicle,
+    "engines": load_engine,
+    "transmissions": load_transmission,
+    "shift_schedules": load_shift_schedule,
+    "tracks": load_track,
+    "fuels": load_fuel,
+    "cycles": load_cycle,
+}
+
+
+def load(kind: str, ref):
+    """Load a config of one kind (a key of LOADERS) by name or path."""
+    return LOADERS[kind](ref)
+
+
+__all__ = [
+    "KINDS", "LOADERS", "DriveCycle", "EngineConfig", "Fuel", "ShiftSchedule", "Track", "TransmissionConfig",
+    "VehicleConfig", "VehicleModel", "available", "check_schedule_fits", "configs_root", "load", "load_cycle",
+    "load_engine", "load_fuel", "load_model", "load_shift_schedule", "load_track", "load_transmission",
+    "load_vehicle", "order_problems", "resolve",
+]

@@ -1,0 +1,45 @@
+"""Where configs live and how a name becomes a file.
+
+Configs sit under ``configs/<kind>/<name>.toml`` of the project (or the folder ``FMTVPROC_CONFIGS`` names). A
+reference may be a bare name (``cat_c7``) or a path to a file (``my_engine.toml``).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from fmtvproc.errors import ConfigError
+
+KINDS = ("vehicles", "engines", "transmissions", "shift_schedules", "tracks", "fuels", "cycles")
+
+
+def configs_root() -> Path:
+    """The configs folder: ``$FMTVPROC_CONFIGS`` or ``configs/`` beside the package."""
+    env = os.environ.get("FMTVPROC_CONFIGS")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "configs"
+
+
+def available(kind: str) -> list[str]:
+    """Names of the configs of one kind."""
+    suffix = ".csv" if kind == "cycles" else ".toml"
+    folder = configs_root() / kind
+    return sorted(p.stem for p in folder.glob(f"*{suffix}")) if folder.is_dir() else []
+
+
+def resolve(kind: str, ref: str | Path, *, referenced_from: Path | None = None) -> Path:
+    """The file of a config reference: a path to an existing file, or a name under ``configs/<kind>/``."""
+    suffix = ".csv" if kind == "cycles" else ".toml"
+    candidate = Path(ref)
+    if candidate.suffix.lower() == suffix or candidate.parent != Path("."):
+        if candidate.is_file():
+            return candidate
+        raise ConfigError(f"{kind[:-1].replace('_', ' ')} file not found", path=candidate,
+                          hint="check the path")
+    path = configs_root() / kind / f"{ref}{suffix}"
+    if path.is_file():
+        return path
+    names = ", ".join(available(kind)) or "none"
+    where = referenced_from if referenced_from is not None else configs_root() / kind
+    raise ConfigError(f"no {kind[:-1].replace('_', ' ')} config named '{ref}'", path=where,
+                      hint=f"use one of: {names}, or give a path to a {suffix} file")
