@@ -112,8 +112,12 @@ def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: 
     # keep pandas' own metadata out: it records the pandas version and index details that would make the
     # bytes depend on the environment rather than on the data
     arrow = arrow.replace_schema_metadata({k.encode(): v.encode() for k, v in metadata.items()})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise ArtifactError(f"cannot create the artifact folder or file: {exc.strerror or exc}", path=path,
+                            hint="check the output folder is a writable directory") from exc
     try:
         with os.fdopen(fd, "wb") as fh:
             pq.write_table(arrow, fh, compression="zstd", write_statistics=True)

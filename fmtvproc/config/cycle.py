@@ -48,7 +48,7 @@ def load_cycle(ref: str | Path) -> DriveCycle:
     header_lines = 1 + sum(1 for line in path.read_text(encoding="utf-8").splitlines() if line.startswith("#"))
     bad = np.flatnonzero(~np.isfinite(time) | ~np.isfinite(speed) | (speed < 0))
     if bad.size:
-        raise ConfigError(f"row has a missing, non-numeric or negative value", path=path,
+        raise ConfigError("row has a missing, non-numeric or negative value", path=path,
                           line=int(bad[0]) + header_lines + 1, hint="fix the row")
     step = np.diff(time)
     if time.size < 2 or time[0] != 0 or (step <= 0).any():

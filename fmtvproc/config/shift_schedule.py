@@ -69,7 +69,7 @@ def _pairs(node: Node, direction: str) -> dict:
     for key in node.data_keys():
         match = _PAIR.match(key)
         if not match:
-            node.error(key, f"is not a gear pair like \"2-3\"")
+            node.error(key, "is not a gear pair like \"2-3\"")
         a, b = int(match.group(1)), int(match.group(2))
         if direction == "up" and b != a + 1:
             node.error(key, "an upshift goes to the next gear up (g-(g+1))")

@@ -72,7 +72,8 @@ class VehicleConfig:
 
     def road_load_n(self, speed_kph):
         """Road load [N] at speed [km/h] (study §6.1 coefficients)."""
-        return self.road_load_f0_n + self.road_load_f1_n_per_kph * speed_kph + self.road_load_f2_n_per_kph2 * speed_kph**2
+        v = speed_kph
+        return self.road_load_f0_n + self.road_load_f1_n_per_kph * v + self.road_load_f2_n_per_kph2 * v**2
 
 
 def load_vehicle(ref: str | Path) -> VehicleConfig:

@@ -1,0 +1,38 @@
+# fmtvproc — set-up, whole-campaign pipeline, tests, benchmarks.
+#   make all   [CAMPAIGN=<name or folder>]   create .venv, install, run the pipeline on the campaign
+#   make test                                 same set-up, then pytest and ruff
+#   make bench                                benchmarks (medians and ratios against simple baselines)
+#   make clean / make distclean               remove build outputs / also the virtual environment
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+CAMPAIGN ?= fmtv_m1078_2009
+STAMP := $(VENV)/.installed
+
+.PHONY: all setup test lint bench clean distclean
+
+all: setup
+	$(MAKE) --no-print-directory -f pipelines/campaign.mk CAMPAIGN=$(CAMPAIGN) FMTVPROC=$(abspath $(BIN))/fmtvproc
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	@touch $(STAMP)
+
+test: setup
+	$(BIN)/python -m pytest
+	$(BIN)/ruff check fmtvproc tests pipelines
+
+lint: setup
+	$(BIN)/ruff check fmtvproc tests pipelines
+
+bench: setup
+	$(BIN)/python pipelines/bench.py
+
+clean:
+	rm -rf build .pytest_cache .ruff_cache .hypothesis
+
+distclean: clean
+	rm -rf $(VENV) *.egg-info

@@ -1,0 +1,55 @@
+"""``fmtvproc config``: validate the configs and show where each value comes from."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from fmtvproc import config as cfg
+from fmtvproc.cli.output import emit
+from fmtvproc.errors import ConfigError, UsageError
+
+app = typer.Typer(help="Validate configs and show the source of every value (study figure, or assumed and why).",
+                  no_args_is_help=True)
+
+
+@app.command("check")
+def check(kinds: Annotated[list[str] | None, typer.Argument(help=f"kinds to check: {', '.join(cfg.KINDS)}")] = None):
+    """Load every config (of the given kinds) and report any error; exit 2 if one fails."""
+    kinds = kinds or list(cfg.KINDS)
+    unknown = [k for k in kinds if k not in cfg.KINDS]
+    if unknown:
+        raise UsageError(f"unknown config kind '{unknown[0]}'", hint=f"use one of {', '.join(cfg.KINDS)}")
+    rows, errors = [], []
+    for kind in kinds:
+        for name in cfg.available(kind):
+            try:
+                obj = cfg.load(kind, name)
+            except ConfigError as exc:
+                errors.append(exc)
+                continue
+            provenance = getattr(obj, "provenance", {})
+            assumed = sum(1 for o in provenance.values() if o.kind == "assumed")
+            rows.append({"kind": kind, "name": name, "values": len(provenance), "assumed": assumed})
+    lines = [f"ok  {r['kind']:<16} {r['name']:<28} {r['values']:>3} values, {r['assumed']} assumed" for r in rows]
+    emit({"ok": rows, "errors": [e.message() for e in errors]}, lines)
+    if errors:
+        first, *rest = errors
+        if rest:
+            for extra in rest:
+                typer.echo(f"error: {extra.message()}", err=True)
+        raise first
+
+
+@app.command("show")
+def show(kind: Annotated[str, typer.Argument(help=f"one of {', '.join(cfg.KINDS[:-1])}")],
+         name: Annotated[str, typer.Argument(help="config name or path to a .toml file")],
+         assumed_only: Annotated[bool, typer.Option("--assumed", help="list only the assumed values")] = False):
+    """List a config's values with their source, or with the reason they are assumed."""
+    if kind not in cfg.KINDS or kind == "cycles":
+        raise UsageError(f"unknown config kind '{kind}'", hint=f"use one of {', '.join(cfg.KINDS[:-1])}")
+    obj = cfg.load(kind, name)
+    items = [(key, origin) for key, origin in obj.provenance.items() if not assumed_only or origin.kind == "assumed"]
+    emit({"name": obj.name, "path": str(obj.path), "values": {k: str(o) for k, o in items}},
+         [f"{obj.name} ({obj.path})"] + [f"  {key}: {origin}" for key, origin in items])

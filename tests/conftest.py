@@ -1,0 +1,40 @@
+"""Shared fixtures: the study text (for independent expected values) and the DESIGN.md artifact checker."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import study_text
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shared_dir() -> Path:
+    env = os.environ.get("FMTVPROC_SHARED")
+    return Path(env) if env else REPO.parent / "shared"
+
+
+@pytest.fixture
+def study():
+    """The study-table parser; tests that compare with the study need shared/reference beside the repo."""
+    if study_text.study_path() is None:
+        pytest.skip("shared/reference/fmtv_amt_fuel_economy_study.txt not found (set FMTVPROC_SHARED)")
+    return study_text
+
+
+@pytest.fixture
+def check_artifact():
+    """Run shared/tools/check_artifact.py on files; returns (exit status, output)."""
+    tool = shared_dir() / "tools" / "check_artifact.py"
+    if not tool.is_file():
+        pytest.skip(f"{tool} not found (set FMTVPROC_SHARED)")
+
+    def run(*paths):
+        proc = subprocess.run([sys.executable, str(tool), *map(str, paths)], capture_output=True, text=True)
+        return proc.returncode, proc.stdout + proc.stderr
+
+    return run
