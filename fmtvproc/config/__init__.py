@@ -3,6 +3,7 @@
 from fmtvproc.config.cycle import DriveCycle, load_cycle
 from fmtvproc.config.engine import EngineConfig, load_engine
 from fmtvproc.config.fuel import Fuel, load_fuel
+from fmtvproc.config.fuel_map import FuelMap, load_fuel_map
 from fmtvproc.config.model import VehicleModel, check_schedule_fits, load_model
 from fmtvproc.config.registry import KINDS, available, configs_root, resolve
 from fmtvproc.config.shift_schedule import ShiftSchedule, load_shift_schedule, order_problems
@@ -17,6 +18,7 @@ LOADERS = {
     "shift_schedules": load_shift_schedule,
     "tracks": load_track,
     "fuels": load_fuel,
+    "fuel_maps": load_fuel_map,
     "cycles": load_cycle,
 }
 
@@ -27,8 +29,8 @@ def load(kind: str, ref):
 
 
 __all__ = [
-    "KINDS", "LOADERS", "DriveCycle", "EngineConfig", "Fuel", "ShiftSchedule", "Track", "TransmissionConfig",
-    "VehicleConfig", "VehicleModel", "available", "check_schedule_fits", "configs_root", "load", "load_cycle",
-    "load_engine", "load_fuel", "load_model", "load_shift_schedule", "load_track", "load_transmission",
-    "load_vehicle", "order_problems", "resolve",
+    "KINDS", "LOADERS", "DriveCycle", "EngineConfig", "Fuel", "FuelMap", "ShiftSchedule", "Track",
+    "TransmissionConfig", "VehicleConfig", "VehicleModel", "available", "check_schedule_fits", "configs_root",
+    "load", "load_cycle", "load_engine", "load_fuel", "load_fuel_map", "load_model", "load_shift_schedule",
+    "load_track", "load_transmission", "load_vehicle", "order_problems", "resolve",
 ]

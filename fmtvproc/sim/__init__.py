@@ -1,0 +1,7 @@
+"""Vehicle simulation: the study's GT-Drive model replaced (study §5-§7).
+
+``params`` turns configs into the flat parameter set of one vehicle model, ``effects`` are the composable model
+terms that modify it, ``kernel`` holds the compiled forward (driver PID) and kinematic (backward) solvers, and
+``simulate`` runs a drive cycle and returns a trace on the DESIGN.md §4 schema. ``coastdown`` is the neutral
+coast-down of a road-load model.
+"""

@@ -1,0 +1,378 @@
+"""Compiled solvers of the vehicle model (study §5): forward with a driver PID, and kinematic (backward).
+
+One time-step loop per solver, compiled with numba; ``NUMBA_DISABLE_JIT=1`` runs the same code as plain Python
+(the baseline of ``make bench``). Scalars travel in one float64 vector indexed by the ``S_*`` constants, the
+tables as arrays; ``fmtvproc.sim.simulate`` packs them. Units inside: SI (m, s, kg, N, N·m, rad/s, W, J); speeds
+in km/h and rpm only where the tables and schedules use them.
+
+Driveline (engine side | coupling | output side):
+  engine + gearbox input inertia J_in(g) | converter, slipping clutch, locked or open | vehicle mass + wheel
+  inertia, through the gear ratio, transfer case, rear transfer case and axle, with efficiencies applied to the
+  transmitted torque (divided by them when the wheels drive the engine).
+Energy is booked per step with the mean speeds of the step, so every storage and loss term follows from its own
+law and the balance closes to round-off (``energy_*`` channels).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# --- scalar slots ---------------------------------------------------------------------------------------------
+S_MASS, S_JWHEEL, S_RADIUS, S_AXLE, S_ETA_AXLE = 0, 1, 2, 3, 4
+S_F0, S_F1, S_F2M, S_F2A, S_BRAKE = 5, 6, 7, 8, 9
+S_JENG, S_IDLE, S_MAXRPM, S_TREF = 10, 11, 12, 13
+S_AUTO, S_LAUNCH, S_TOP, S_SHIFT_S, S_INTERRUPT, S_CLUTCH_CAP, S_LAUNCH_RPM = 14, 15, 16, 17, 18, 19, 20
+S_LAP, S_START, S_WIND, S_ACC_W, S_LIMIT, S_LIMIT_BAND, S_CUTOFF, S_RRA, S_RRD = 21, 22, 23, 24, 25, 26, 27, 28, 29
+S_KP, S_KI, S_KD, S_LOOKAHEAD_S, S_DT, S_NEUTRAL, S_V0_KPH = 30, 31, 32, 33, 34, 35, 36
+S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G = 37, 38, 39, 40
+N_SCALARS = 41
+
+# --- output channels ------------------------------------------------------------------------------------------
+(C_TIME, C_SPEED, C_TARGET, C_RPM, C_TORQUE, C_PEDAL, C_BRAKE, C_FUEL, C_GEAR, C_LOCKUP, C_MODE, C_DIST, C_GRADE,
+ C_FWHEEL, C_LIMITED, C_FUELCUM, C_E_ENGINE, C_E_ACC, C_E_ROAD, C_E_GRADE, C_E_BRAKE, C_E_GEARBOX, C_E_AXLE,
+ C_E_CONV, C_E_CLUTCH, C_E_SYNC, C_KE_VEH, C_KE_ENG, C_SHIFTING, C_FRICTION) = range(30)
+N_CHANNELS = 30
+
+# coupling modes
+OPEN, CONVERTER, SLIP, LOCKED = 0, 1, 2, 3
+RPM = 30.0 / math.pi  # rad/s -> rpm
+
+
+@njit(cache=True)
+def interp1(x, xs, ys):
+    """Linear interpolation, held at the ends."""
+    n = xs.size
+    if x <= xs[0]:
+        return ys[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1]
+    lo, hi = 0, n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xs[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    w = (x - xs[lo]) / (xs[hi] - xs[lo])
+    return ys[lo] + w * (ys[hi] - ys[lo])
+
+
+@njit(cache=True)
+def fuel_kgph(speed_rpm, torque_nm, fs, ft, table):
+    """Bilinear fuel rate [kg/h] in the speed x brake-torque map, inputs clamped to the grid."""
+    n = min(max(speed_rpm, fs[0]), fs[fs.size - 1])
+    t = min(max(torque_nm, ft[0]), ft[ft.size - 1])
+    i = 0
+    while i < fs.size - 2 and fs[i + 1] < n:
+        i += 1
+    j = 0
+    while j < ft.size - 2 and ft[j + 1] < t:
+        j += 1
+    u = (n - fs[i]) / (fs[i + 1] - fs[i])
+    w = (t - ft[j]) / (ft[j + 1] - ft[j])
+    return ((1 - u) * (1 - w) * table[i, j] + u * (1 - w) * table[i + 1, j] + (1 - u) * w * table[i, j + 1]
+            + u * w * table[i + 1, j + 1])
+
+
+@njit(cache=True)
+def converter(we, wt, sr_tab, tr_tab, k_tab):
+    """Torque converter law: pump torque [N·m] on the engine, turbine torque [N·m] on the gearbox, and the pump
+    torque's slope d(T_p)/d(w_e) [N·m·s] for the implicit engine update. K = N_pump/sqrt(T_pump) [rpm/√(N·m)]."""
+    if we <= 1e-6:
+        return 0.0, 0.0, 0.0
+    sr = wt / we
+    if sr <= 1.0:
+        k = interp1(sr, sr_tab, k_tab)
+        tp = (we * RPM / k) ** 2
+        tr = interp1(sr, sr_tab, tr_tab)
+        return tp, tr * tp, 2.0 * tp / we
+    # overrun: the turbine drives the pump, coupling (torque ratio 1) at the reciprocal speed ratio
+    k = interp1(1.0 / sr, sr_tab, k_tab)
+    tt = -((wt * RPM / k) ** 2)
+    return tt, tt, 0.0
+
+
+@njit(cache=True)
+def engine_torque(we, pedal, s, wot_n, wot_t, fr_n, fr_t):
+    """Engine torque to the driveline [N·m] after accessories, its brake torque [N·m], friction [N·m], effective
+    pedal [0-1] (driver or idle governor) and the governor's stiffness -dT/dw [N·m·s] (study §5.1 idle control)."""
+    n = we * RPM
+    twot = interp1(n, wot_n, wot_t)
+    tfr = interp1(n, fr_n, fr_t)
+    span = twot + tfr
+    gov = (s[S_IDLE] - n) / s[S_GOV_BAND]
+    k_gov = 0.0
+    if gov > 0.0:
+        if gov >= 1.0:
+            gov = 1.0
+        else:
+            k_gov = span / s[S_GOV_BAND] * RPM
+    eff = pedal
+    if gov > pedal:
+        eff = gov
+    else:
+        k_gov = 0.0
+    if n > s[S_MAXRPM] and eff > 0.0:  # high-idle governor: no fuel above the rated speed
+        eff = max(0.0, eff * (1.0 - (n - s[S_MAXRPM]) / 50.0))
+    t_acc = s[S_ACC_W] / max(we, 10.0)
+    t_brake = eff * span - tfr
+    return t_brake - t_acc, t_brake, tfr, eff, k_gov
+
+
+@njit(cache=True)
+def fuel_rate(we, t_brake, eff, s, fs, ft, ftab):
+    """Fuel rate [kg/h]: the map at (speed, brake torque) while fuelled; zero on overrun with the cut-off on
+    (study §5.1), otherwise the idle quantity."""
+    n = we * RPM
+    if eff <= 0.0:
+        if s[S_CUTOFF] > 0.5 and n > s[S_IDLE] + s[S_GOV_BAND]:
+            return 0.0
+        return fuel_kgph(s[S_IDLE], 0.0, fs, ft, ftab)
+    return fuel_kgph(n, max(t_brake, 0.0), fs, ft, ftab)
+
+
+@njit(cache=True)
+def resistance(v, x, s, grade_d, grade_f):
+    """Road load [N] (f0 + f1 V + f2 V², study §6.1, with the aero part on the relative wind and the tyre
+    warm-up factor on f0 and f1), grade force [N] (study §4.2 D_g = M g dh/ds) and grade [fraction]."""
+    vk = v * 3.6
+    warm = 1.0 + s[S_RRA] * math.exp(-x / s[S_RRD])
+    vr = vk + s[S_WIND]
+    f_rl = (s[S_F0] + s[S_F1] * vk) * warm + s[S_F2M] * vk * vk + s[S_F2A] * vr * abs(vr)
+    pos = x + s[S_START]
+    if s[S_LAP] > 0.0:
+        pos = pos - s[S_LAP] * math.floor(pos / s[S_LAP])
+    grade = interp1(pos, grade_d, grade_f)
+    return f_rl, s[S_MASS] * s[S_G] * grade, grade
+
+
+@njit(cache=True)
+def _shift_logic(gear, shift_timer, vk, s, up, down):
+    """Speed-based schedule with the hysteresis of its up/down speeds; one shift at a time (study §4.4)."""
+    if shift_timer > 0.0:
+        return gear, shift_timer - s[S_DT], False
+    if gear < int(s[S_TOP]) and vk > up[gear - 1]:
+        return gear + 1, s[S_SHIFT_S], True
+    if gear > int(s[S_LAUNCH]) and vk < down[gear - 1]:
+        return gear - 1, s[S_SHIFT_S], True
+    return gear, 0.0, False
+
+
+@njit(cache=True)
+def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, up, down, lockup, sr_tab, tr_tab,
+                k_tab, grade_d, grade_f, target_kph, n_steps, stride):
+    """Forward solver: a driver PID on the speed error [km/h] sets pedal [%] and brake (study §5, §6.3)."""
+    dt = s[S_DT]
+    r = s[S_RADIUS]
+    m_out = s[S_MASS] + s[S_JWHEEL] / (r * r)
+    n_out = (n_steps + stride - 1) // stride
+    out = np.zeros((n_out, N_CHANNELS))
+    la = int(round(s[S_LOOKAHEAD_S] / dt))
+    v = s[S_V0_KPH] / 3.6
+    x = 0.0
+    neutral = s[S_NEUTRAL] > 0.5
+    auto = s[S_AUTO] > 0.5
+    gear = int(s[S_LAUNCH])
+    we = s[S_IDLE] / RPM
+    mode = CONVERTER if auto else OPEN
+    if neutral:
+        mode = OPEN
+    shift_timer = 0.0
+    lock_timer = 0.0
+    integ = 0.0
+    e_prev = 0.0
+    fuel_cum = 0.0
+    e = np.zeros(N_CHANNELS)  # cumulative energies [J] in the C_E_* slots
+    for k in range(n_steps):
+        vk = v * 3.6
+        idx = min(k + la, n_steps - 1)
+        vt = target_kph[idx]
+        # --- driver ---------------------------------------------------------------------------------------
+        pedal = 0.0
+        brake = 0.0
+        if not neutral:
+            err = vt - vk
+            u = s[S_KP] * err + s[S_KI] * integ + s[S_KD] * (err - e_prev) / dt
+            if not ((u >= 100.0 and err > 0.0) or (u <= -100.0 and err < 0.0)):  # anti-windup
+                integ += err * dt
+            e_prev = err
+            pedal = min(max(u / 100.0, 0.0), 1.0)
+            brake = min(max(-u / 100.0, 0.0), 1.0)
+            if vt <= 0.0 and vk < 1.0:  # stopped or stopping at the end of a phase: hold the brake
+                pedal = 0.0
+                brake = 1.0
+                integ = 0.0
+        if vk > s[S_LIMIT] - s[S_LIMIT_BAND]:  # road-speed limiter
+            pedal = min(pedal, max(0.0, (s[S_LIMIT] - vk) / s[S_LIMIT_BAND]))
+        # --- gearbox --------------------------------------------------------------------------------------
+        shifting = False
+        if not neutral:
+            old_gear = gear
+            gear, shift_timer, started = _shift_logic(gear, shift_timer, vk, s, up, down)
+            shifting = shift_timer > 0.0
+            if started:
+                # the gearbox input inertia re-meshes: its kinetic energy change goes to the synchroniser/clutch
+                e[C_E_SYNC] += 0.5 * (g_j[old_gear - 1] - g_j[gear - 1]) * we * we
+        ratio = g_ratio[gear - 1] * s[S_AXLE]
+        eta = g_eff[gear - 1] * s[S_ETA_AXLE]
+        j_in = s[S_JENG] + g_j[gear - 1]
+        w_in = ratio * v / r  # gearbox input speed [rad/s]
+        # --- coupling mode --------------------------------------------------------------------------------
+        if neutral:
+            mode = OPEN
+        elif auto:
+            lock_speed = lockup[gear - 1]
+            if mode == LOCKED or mode == SLIP:
+                if vk < lock_speed - s[S_LOCKUP_HYST] or w_in * RPM < s[S_IDLE] - 2.0 * s[S_GOV_BAND]:
+                    mode = CONVERTER
+                elif shifting and mode == LOCKED:
+                    mode = SLIP
+                    lock_timer = shift_timer
+            elif vk > lock_speed and w_in * RPM > s[S_IDLE] - s[S_GOV_BAND]:
+                mode = SLIP
+                lock_timer = s[S_LOCKUP_S]
+        else:
+            if shifting and s[S_INTERRUPT] > 0.5:
+                mode = OPEN
+                lock_timer = 0.0
+            elif mode == LOCKED and w_in * RPM < s[S_IDLE] - 2.0 * s[S_GOV_BAND]:
+                mode = OPEN
+            elif mode == OPEN and (pedal > 0.0 or w_in * RPM > s[S_IDLE]):
+                mode = SLIP
+                lock_timer = s[S_LOCKUP_S]
+        # --- engine command -------------------------------------------------------------------------------
+        f_rl, f_gr, grade = resistance(v, x, s, grade_d, grade_f)
+        launch = (not auto) and mode == SLIP and w_in * RPM < s[S_LAUNCH_RPM]
+        ped_e = pedal
+        if not auto and mode == OPEN and shifting:  # AMT: the ECU brings the engine to the new gear's speed
+            ped_e = 0.0
+        t_e, t_brake, t_fr, eff, k_gov = engine_torque(we, ped_e, s, wot_n, wot_t, fr_n, fr_t)
+        if launch:  # AMT launch: the engine is governed at its launch speed, the clutch passes the pedal's torque
+            w_tgt = (s[S_IDLE] + pedal * (s[S_LAUNCH_RPM] - s[S_IDLE])) / RPM
+            t_cap_e = interp1(w_tgt * RPM, wot_n, wot_t)
+            t_cmd = pedal * min(s[S_CLUTCH_CAP], t_cap_e) + j_in * (w_tgt - we) / 0.2
+            span = interp1(we * RPM, wot_n, wot_t) + t_fr
+            ped_l = min(max((t_cmd + t_fr + s[S_ACC_W] / max(we, 10.0)) / span, 0.0), 1.0)
+            if ped_l > ped_e:
+                t_e, t_brake, t_fr, eff, k_gov = engine_torque(we, ped_l, s, wot_n, wot_t, fr_n, fr_t)
+        f_brake = brake * s[S_BRAKE]
+        # --- coupling torque and the step -----------------------------------------------------------------
+        t_c = 0.0  # torque into the gearbox input [N·m]
+        t_p = 0.0  # torque taken off the engine [N·m]
+        we_new = we
+        v_new = v
+        f_ext = f_rl + f_gr + f_brake if v > 0.0 else f_gr
+        locked_now = False
+        if mode == SLIP or mode == LOCKED:
+            # try the rigid solution: engine and input shaft end the step at the same speed
+            for attempt in range(2):
+                eta_s = eta if attempt == 0 else 1.0 / eta
+                num = (we - w_in) / dt + t_e / j_in + ratio * f_ext / (r * m_out)
+                t_lock = num / (1.0 / j_in + ratio * ratio * eta_s / (r * r * m_out))
+                if (t_lock >= 0.0) == (attempt == 0):
+                    break
+            cap = s[S_CLUTCH_CAP]
+            slip = we - w_in
+            if mode == LOCKED or (abs(t_lock) <= cap and (lock_timer <= dt or slip * (we - w_in) <= 0.0
+                                                          or abs(slip) < 1.0)):
+                t_c = t_lock
+                mode = LOCKED
+                locked_now = True
+            else:
+                if launch:
+                    t_c = pedal * min(cap, interp1(s[S_LAUNCH_RPM], wot_n, wot_t))
+                else:
+                    t_c = t_e + j_in * slip / max(lock_timer, dt)
+                if slip >= 0.0:
+                    t_c = min(max(t_c, 0.0), cap)
+                else:
+                    t_c = max(min(t_c, 0.0), -cap)
+                lock_timer -= dt
+            t_p = t_c
+        elif mode == CONVERTER:
+            tp0, tt0, dtp = converter(we, w_in, sr_tab, tr_tab, k_tab)
+            we_new = we + dt * (t_e - tp0) / (j_in + dt * (dtp + k_gov))
+            t_p = t_e - k_gov * (we_new - we) - j_in * (we_new - we) / dt
+            t_c = tt0 * (t_p / tp0) if abs(tp0) > 1e-9 else 0.0
+        # engine side
+        if mode == CONVERTER:
+            t_e = t_e - k_gov * (we_new - we)
+        elif locked_now:
+            pass
+        else:
+            we_new = we + dt * (t_e - t_p) / (j_in + dt * k_gov)
+            t_e = t_e - k_gov * (we_new - we)
+        # output side
+        eta_s = eta if t_c >= 0.0 else 1.0 / eta
+        f_wheel = t_c * ratio * eta_s / r
+        if v > 0.0:
+            v_new = v + dt * (f_wheel - f_ext) / m_out
+            if v_new < 0.0:  # brakes and road load stop the truck within the step: they do no more than that
+                f_brake = max(0.0, f_brake + v_new * m_out / dt)
+                v_new = 0.0
+        else:
+            f_static = f_brake + s[S_F0]
+            drive = f_wheel - f_gr
+            if drive > f_static:
+                v_new = dt * (drive - f_static) / m_out
+                f_brake_eff = f_brake
+            else:
+                v_new = 0.0
+                f_brake_eff = 0.0
+            f_brake = f_brake_eff
+            f_rl = s[S_F0] if v_new > 0.0 else 0.0
+        if locked_now:
+            we_new = ratio * v_new / r
+        # --- energy book (mean speeds of the step) --------------------------------------------------------
+        w_mean = 0.5 * (we + we_new)
+        v_mean = 0.5 * (v + v_new)
+        win_mean = ratio * v_mean / r
+        t_acc = s[S_ACC_W] / max(we, 10.0)
+        e[C_E_ENGINE] += (t_e + t_acc) * w_mean * dt
+        e[C_E_ACC] += t_acc * w_mean * dt
+        e[C_E_ROAD] += f_rl * v_mean * dt
+        e[C_E_GRADE] += f_gr * v_mean * dt
+        e[C_E_BRAKE] += f_brake * v_mean * dt
+        p_in = t_c * win_mean
+        p_gear_out = p_in * (g_eff[gear - 1] if t_c >= 0.0 else 1.0 / g_eff[gear - 1])
+        e[C_E_GEARBOX] += (p_in - p_gear_out) * dt
+        e[C_E_AXLE] += (p_gear_out - f_wheel * v_mean) * dt
+        if mode == CONVERTER:
+            e[C_E_CONV] += (t_p * w_mean - t_c * win_mean) * dt
+        else:
+            e[C_E_CLUTCH] += t_p * (w_mean - win_mean) * dt
+        ff = fuel_rate(we, t_brake + k_gov * 0.0, eff, s, fs, ft, ftab)
+        fuel_cum += ff / 3.6 * dt
+        v = v_new
+        we = max(we_new, 1.0)
+        x += v_mean * dt
+        if (k + 1) % stride == 0 or k == 0:
+            row = (k + 1) // stride if k > 0 else 0
+            if row < n_out:
+                o = out[row]
+                o[C_TIME] = (k + 1) * dt if k > 0 else 0.0
+                o[C_SPEED] = v * 3.6
+                o[C_TARGET] = target_kph[min(k + 1, n_steps - 1)]
+                o[C_RPM] = we * RPM
+                o[C_TORQUE] = t_e + t_acc
+                o[C_FRICTION] = t_fr
+                o[C_PEDAL] = 100.0 * pedal
+                o[C_BRAKE] = f_brake
+                o[C_FUEL] = ff
+                o[C_GEAR] = 0.0 if neutral else gear
+                o[C_LOCKUP] = 1.0 if (auto and mode == LOCKED) else 0.0
+                o[C_MODE] = mode
+                o[C_DIST] = x
+                o[C_GRADE] = 100.0 * grade
+                o[C_FWHEEL] = f_wheel
+                o[C_LIMITED] = 1.0 if (pedal >= 0.999 and not neutral) else 0.0
+                o[C_SHIFTING] = 1.0 if shifting else 0.0
+                o[C_FUELCUM] = fuel_cum
+                for c in range(C_E_ENGINE, C_KE_VEH):
+                    o[c] = e[c]
+                o[C_KE_VEH] = 0.5 * m_out * v * v
+                o[C_KE_ENG] = 0.5 * j_in * we * we
+    return out
