@@ -24,7 +24,11 @@ LOADERS = {
 
 
 def load(kind: str, ref):
-    """Load a config of one kind (a key of LOADERS) by name or path."""
+    """Load a config of one kind (one of KINDS) by name or path."""
+    if kind == "models":  # a simulation model names configs of every other kind: loaded by fmtvproc.sim
+        from fmtvproc.sim.model import load_sim_model
+
+        return load_sim_model(ref)
     return LOADERS[kind](ref)
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from fmtvproc.errors import ConfigError
 
-KINDS = ("vehicles", "engines", "transmissions", "shift_schedules", "tracks", "fuels", "fuel_maps", "cycles")
+KINDS = ("vehicles", "engines", "transmissions", "shift_schedules", "tracks", "fuels", "fuel_maps", "models", "cycles")
 
 
 def configs_root() -> Path:

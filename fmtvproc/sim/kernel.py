@@ -376,3 +376,163 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
                 o[C_KE_VEH] = 0.5 * m_out * v * v
                 o[C_KE_ENG] = 0.5 * j_in * we * we
     return out
+
+
+@njit(cache=True)
+def _converter_engine_speed(wt, tt_need, s, sr_tab, tr_tab, k_tab):
+    """Engine speed [rad/s] at which the converter passes turbine torque ``tt_need`` at turbine speed ``wt``
+    (bisection: turbine torque rises with engine speed at fixed turbine speed)."""
+    lo = max(wt / sr_tab[sr_tab.size - 1], 1.0)
+    hi = s[S_MAXRPM] * 1.2 / RPM
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        _tp, tt, _d = converter(mid, wt, sr_tab, tr_tab, k_tab)
+        if tt < tt_need:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+@njit(cache=True)
+def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, up, down, lockup, sr_tab, tr_tab,
+                  k_tab, grade_d, grade_f, target_kph, n_steps, stride):
+    """Backward solver: the trace is imposed and the engine must deliver (study §5 'kinematic method'). The
+    converter phase is quasi-static (engine at the speed where the converter passes the needed torque); the
+    engine-side inertia is accounted for through the change of its kinetic energy between steps."""
+    dt = s[S_DT]
+    r = s[S_RADIUS]
+    m_out = s[S_MASS] + s[S_JWHEEL] / (r * r)
+    n_out = (n_steps + stride - 1) // stride
+    out = np.zeros((n_out, N_CHANNELS))
+    auto = s[S_AUTO] > 0.5
+    gear = int(s[S_LAUNCH])
+    shift_timer = 0.0
+    we_prev = s[S_IDLE] / RPM
+    ke_eng_prev = 0.5 * (s[S_JENG] + g_j[gear - 1]) * we_prev * we_prev
+    x = 0.0
+    fuel_cum = 0.0
+    e = np.zeros(N_CHANNELS)
+    mode = CONVERTER if auto else OPEN
+    for k in range(n_steps):
+        v = target_kph[k] / 3.6
+        v_next = target_kph[min(k + 1, n_steps - 1)] / 3.6
+        vk = v * 3.6
+        a = (v_next - v) / dt
+        v_mean = 0.5 * (v + v_next)
+        gear, shift_timer, _started = _shift_logic(gear, shift_timer, vk, s, up, down)
+        ratio = g_ratio[gear - 1] * s[S_AXLE]
+        eta = g_eff[gear - 1] * s[S_ETA_AXLE]
+        j_in = s[S_JENG] + g_j[gear - 1]
+        w_in = ratio * v / r
+        win_mean = ratio * v_mean / r
+        f_rl, f_gr, grade = resistance(v, x, s, grade_d, grade_f)
+        if v_mean <= 0.0:
+            f_rl = 0.0
+            f_gr = 0.0
+        f_need = m_out * a + f_rl + f_gr
+        if auto:
+            locked = vk > lockup[gear - 1] and w_in * RPM > s[S_IDLE] - s[S_GOV_BAND]
+            mode = LOCKED if locked else CONVERTER
+        else:
+            mode = LOCKED if w_in * RPM >= s[S_LAUNCH_RPM] or (w_in * RPM > s[S_IDLE] and a <= 0.0) else SLIP
+            if mode == SLIP and f_need <= 0.0:
+                mode = OPEN
+        t_acc_idle = s[S_ACC_W] / (s[S_IDLE] / RPM)
+        # torque at the gearbox input that the trace needs
+        t_need = f_need * r / (ratio * (eta if f_need >= 0.0 else 1.0 / eta))
+        if mode == LOCKED:
+            we = w_in
+            we_mean = win_mean
+            t_c = t_need
+        elif mode == CONVERTER:
+            tp_i, tt_i, _d = converter(s[S_IDLE] / RPM, w_in, sr_tab, tr_tab, k_tab)
+            if t_need <= tt_i:
+                we = s[S_IDLE] / RPM
+                t_c = tt_i
+            else:
+                we = _converter_engine_speed(w_in, t_need, s, sr_tab, tr_tab, k_tab)
+                t_c = t_need
+            we_mean = we
+        elif mode == SLIP:  # AMT launch: engine at launch speed, clutch slipping
+            we = s[S_LAUNCH_RPM] / RPM
+            we_mean = we
+            t_c = t_need
+        else:
+            we = s[S_IDLE] / RPM
+            we_mean = we
+            t_c = 0.0
+        if mode == CONVERTER:
+            t_p, t_t, _d = converter(we, w_in, sr_tab, tr_tab, k_tab)
+            t_c = t_t
+        else:
+            t_p = t_c
+        # engine: what it must deliver, limited below by motoring (then the service brake takes the rest)
+        n = we * RPM
+        twot = interp1(n, wot_n, wot_t)
+        tfr = interp1(n, fr_n, fr_t)
+        t_acc = s[S_ACC_W] / max(we, 10.0)
+        ke_eng = 0.5 * j_in * we * we
+        t_inertia = (ke_eng - ke_eng_prev) / (we_mean * dt) if we_mean > 1.0 else 0.0
+        t_min = -tfr - t_acc
+        t_e = t_p + t_inertia
+        if t_e < t_min and mode != CONVERTER:
+            t_e = t_min
+            t_c = t_e - t_inertia
+            t_p = t_c
+        eta_s = eta if t_c >= 0.0 else 1.0 / eta
+        f_wheel = t_c * ratio * eta_s / r
+        f_brake = f_wheel - f_need if v_mean > 0.0 else 0.0
+        if f_brake < 0.0:
+            f_brake = 0.0
+        limited = t_e + t_acc > twot + 1e-6
+        span = twot + tfr
+        eff = min(max((t_e + t_acc + tfr) / span, 0.0), 1.0) if span > 0.0 else 0.0
+        t_brake = t_e + t_acc
+        ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab)
+        fuel_cum += ff / 3.6 * dt
+        # energy book
+        e[C_E_ENGINE] += (t_e - t_inertia + t_acc) * we_mean * dt + (ke_eng - ke_eng_prev)
+        e[C_E_ACC] += t_acc * we_mean * dt
+        e[C_E_ROAD] += f_rl * v_mean * dt
+        e[C_E_GRADE] += f_gr * v_mean * dt
+        e[C_E_BRAKE] += f_brake * v_mean * dt
+        p_in = t_c * win_mean
+        p_gear_out = p_in * (g_eff[gear - 1] if t_c >= 0.0 else 1.0 / g_eff[gear - 1])
+        e[C_E_GEARBOX] += (p_in - p_gear_out) * dt
+        e[C_E_AXLE] += (p_gear_out - f_wheel * v_mean) * dt
+        if mode == CONVERTER:
+            e[C_E_CONV] += (t_p * we_mean - t_c * win_mean) * dt
+        else:
+            e[C_E_CLUTCH] += t_p * (we_mean - win_mean) * dt
+        ke_eng_prev = ke_eng
+        # the wheel force that the trace needs is what the driveline and brakes give: the balance uses f_need
+        # for the vehicle (m_out a = f_wheel - f_brake - f_rl - f_gr)
+        x += v_mean * dt
+        if (k + 1) % stride == 0 or k == 0:
+            row = (k + 1) // stride if k > 0 else 0
+            if row < n_out:
+                o = out[row]
+                o[C_TIME] = (k + 1) * dt if k > 0 else 0.0
+                o[C_SPEED] = v_next * 3.6 if k > 0 else v * 3.6
+                o[C_TARGET] = o[C_SPEED]
+                o[C_RPM] = we * RPM
+                o[C_TORQUE] = t_brake
+                o[C_FRICTION] = tfr
+                o[C_PEDAL] = 100.0 * eff
+                o[C_BRAKE] = f_brake
+                o[C_FUEL] = ff
+                o[C_GEAR] = gear
+                o[C_LOCKUP] = 1.0 if (auto and mode == LOCKED) else 0.0
+                o[C_MODE] = mode
+                o[C_DIST] = x
+                o[C_GRADE] = 100.0 * grade
+                o[C_FWHEEL] = f_wheel
+                o[C_LIMITED] = 1.0 if limited else 0.0
+                o[C_SHIFTING] = 1.0 if shift_timer > 0.0 else 0.0
+                o[C_FUELCUM] = fuel_cum
+                for c in range(C_E_ENGINE, C_KE_VEH):
+                    o[c] = e[c]
+                o[C_KE_VEH] = 0.5 * m_out * v_next * v_next
+                o[C_KE_ENG] = ke_eng
+    return out

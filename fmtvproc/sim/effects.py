@@ -1,0 +1,162 @@
+"""Effects: composable model terms, switched on and parameterized by a model config (``[effects.<name>]``).
+
+Each effect is a pure function of the parameter set: ``apply(params) -> params``; the solver has one general
+physics and no special cases. With no effect the model is the study's analysis model: road load A + B·V + C·V²
+on level ground in still air, the shift schedule and converter lock-up of the configs. Overrun fuel cut-off is
+on by default (study §5.1 'simple fuel shutoff control during deceleration events'); the effect can turn it off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fmtvproc.config.track import Track
+from fmtvproc.sim.params import SimParams
+
+
+@dataclass(frozen=True)
+class Grade:
+    """Road grade from a track's elevation profile over lap distance, starting at ``start_lap_distance_m``."""
+
+    track: Track
+    start_lap_distance_m: float = 0.0
+
+    def apply(self, p: SimParams) -> SimParams:
+        distance, elevation = self.track.profile()
+        slope = np.diff(elevation) / np.diff(distance)
+        # a step table for linear interpolation: each segment's slope held up to its end
+        d = np.repeat(distance, 2)[1:-1].copy()
+        d[1::2] -= 1e-6
+        return p.with_(grade_distance_m=d, grade_fraction=np.repeat(slope, 2),
+                       grade_lap_length_m=self.track.lap_length_m, start_distance_m=self.start_lap_distance_m)
+
+
+@dataclass(frozen=True)
+class HeadWind:
+    """Steady wind along the direction of travel [km/h]; positive is a head wind (adds to the aero speed)."""
+
+    speed_kph: float
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(head_wind_kph=self.speed_kph)
+
+
+@dataclass(frozen=True)
+class Accessory:
+    """Constant accessory power [kW] taken off the engine (fan, alternator, compressor, steering)."""
+
+    power_kw: float
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(accessory_power_w=self.power_kw * 1000.0)
+
+
+@dataclass(frozen=True)
+class SpeedLimiter:
+    """Road-speed limiter: pedal authority falls to zero over ``band_kph`` up to ``limit_kph`` (study §4.4)."""
+
+    limit_kph: float
+    band_kph: float = 2.0
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(speed_limit_kph=self.limit_kph, speed_limit_band_kph=self.band_kph)
+
+
+@dataclass(frozen=True)
+class FuelMeterLag:
+    """First-order lag [s] of the fuel flow meter behind the engine's consumption (study §4.4)."""
+
+    time_constant_s: float
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(fuel_meter_lag_s=self.time_constant_s)
+
+
+@dataclass(frozen=True)
+class Payload:
+    """Mass added to the test mass [kg] (cargo); it adds to the linear mass only."""
+
+    mass_kg: float
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(mass_kg=p.mass_kg + self.mass_kg)
+
+
+@dataclass(frozen=True)
+class OverrunFuelCutoff:
+    """Fuel cut-off on overrun (pedal released above idle): on in the analysis model (study §5.1)."""
+
+    enabled: bool
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(overrun_fuel_cutoff=self.enabled)
+
+
+@dataclass(frozen=True)
+class RollingResistanceWarmup:
+    """Cold tyres: f0 and f1 raised by ``amplitude`` (fraction) decaying over ``distance_constant_m``."""
+
+    amplitude: float
+    distance_constant_m: float
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(rr_warmup_amplitude=self.amplitude, rr_warmup_distance_m=self.distance_constant_m)
+
+
+@dataclass(frozen=True)
+class LockupSchedule:
+    """Converter lock-up speed per gear [km/h] (0: always locked, inf: never), replacing the sequence's."""
+
+    lockup_kph: tuple[float, ...]
+
+    def apply(self, p: SimParams) -> SimParams:
+        if len(self.lockup_kph) != p.gear_ratio.size:
+            raise ValueError(f"lock-up schedule has {len(self.lockup_kph)} gears, the gearbox {p.gear_ratio.size}")
+        return p.with_(lockup_kph=np.asarray(self.lockup_kph, dtype=float))
+
+
+EFFECTS = {
+    "grade": Grade, "head_wind": HeadWind, "accessory": Accessory, "speed_limiter": SpeedLimiter,
+    "fuel_meter_lag": FuelMeterLag, "payload": Payload, "overrun_fuel_cutoff": OverrunFuelCutoff,
+    "rr_warmup": RollingResistanceWarmup, "tc_lockup": LockupSchedule,
+}
+
+
+def apply_all(params: SimParams, effects) -> SimParams:
+    """Apply effects in order; the names are recorded in the parameter set."""
+    for effect in effects:
+        params = effect.apply(params)
+    names = tuple(name for effect in effects for name, cls in EFFECTS.items() if isinstance(effect, cls))
+    return params.with_(effects=params.effects + names)
+
+
+def parse_effect(name: str, node) -> object:
+    """An effect from its ``[effects.<name>]`` table of a model config (a ``toml_node.Node``)."""
+    from fmtvproc.config.track import load_track
+
+    if name == "grade":
+        track = load_track(node.string("track"))
+        return Grade(track=track, start_lap_distance_m=node.number("start_lap_distance_m", min=0.0))
+    if name == "head_wind":
+        return HeadWind(speed_kph=node.number("speed_kph", min=-150.0, max=150.0))
+    if name == "accessory":
+        return Accessory(power_kw=node.number("power_kw", min=0.0, max=200.0))
+    if name == "speed_limiter":
+        return SpeedLimiter(limit_kph=node.number("limit_kph", positive=True),
+                            band_kph=node.number("band_kph", positive=True, optional=True, default=2.0))
+    if name == "fuel_meter_lag":
+        return FuelMeterLag(time_constant_s=node.number("time_constant_s", min=0.0, max=60.0))
+    if name == "payload":
+        return Payload(mass_kg=node.number("mass_kg", min=-5000.0, max=50000.0))
+    if name == "overrun_fuel_cutoff":
+        return OverrunFuelCutoff(enabled=node.flag("enabled"))
+    if name == "rr_warmup":
+        return RollingResistanceWarmup(amplitude=node.number("amplitude", min=0.0, max=2.0),
+                                       distance_constant_m=node.number("distance_constant_m", positive=True))
+    if name == "tc_lockup":
+        speeds = node.numbers("lockup_kph")  # 0: always locked, negative: never
+        return LockupSchedule(lockup_kph=tuple(float("inf") if v < 0 else v for v in speeds))
+    node.error("", f"unknown effect '{name}'", hint=f"known effects: {', '.join(EFFECTS)}")
+    return None

@@ -1,0 +1,77 @@
+"""Simulation model configs (``configs/models/<name>.toml``): a vehicle with its transmission, shift schedule,
+fuel map, fuel, driver, solver step and effects, loaded and cross-checked into one immutable object."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+
+from fmtvproc.config.fuel import Fuel, load_fuel
+from fmtvproc.config.fuel_map import FuelMap, load_fuel_map
+from fmtvproc.config.model import VehicleModel, load_model
+from fmtvproc.config.registry import resolve
+from fmtvproc.config.toml_node import Node
+from fmtvproc.sim.effects import apply_all, parse_effect
+from fmtvproc.sim.params import SimParams, build_params
+from fmtvproc.sim.simulate import OUTPUT_PERIOD_S, Driver
+
+
+@dataclass(frozen=True, eq=False)
+class SimModel:
+    name: str
+    description: str
+    parts: VehicleModel
+    fuel_map: FuelMap
+    fuel: Fuel
+    driver: Driver
+    time_step_s: float
+    axle_ratio_overall: float | None
+    effects: tuple
+    provenance: MappingProxyType
+    path: Path
+
+    def params(self, extra_effects=()) -> SimParams:
+        """The solver parameters with the model's effects (and ``extra_effects``) applied."""
+        base = build_params(self.parts.vehicle, self.parts.engine, self.parts.transmission, self.parts.schedule,
+                            self.fuel_map, fuel_density_kg_per_l=self.fuel.density_kg_per_l,
+                            axle_ratio_overall=self.axle_ratio_overall)
+        return apply_all(base, (*self.effects, *extra_effects))
+
+
+def load_sim_model(ref: str | Path) -> SimModel:
+    path = resolve("models", ref)
+    root = Node.from_file(path)
+    name = root.string("name")
+    description = root.string("description")
+    vehicle = root.string("vehicle")
+    transmission = root.string("transmission", optional=True)
+    schedule = root.string("shift_schedule", optional=True)
+    parts = load_model(resolve("vehicles", vehicle, referenced_from=path),
+                       transmission=resolve("transmissions", transmission, referenced_from=path)
+                       if transmission else None,
+                       schedule=resolve("shift_schedules", schedule, referenced_from=path) if schedule else None)
+    fuel_map = load_fuel_map(resolve("fuel_maps", root.string("fuel_map"), referenced_from=path))
+    fuel = load_fuel(resolve("fuels", root.string("fuel"), referenced_from=path))
+    axle = None
+    dl = root.child("driveline", optional=True)
+    if dl is not None:
+        axle = dl.number("axle_ratio_overall", positive=True)
+    drv = root.child("driver")
+    driver = Driver(kp=drv.number("kp_pct_per_kph", min=0.0), ki=drv.number("ki_pct_per_kph_s", min=0.0),
+                    kd=drv.number("kd_pct_s_per_kph", min=0.0), lookahead_s=drv.number("lookahead_s", min=0.0,
+                                                                                       max=5.0))
+    solver = root.child("solver")
+    dt = solver.number("time_step_s", positive=True, max=OUTPUT_PERIOD_S)
+    if abs(round(OUTPUT_PERIOD_S / dt) * dt - OUTPUT_PERIOD_S) > 1e-9:
+        solver.error("time_step_s", f"{dt} s does not divide the {OUTPUT_PERIOD_S} s output period",
+                     hint="use 0.1, 0.05, 0.025, 0.02, 0.01 s")
+    effects = []
+    eff_node = root.child("effects", optional=True)
+    if eff_node is not None:
+        for effect_name in eff_node.data_keys():
+            effects.append(parse_effect(effect_name, eff_node.child(effect_name)))
+    root.finish()
+    return SimModel(name=name, description=description, parts=parts, fuel_map=fuel_map, fuel=fuel, driver=driver,
+                    time_step_s=dt, axle_ratio_overall=axle, effects=tuple(effects),
+                    provenance=MappingProxyType(root.provenance), path=path)

@@ -1,0 +1,187 @@
+"""Run the vehicle model over a drive cycle and return a trace on the DESIGN.md §4 schema (study §5, §6.3-6.4).
+
+``simulate_cycle`` packs the parameter set for the compiled solver (``fmtvproc.sim.kernel``), runs it at the
+internal time step, and returns a 10 Hz table with the decoded tables' channel names plus model-only channels
+(``fuel_cum_g``, ``wheel_force_n``, ``brake_force_n``, ``target_speed_kph``, ``power_limited``, ``energy_*_j``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from fmtvproc.config.cycle import DriveCycle
+from fmtvproc.constants import G_MPS2, KPH_PER_MPH
+from fmtvproc.sim import kernel as K
+from fmtvproc.sim.params import IDLE_GOVERNOR_BAND_RPM, LOCKUP_DURATION_S, LOCKUP_HYSTERESIS_KPH, SimParams
+
+#: [s] output sample period (DESIGN.md §4: 10 Hz)
+OUTPUT_PERIOD_S = 0.1
+#: [km/h] EPA driver tolerance: ±2 mph within ±1 s of the schedule (40 CFR 86.115-78)
+EPA_SPEED_TOLERANCE_KPH = 2.0 * KPH_PER_MPH
+EPA_TIME_TOLERANCE_S = 1.0
+
+
+@dataclass(frozen=True)
+class Driver:
+    """Driver PID on speed error. Units (ours; the study's GT-Drive units are not stated, study §6.3): ``kp``
+    [% pedal per km/h], ``ki`` [% pedal per (km/h·s)], ``kd`` [% pedal·s per km/h]; positive output is pedal,
+    negative is service brake (-100 % = full brake). ``lookahead_s`` [s]: how far ahead on the trace it aims."""
+
+    kp: float = 40.0
+    ki: float = 0.4
+    kd: float = 0.0
+    lookahead_s: float = 0.5
+
+
+def pack_scalars(p: SimParams, driver: Driver, dt_s: float, *, neutral: bool = False,
+                 initial_speed_kph: float = 0.0) -> np.ndarray:
+    s = np.zeros(K.N_SCALARS)
+    s[K.S_MASS], s[K.S_JWHEEL], s[K.S_RADIUS] = p.mass_kg, p.wheel_inertia_kgm2, p.rolling_radius_m
+    s[K.S_AXLE], s[K.S_ETA_AXLE] = p.axle_ratio_total, p.axle_efficiency * p.transfer_case_efficiency
+    s[K.S_F0], s[K.S_F1] = p.road_load_f0_n, p.road_load_f1_n_per_kph
+    s[K.S_F2M], s[K.S_F2A] = p.road_load_f2_mech_n_per_kph2, p.road_load_f2_aero_n_per_kph2
+    s[K.S_BRAKE] = p.brake_capacity_n
+    s[K.S_JENG], s[K.S_IDLE], s[K.S_MAXRPM], s[K.S_TREF] = (p.engine_inertia_kgm2, p.idle_speed_rpm,
+                                                           p.max_speed_rpm, p.reference_torque_nm)
+    s[K.S_AUTO], s[K.S_LAUNCH], s[K.S_TOP] = float(p.automatic), p.launch_gear, p.top_gear
+    s[K.S_SHIFT_S], s[K.S_INTERRUPT] = p.shift_duration_s, float(p.torque_interruption)
+    s[K.S_CLUTCH_CAP], s[K.S_LAUNCH_RPM] = p.clutch_capacity_nm, p.launch_engine_speed_rpm
+    s[K.S_LAP], s[K.S_START], s[K.S_WIND] = p.grade_lap_length_m, p.start_distance_m, p.head_wind_kph
+    s[K.S_ACC_W], s[K.S_LIMIT], s[K.S_LIMIT_BAND] = p.accessory_power_w, min(p.speed_limit_kph, 1e9), \
+        p.speed_limit_band_kph
+    s[K.S_CUTOFF], s[K.S_RRA], s[K.S_RRD] = float(p.overrun_fuel_cutoff), p.rr_warmup_amplitude, p.rr_warmup_distance_m
+    s[K.S_KP], s[K.S_KI], s[K.S_KD], s[K.S_LOOKAHEAD_S] = driver.kp, driver.ki, driver.kd, driver.lookahead_s
+    s[K.S_DT], s[K.S_NEUTRAL], s[K.S_V0_KPH] = dt_s, float(neutral), initial_speed_kph
+    s[K.S_LOCKUP_S], s[K.S_LOCKUP_HYST], s[K.S_GOV_BAND] = LOCKUP_DURATION_S, LOCKUP_HYSTERESIS_KPH, \
+        IDLE_GOVERNOR_BAND_RPM
+    s[K.S_G] = G_MPS2
+    return s
+
+
+def kernel_args(p: SimParams, scalars: np.ndarray, target_kph: np.ndarray, stride: int) -> tuple:
+    f = np.ascontiguousarray
+    return (scalars, f(p.wot_speed_rpm), f(p.wot_torque_nm), f(p.friction_speed_rpm), f(p.friction_torque_nm),
+            f(p.fuel_speed_rpm), f(p.fuel_torque_nm), f(p.fuel_kgph), f(p.gear_ratio), f(p.gear_efficiency),
+            f(p.gear_inertia_kgm2), f(p.up_kph), f(p.down_kph), f(np.minimum(p.lockup_kph, 1e9)),
+            f(p.tc_speed_ratio), f(p.tc_torque_ratio), f(p.tc_capacity_factor), f(p.grade_distance_m),
+            f(p.grade_fraction), f(target_kph), target_kph.size, stride)
+
+
+def _stride(dt_s: float) -> int:
+    stride = round(OUTPUT_PERIOD_S / dt_s)
+    if stride < 1 or abs(stride * dt_s - OUTPUT_PERIOD_S) > 1e-9:
+        raise ValueError(f"time step {dt_s} s does not divide the {OUTPUT_PERIOD_S} s output period")
+    return stride
+
+
+def target_trace(cycle: DriveCycle, dt_s: float) -> np.ndarray:
+    """The cycle's speed [km/h] at every internal step, linear between its points."""
+    n = int(round(cycle.duration_s / dt_s)) + 1
+    return np.interp(np.arange(n) * dt_s, cycle.time_s, cycle.speed_kph)
+
+
+def meter_lag(values: np.ndarray, period_s: float, time_constant_s: float) -> np.ndarray:
+    """First-order lag with exact discretization of a sampled signal (fuel flow meter, study §4.4)."""
+    if time_constant_s <= 0.0:
+        return values.copy()
+    a = math.exp(-period_s / time_constant_s)
+    out = np.empty_like(values)
+    state = values[0]
+    for i, x in enumerate(values):
+        state = a * state + (1.0 - a) * x
+        out[i] = state
+    return out
+
+
+def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:
+    """The solver output as a DESIGN.md §4 table (canonical names and units) plus model channels."""
+    torque = raw[:, K.C_TORQUE]
+    friction = raw[:, K.C_FRICTION]
+    fuel_kgph = raw[:, K.C_FUEL]
+    table = pd.DataFrame({
+        "time_s": np.round(raw[:, K.C_TIME], 6),
+        "vehicle_speed_kph": raw[:, K.C_SPEED],
+        "target_speed_kph": raw[:, K.C_TARGET],
+        "engine_speed_rpm": raw[:, K.C_RPM],
+        "engine_torque_nm": torque,
+        # SPN 513 is indicated torque: brake + friction, in % of the reference torque (DESIGN.md §3)
+        "engine_torque_pct": 100.0 * (torque + friction) / p.reference_torque_nm,
+        "friction_torque_pct": 100.0 * friction / p.reference_torque_nm,
+        "accel_pedal_pct": raw[:, K.C_PEDAL],
+        "fuel_rate_lph": fuel_kgph / p.fuel_density_kg_per_l,
+        "fuel_flow_kgph": meter_lag(fuel_kgph, OUTPUT_PERIOD_S, p.fuel_meter_lag_s),
+        "gear_selected": raw[:, K.C_GEAR].astype(np.int64),
+        "gear_current": raw[:, K.C_GEAR].astype(np.int64),
+        "tc_lockup": raw[:, K.C_LOCKUP].astype(np.int64),
+        "grade_pct": raw[:, K.C_GRADE],
+        "distance_m": raw[:, K.C_DIST],
+        "fuel_cum_g": raw[:, K.C_FUELCUM],
+        "wheel_force_n": raw[:, K.C_FWHEEL],
+        "brake_force_n": raw[:, K.C_BRAKE],
+        "at_full_load": raw[:, K.C_LIMITED].astype(np.int64),
+        "shifting": raw[:, K.C_SHIFTING].astype(np.int64),
+        "coupling_mode": raw[:, K.C_MODE].astype(np.int64),
+    })
+    return table
+
+
+ENERGY_CHANNELS = {
+    "engine": K.C_E_ENGINE, "accessory": K.C_E_ACC, "road_load": K.C_E_ROAD, "grade": K.C_E_GRADE,
+    "brake": K.C_E_BRAKE, "gearbox_loss": K.C_E_GEARBOX, "axle_loss": K.C_E_AXLE, "converter_loss": K.C_E_CONV,
+    "clutch_loss": K.C_E_CLUTCH, "sync_loss": K.C_E_SYNC, "kinetic_vehicle": K.C_KE_VEH,
+    "kinetic_engine": K.C_KE_ENG,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class SimResult:
+    """A simulated trace (DESIGN.md §4 names) and its energy book: cumulative work of the engine and of every
+    loss, and the kinetic energies, in J at each output sample (columns named as ``ENERGY_CHANNELS``)."""
+
+    table: pd.DataFrame
+    energy_j: pd.DataFrame
+
+    def energy_balance(self) -> dict:
+        """End-of-run energy book [J]: engine work against the sum of losses and stored energy changes."""
+        first, last = self.energy_j.iloc[0], self.energy_j.iloc[-1]
+        book = {k: float(last[k]) for k in ENERGY_CHANNELS if not k.startswith("kinetic")}
+        book["kinetic_change"] = float(last["kinetic_vehicle"] - first["kinetic_vehicle"]
+                                       + last["kinetic_engine"] - first["kinetic_engine"])
+        out = sum(v for k, v in book.items() if k != "engine")
+        book["residual"] = book["engine"] - out
+        return book
+
+
+def _result(p: SimParams, raw: np.ndarray) -> SimResult:
+    energy = pd.DataFrame({name: raw[:, col] for name, col in ENERGY_CHANNELS.items()})
+    return SimResult(table=trace_table(p, raw), energy_j=energy)
+
+
+def simulate_cycle(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(), dt_s: float = 0.05,
+                   method: str = "dynamic") -> SimResult:
+    """Simulate ``cycle``; ``method`` is "dynamic" (driver PID, study §5) or "kinematic" (trace imposed).
+
+    The truck starts at the cycle's first speed, in the schedule's launch gear (it upshifts from there)."""
+    target = target_trace(cycle, dt_s)
+    stride = _stride(dt_s)
+    scalars = pack_scalars(p, driver, dt_s, initial_speed_kph=float(cycle.speed_kph[0]))
+    if method == "dynamic":
+        raw = K.run_dynamic(*kernel_args(p, scalars, target, stride))
+    elif method == "kinematic":
+        raw = K.run_kinematic(*kernel_args(p, scalars, target, stride))
+    else:
+        raise ValueError(f"unknown method {method!r}")
+    return _result(p, raw)
+
+
+def coastdown_trace(p: SimParams, *, start_kph: float, duration_s: float, dt_s: float = 0.05) -> SimResult:
+    """Coast in neutral from ``start_kph`` (engine declutched: the vehicle's own mass and wheel inertia only)."""
+    n = int(round(duration_s / dt_s)) + 1
+    stride = _stride(dt_s)
+    scalars = pack_scalars(p, Driver(), dt_s, neutral=True, initial_speed_kph=start_kph)
+    raw = K.run_dynamic(*kernel_args(p, scalars, np.zeros(n), stride))
+    return _result(p, raw)
