@@ -98,7 +98,8 @@ def converter(we, wt, sr_tab, tr_tab, k_tab):
 @njit(cache=True)
 def engine_torque(we, pedal, s, wot_n, wot_t, fr_n, fr_t):
     """Engine torque to the driveline [N·m] after accessories, its brake torque [N·m], friction [N·m], effective
-    pedal [0-1] (driver or idle governor) and the governor's stiffness -dT/dw [N·m·s] (study §5.1 idle control)."""
+    pedal [0-1] (driver or idle governor), the governor's stiffness -dT/dw [N·m·s] (study §5.1 idle control) and
+    the torque curve's own slope -dT/dw at fixed pedal [N·m·s] (for the semi-implicit engine update)."""
     n = we * RPM
     twot = interp1(n, wot_n, wot_t)
     tfr = interp1(n, fr_n, fr_t)
@@ -119,7 +120,10 @@ def engine_torque(we, pedal, s, wot_n, wot_t, fr_n, fr_t):
         eff = max(0.0, eff * (1.0 - (n - s[S_MAXRPM]) / 50.0))
     t_acc = s[S_ACC_W] / max(we, 10.0)
     t_brake = eff * span - tfr
-    return t_brake - t_acc, t_brake, tfr, eff, k_gov
+    d_wot = interp1(n + 1.0, wot_n, wot_t) - twot
+    d_fr = interp1(n + 1.0, fr_n, fr_t) - tfr
+    k_curve = -(eff * (d_wot + d_fr) - d_fr) * RPM
+    return t_brake - t_acc, t_brake, tfr, eff, k_gov, k_curve
 
 
 @njit(cache=True)
@@ -185,6 +189,8 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
     integ = 0.0
     e_prev = 0.0
     fuel_cum = 0.0
+    alpha_prev = 0.0  # engine acceleration of the last step [rad/s²], for the mid-step torque prediction
+    mode_prev = mode
     e = np.zeros(N_CHANNELS)  # cumulative energies [J] in the C_E_* slots
     for k in range(n_steps):
         vk = v * 3.6
@@ -249,7 +255,12 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
         ped_e = pedal
         if not auto and mode == OPEN and shifting:  # AMT: the ECU brings the engine to the new gear's speed
             ped_e = 0.0
-        t_e, t_brake, t_fr, eff, k_gov = engine_torque(we, ped_e, s, wot_n, wot_t, fr_n, fr_t)
+        # engine torque at the predicted mid-step speed (second order in the step on a steep full-load curve);
+        # only while the coupling mode is unchanged, so no shift or lock-up jump enters the prediction
+        w_eval = we
+        if mode == mode_prev and mode == LOCKED and not shifting:
+            w_eval = we + min(max(0.5 * alpha_prev * dt, -10.0), 10.0)
+        t_e, t_brake, t_fr, eff, k_gov, k_curve = engine_torque(w_eval, ped_e, s, wot_n, wot_t, fr_n, fr_t)
         if launch:  # AMT launch: the engine is governed at its launch speed, the clutch passes the pedal's torque
             w_tgt = (s[S_IDLE] + pedal * (s[S_LAUNCH_RPM] - s[S_IDLE])) / RPM
             t_cap_e = interp1(w_tgt * RPM, wot_n, wot_t)
@@ -257,7 +268,7 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
             span = interp1(we * RPM, wot_n, wot_t) + t_fr
             ped_l = min(max((t_cmd + t_fr + s[S_ACC_W] / max(we, 10.0)) / span, 0.0), 1.0)
             if ped_l > ped_e:
-                t_e, t_brake, t_fr, eff, k_gov = engine_torque(we, ped_l, s, wot_n, wot_t, fr_n, fr_t)
+                t_e, t_brake, t_fr, eff, k_gov, k_curve = engine_torque(we, ped_l, s, wot_n, wot_t, fr_n, fr_t)
         f_brake = brake * s[S_BRAKE]
         # --- coupling torque and the step -----------------------------------------------------------------
         t_c = 0.0  # torque into the gearbox input [N·m]
@@ -294,17 +305,20 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
             t_p = t_c
         elif mode == CONVERTER:
             tp0, tt0, dtp = converter(we, w_in, sr_tab, tr_tab, k_tab)
-            we_new = we + dt * (t_e - tp0) / (j_in + dt * (dtp + k_gov))
-            t_p = t_e - k_gov * (we_new - we) - j_in * (we_new - we) / dt
+            # trapezoidal in the pump law and the torque curve (second order), implicit in the governor (stiff)
+            k_eng = k_gov + 0.5 * k_curve
+            we_new = we + dt * (t_e - tp0) / (j_in + dt * (0.5 * dtp + k_eng))
+            t_p = t_e - k_eng * (we_new - we) - j_in * (we_new - we) / dt
             t_c = tt0 * (t_p / tp0) if abs(tp0) > 1e-9 else 0.0
         # engine side
+        k_eng = k_gov + 0.5 * k_curve
         if mode == CONVERTER:
-            t_e = t_e - k_gov * (we_new - we)
+            t_e = t_e - k_eng * (we_new - we)
         elif locked_now:
             pass
         else:
-            we_new = we + dt * (t_e - t_p) / (j_in + dt * k_gov)
-            t_e = t_e - k_gov * (we_new - we)
+            we_new = we + dt * (t_e - t_p) / (j_in + dt * k_eng)
+            t_e = t_e - k_eng * (we_new - we)
         # output side
         eta_s = eta if t_c >= 0.0 else 1.0 / eta
         f_wheel = t_c * ratio * eta_s / r
@@ -346,6 +360,8 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
             e[C_E_CLUTCH] += t_p * (w_mean - win_mean) * dt
         ff = fuel_rate(we, t_brake + k_gov * 0.0, eff, s, fs, ft, ftab)
         fuel_cum += ff / 3.6 * dt
+        alpha_prev = (max(we_new, 1.0) - we) / dt
+        mode_prev = mode
         v = v_new
         we = max(we_new, 1.0)
         x += v_mean * dt
@@ -438,7 +454,6 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             mode = LOCKED if w_in * RPM >= s[S_LAUNCH_RPM] or (w_in * RPM > s[S_IDLE] and a <= 0.0) else SLIP
             if mode == SLIP and f_need <= 0.0:
                 mode = OPEN
-        t_acc_idle = s[S_ACC_W] / (s[S_IDLE] / RPM)
         # torque at the gearbox input that the trace needs
         t_need = f_need * r / (ratio * (eta if f_need >= 0.0 else 1.0 / eta))
         if mode == LOCKED:

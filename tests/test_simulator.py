@@ -1,0 +1,210 @@
+"""The vehicle model and its solvers against hand computations, closed forms and the energy balance (study §5-§7).
+
+Expected values come from formulas written out here, independently of the compiled kernel: road load
+(study §6.1), gear and axle efficiencies, N/V (study §7.3), the fuel map's own numpy interpolation, and the
+closed-form coast-down time. Tolerances are stated at each assert.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fmtvproc.config import load_cycle
+from fmtvproc.config.cycle import DriveCycle
+from fmtvproc.sim import simulate as S
+from fmtvproc.sim.model import load_sim_model
+from fmtvproc.sim.summary import following
+
+NV = 1.0e6 / (120.0 * math.pi)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_sim_model("fmtv_allison_baseline")
+
+
+@pytest.fixture(scope="module")
+def params(model):
+    return model.params()
+
+
+def cycle(times, speeds_kph, name="test"):
+    return DriveCycle(name=name, time_s=np.asarray(times, float), speed_kph=np.asarray(speeds_kph, float),
+                      path=Path(name))
+
+
+def hand_cruise(p, model, gear, v_kph):
+    """Engine speed [rpm], brake torque [N·m], power [W] and fuel [kg/h] to hold v_kph in gear, by hand."""
+    v = v_kph / 3.6
+    force = p.road_load_f0_n + p.road_load_f1_n_per_kph * v_kph + (p.road_load_f2_mech_n_per_kph2
+                                                                   + p.road_load_f2_aero_n_per_kph2) * v_kph**2
+    ratio = p.gear_ratio[gear - 1] * p.axle_ratio_total
+    eta = p.gear_efficiency[gear - 1] * p.axle_efficiency * p.transfer_case_efficiency
+    torque = force * p.rolling_radius_m / (ratio * eta)
+    speed_rpm = v * ratio / p.rolling_radius_m * 30 / math.pi
+    power = force * v / eta
+    fuel = float(model.fuel_map.fuel_kgph_at(speed_rpm, torque))
+    return speed_rpm, torque, power, fuel
+
+
+# speeds inside each Allison gear's band of the (order-corrected) §4.4 schedule, approached from below
+CRUISE = [(2, 9.0), (3, 15.0), (4, 25.0), (5, 31.0), (6, 45.0), (7, 70.0)]
+
+
+@pytest.mark.parametrize("method", ["kinematic", "dynamic"])
+@pytest.mark.parametrize("gear,v_kph", CRUISE)
+def test_constant_speed_cruise_matches_hand_computation(model, params, method, gear, v_kph):
+    """Engine power and fuel at steady cruise equal the hand computation within 0.5 % (the issue's bound; the
+    dynamic driver's residual speed error after 60 s is below 0.01 km/h, far inside it)."""
+    result = S.simulate_cycle(params, cycle([0, 90], [v_kph, v_kph]), driver=model.driver, dt_s=0.05,
+                              method=method)
+    tail = result.table[result.table.time_s > 80]
+    assert (tail.gear_selected == gear).all() and (tail.tc_lockup == 1).all()
+    rpm, torque, power, fuel = hand_cruise(params, model, gear, float(tail.vehicle_speed_kph.mean()))
+    sim_power = (tail.engine_torque_nm * tail.engine_speed_rpm * math.pi / 30).mean()
+    assert tail.engine_speed_rpm.mean() == pytest.approx(rpm, rel=1e-3)
+    assert sim_power == pytest.approx(power, rel=0.005)
+    assert tail.fuel_rate_lph.mean() * params.fuel_density_kg_per_l == pytest.approx(fuel, rel=0.005)
+
+
+LAUNCH_DRIVER = S.Driver(kp=40.0, ki=0.4, kd=0.0, lookahead_s=0.0)  # a clean pedal step at the target step
+
+
+def _rates(params, gear):
+    ratio = params.gear_ratio[gear - 1] * params.axle_ratio_total
+    eta = params.gear_efficiency[gear - 1] * params.axle_efficiency * params.transfer_case_efficiency
+    j_in = params.engine_inertia_kgm2 + params.gear_inertia_kgm2[gear - 1]
+    return ratio, eta, j_in
+
+
+def _road_load_n(params, v_kph):
+    return params.road_load_f0_n + params.road_load_f1_n_per_kph * v_kph + 0.30751 * v_kph**2  # study §6.1
+
+
+def test_locked_launch_in_second_includes_reflected_engine_inertia(params):
+    """Full pedal in 2nd with the converter locked (above 5 km/h), integrated by hand (scipy RK45) from
+    M_e dv/dt = (T_wot - J_in α_e) G η / r - F_rl with α_e = G/r dv/dt, i.e. the engine and gearbox inertia
+    reflected through the gear (the C7 alone: 0.9725 (G/r)² ≈ 3.2 t in 2nd, the issue's figure). Leaving the
+    inertia out would be ~40 % faster; 1 % covers the kernel's explicit 0.01 s steps."""
+    from scipy.integrate import solve_ivp
+
+    result = S.simulate_cycle(params, cycle([0, 20, 20.01, 60], [6, 6, 60, 60]), driver=LAUNCH_DRIVER, dt_s=0.01)
+    t = result.table.set_index(np.round(result.table.time_s, 2))
+    ratio, eta, j_in = _rates(params, 2)
+    r = params.rolling_radius_m
+    assert params.engine_inertia_kgm2 * (ratio / r) ** 2 == pytest.approx(3200, rel=0.02)
+    m_eff = params.output_mass_kg + eta * j_in * (ratio / r) ** 2
+
+    def rhs(_t, y):
+        rpm = y[0] * ratio / r * 30 / math.pi
+        t_wot = np.interp(rpm, params.wot_speed_rpm, params.wot_torque_nm)
+        return [(t_wot * ratio * eta / r - _road_load_n(params, y[0] * 3.6)) / m_eff]
+
+    v0 = t.vehicle_speed_kph[20.0] / 3.6
+    hand = solve_ivp(rhs, (20.01, 20.3), [v0], t_eval=[20.1, 20.2, 20.3], rtol=1e-9, atol=1e-9)
+    assert (t.loc[[20.1, 20.2, 20.3], "gear_selected"] == 2).all()
+    assert (t.loc[[20.1, 20.2, 20.3], "coupling_mode"] == 3).all()  # locked throughout
+    gained_sim = t.loc[[20.1, 20.2, 20.3], "vehicle_speed_kph"].to_numpy() / 3.6 - v0
+    assert gained_sim == pytest.approx(hand.y[0] - v0, rel=0.01)
+
+
+def test_converter_launch_from_rest_matches_hand_integration(params):
+    """From rest in 2nd, full pedal, converter open: J_in dω_e/dt = T_wot(ω_e) - T_p and
+    M_e dv/dt = TR(SR) T_p G η / r - F_rl, with T_p = (N_e/K(SR))² (TR 1.98 at stall, study §3.1), integrated by
+    hand (scipy RK45). The engine inertia decides how fast the engine reaches the stall point and so the
+    launch. 1 % covers the kernel's trapezoidal 0.01 s steps on this fast (τ ≈ 0.1 s) transient (measured 0.4 %)."""
+    from scipy.integrate import solve_ivp
+
+    result = S.simulate_cycle(params, cycle([0, 5, 5.01, 40], [0, 0, 30, 30]), driver=LAUNCH_DRIVER, dt_s=0.01)
+    t = result.table.set_index(np.round(result.table.time_s, 2))
+    ratio, eta, j_in = _rates(params, 2)
+    r = params.rolling_radius_m
+    m_out = params.output_mass_kg
+
+    def rhs(_t, y):
+        we, v = y
+        n = we * 30 / math.pi
+        sr = min(v * ratio / r / we, 0.98)
+        tp = (n / np.interp(sr, params.tc_speed_ratio, params.tc_capacity_factor)) ** 2
+        tt = np.interp(sr, params.tc_speed_ratio, params.tc_torque_ratio) * tp
+        t_wot = np.interp(n, params.wot_speed_rpm, params.wot_torque_nm)
+        f_rl = _road_load_n(params, v * 3.6) if v > 0 else 0.0
+        return [(t_wot - tp) / j_in, max((tt * ratio * eta / r - f_rl) / m_out, 0.0)]
+
+    y0 = [t.engine_speed_rpm[5.0] * math.pi / 30, 0.0]
+    times = [5.1, 5.2]  # the converter locks above 5 km/h, reached at about 5.25 s
+    hand = solve_ivp(rhs, (5.01, 5.2), y0, t_eval=times, rtol=1e-9, atol=1e-9, max_step=1e-3)
+    assert (t.loc[times, "coupling_mode"] == 1).all()  # still in the converter
+    assert t.loc[times, "vehicle_speed_kph"].to_numpy() / 3.6 == pytest.approx(hand.y[1], rel=0.01)
+    assert t.loc[times, "engine_speed_rpm"].to_numpy() * math.pi / 30 == pytest.approx(hand.y[0], rel=0.01)
+
+
+def closed_form_coastdown_s(mass_kg, a, b, c, v1_kph, v2_kph):
+    """t = M/3.6 ∫ dV / (A + B V + C V²) from v2 to v1 (V in km/h; B² < 4AC: arctan form)."""
+    root = math.sqrt(4 * a * c - b * b)
+    prim = lambda v: 2.0 / root * math.atan((2 * c * v + b) / root)  # noqa: E731
+    return mass_kg / 3.6 * (prim(v1_kph) - prim(v2_kph))
+
+
+def test_coastdown_90_to_20_matches_closed_form(params):
+    """Study §6.1 A/B/C with 9099 kg: 70.96 s from 90 to 20 km/h (closed form; the issue's figure, which is the
+    closed form's 70.965 cut to two decimals, hence ±0.01). The simulated neutral coast-down with the config's
+    M_e = 9098.86 kg matches its own closed form within 0.02 s (crossing interpolated in the 10 Hz trace;
+    explicit steps of 0.01 s)."""
+    a, b, c = 819.135, 18.3576, 0.30751
+    assert closed_form_coastdown_s(9099.0, a, b, c, 90, 20) == pytest.approx(70.96, abs=0.01)  # 70.965
+    result = S.coastdown_trace(params, start_kph=90.0, duration_s=120.0, dt_s=0.01)
+    t = result.table
+    speed, time = t.vehicle_speed_kph.to_numpy(), t.time_s.to_numpy()
+    t20 = float(np.interp(-20.0, -speed, time))
+    expected = closed_form_coastdown_s(params.output_mass_kg, a, b, c, 90, 20)
+    assert t20 == pytest.approx(expected, abs=0.02)
+    assert (t.gear_selected == 0).all() and (t.fuel_rate_lph > 0).all()  # neutral, engine idling
+
+
+@pytest.mark.parametrize("method", ["dynamic", "kinematic"])
+def test_energy_balance_over_ftp72_closes(model, params, method):
+    """Engine work = road load + grade + brakes + gearbox, axle, converter, clutch and synchroniser losses +
+    accessories + kinetic energy change, each from its own law; closes within 0.5 % (issue), here to 1e-4."""
+    result = S.simulate_cycle(params, load_cycle("ftp72"), driver=model.driver, dt_s=0.05, method=method)
+    book = result.energy_balance()
+    assert abs(book["residual"]) < 1e-4 * book["engine"]
+    for loss in ("road_load", "brake", "gearbox_loss", "axle_loss", "converter_loss"):
+        assert book[loss] > 0, loss
+    assert book["clutch_loss"] >= -1e-6 * book["engine"]
+
+
+def test_dynamic_driver_follows_ftp72_within_epa_tolerance(model, params):
+    """EPA driver tolerance (±2 mph within ±1 s) holds wherever the truck is not power-limited."""
+    result = S.simulate_cycle(params, load_cycle("ftp72"), driver=model.driver, dt_s=0.05)
+    stats = following(result.table)
+    assert stats["outside_tolerance_not_power_limited"] == 0, stats
+    assert stats["rms_error_kph"] < 1.0
+
+
+def test_a_sluggish_driver_fails_the_tolerance(params):
+    """The check above can fail: a driver with a tenth of the gain falls outside the tolerance."""
+    result = S.simulate_cycle(params, load_cycle("ftp72"), driver=S.Driver(kp=4.0, ki=0.04, lookahead_s=0.0),
+                              dt_s=0.05)
+    assert following(result.table)["outside_tolerance_not_power_limited"] > 0
+
+
+def test_step_size_converges(model, params):
+    """The default 0.05 s step gives FTP-72 fuel within 0.3 % of 0.01 s (the step is the model's accuracy)."""
+    fine = S.simulate_cycle(params, load_cycle("ftp72"), driver=model.driver, dt_s=0.01)
+    coarse = S.simulate_cycle(params, load_cycle("ftp72"), driver=model.driver, dt_s=0.05)
+    assert coarse.table.fuel_cum_g.iloc[-1] == pytest.approx(fine.table.fuel_cum_g.iloc[-1], rel=0.003)
+
+
+def test_trace_uses_design_names(model, params, tmp_path, check_artifact):
+    from fmtvproc import artifacts
+
+    result = S.simulate_cycle(params, cycle([0, 10, 30, 40], [0, 0, 40, 0]), driver=model.driver)
+    path = artifacts.write_table(result.table, tmp_path / "sim.parquet", schema="sim_trace/1")
+    status, output = check_artifact(path)
+    assert status == 0, output
+    assert np.allclose(np.diff(result.table.time_s), 0.1)
