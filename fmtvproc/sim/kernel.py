@@ -253,22 +253,21 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
         f_rl, f_gr, grade = resistance(v, x, s, grade_d, grade_f)
         launch = (not auto) and mode == SLIP and w_in * RPM < s[S_LAUNCH_RPM]
         ped_e = pedal
-        if not auto and mode == OPEN and shifting:  # AMT: the ECU brings the engine to the new gear's speed
-            ped_e = 0.0
+        if not auto and mode == OPEN and shifting:
+            # AMT: the clutch is open and the ECU brings the engine to the new gear's speed by the end of the
+            # shift (fuel only to speed it up: a falling engine is left to its friction)
+            w_sync = max(w_in, s[S_IDLE] / RPM)
+            n_now = we * RPM
+            span_now = interp1(n_now, wot_n, wot_t) + interp1(n_now, fr_n, fr_t)
+            t_need = j_in * (w_sync - we) / max(shift_timer, dt) + interp1(n_now, fr_n, fr_t) \
+                + s[S_ACC_W] / max(we, 10.0)
+            ped_e = min(max(t_need / span_now, 0.0), 1.0) if span_now > 0.0 else 0.0
         # engine torque at the predicted mid-step speed (second order in the step on a steep full-load curve);
         # only while the coupling mode is unchanged, so no shift or lock-up jump enters the prediction
         w_eval = we
         if mode == mode_prev and mode == LOCKED and not shifting:
             w_eval = we + min(max(0.5 * alpha_prev * dt, -10.0), 10.0)
         t_e, t_brake, t_fr, eff, k_gov, k_curve = engine_torque(w_eval, ped_e, s, wot_n, wot_t, fr_n, fr_t)
-        if launch:  # AMT launch: the engine is governed at its launch speed, the clutch passes the pedal's torque
-            w_tgt = (s[S_IDLE] + pedal * (s[S_LAUNCH_RPM] - s[S_IDLE])) / RPM
-            t_cap_e = interp1(w_tgt * RPM, wot_n, wot_t)
-            t_cmd = pedal * min(s[S_CLUTCH_CAP], t_cap_e) + j_in * (w_tgt - we) / 0.2
-            span = interp1(we * RPM, wot_n, wot_t) + t_fr
-            ped_l = min(max((t_cmd + t_fr + s[S_ACC_W] / max(we, 10.0)) / span, 0.0), 1.0)
-            if ped_l > ped_e:
-                t_e, t_brake, t_fr, eff, k_gov, k_curve = engine_torque(we, ped_l, s, wot_n, wot_t, fr_n, fr_t)
         f_brake = brake * s[S_BRAKE]
         # --- coupling torque and the step -----------------------------------------------------------------
         t_c = 0.0  # torque into the gearbox input [N·m]
@@ -287,14 +286,19 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
                     break
             cap = s[S_CLUTCH_CAP]
             slip = we - w_in
-            if mode == LOCKED or (abs(t_lock) <= cap and (lock_timer <= dt or slip * (we - w_in) <= 0.0
-                                                          or abs(slip) < 1.0)):
+            # slip after this step if the clutch passed the engine torque: a sign change means it closes now
+            closing = (slip - dt * ratio * (t_e * ratio * eta / r - f_ext) / (r * m_out)) * slip <= 0.0
+            can_lock = w_in * RPM >= s[S_IDLE] - s[S_GOV_BAND] and abs(t_lock) <= cap
+            if mode == LOCKED or (can_lock and (lock_timer <= dt or closing or abs(slip) < 1.0)):
                 t_c = t_lock
                 mode = LOCKED
                 locked_now = True
             else:
                 if launch:
-                    t_c = pedal * min(cap, interp1(s[S_LAUNCH_RPM], wot_n, wot_t))
+                    # AMT launch: the clutch is modulated to bring the engine to its launch speed, which rises
+                    # with the pedal from idle to the clutch's launch speed; it passes the rest of the torque
+                    w_tgt = (s[S_IDLE] + pedal * (s[S_LAUNCH_RPM] - s[S_IDLE])) / RPM
+                    t_c = t_e + j_in * (we - w_tgt) / 0.2
                 else:
                     t_c = t_e + j_in * slip / max(lock_timer, dt)
                 if slip >= 0.0:
@@ -384,7 +388,8 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
                 o[C_DIST] = x
                 o[C_GRADE] = 100.0 * grade
                 o[C_FWHEEL] = f_wheel
-                o[C_LIMITED] = 1.0 if (pedal >= 0.999 and not neutral) else 0.0
+                # at full load: full pedal with the driveline transmitting (not an AMT shift's interruption)
+                o[C_LIMITED] = 1.0 if (pedal >= 0.999 and not neutral and mode != OPEN) else 0.0
                 o[C_SHIFTING] = 1.0 if shifting else 0.0
                 o[C_FUELCUM] = fuel_cum
                 for c in range(C_E_ENGINE, C_KE_VEH):
