@@ -208,3 +208,42 @@ def test_trace_uses_design_names(model, params, tmp_path, check_artifact):
     status, output = check_artifact(path)
     assert status == 0, output
     assert np.allclose(np.diff(result.table.time_s), 0.1)
+
+
+def test_amt_interrupts_torque_while_shifting_and_launches_on_the_clutch():
+    """Eaton AMT (study §3.2, §8): no wheel force while the clutch is open for a shift; a launch from rest slips
+    the clutch (engine above the vehicle-side speed) before it locks."""
+    m = load_sim_model("fmtv_eaton_base_fd")
+    t = S.simulate_cycle(m.params(), cycle([0, 5, 25, 40], [0, 0, 40, 40]), driver=m.driver).table
+    shifting_open = (t.shifting == 1) & (t.coupling_mode == 0)
+    assert shifting_open.sum() > 10
+    assert (t.wheel_force_n[shifting_open] == 0).all()
+    launch = t[(t.coupling_mode == 2) & (t.vehicle_speed_kph > 0.5) & (t.shifting == 0)]
+    assert len(launch) > 3
+    assert t.gear_selected[t.vehicle_speed_kph > 1].iloc[0] == 4  # gears 1-3 skipped at the base final drive
+    assert t.vehicle_speed_kph.iloc[-1] == pytest.approx(40, abs=2)
+
+
+def test_kinematic_marks_what_the_engine_cannot_deliver(params):
+    """A trace steeper than the truck: the kinematic solver imposes it and flags the samples above full load."""
+    t = S.simulate_cycle(params, cycle([0, 10, 20, 60], [0, 0, 60, 60]), method="kinematic").table
+    assert t.at_full_load.sum() > 0
+    over = t[t.at_full_load == 1]
+    wot = np.interp(over.engine_speed_rpm, params.wot_speed_rpm, params.wot_torque_nm)
+    assert (over.engine_torque_nm > wot).all()
+
+
+def test_simulate_command_writes_trace_and_summary(tmp_path, capsys, check_artifact):
+    import json
+
+    from fmtvproc.cli.main import run
+
+    out = tmp_path / "trace.parquet"
+    assert run(["--json", "simulate", "--model", "fmtv_allison_baseline", "--cycle", "ftp72", "--out", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["distance_km"] == pytest.approx(11.99, rel=0.01)  # the FTP-72's 11.99 km within its following
+    assert 4.0 < summary["fuel_economy_mpg"] < 10.0
+    assert abs(summary["energy_balance_mj"]["residual"]) < 1e-3
+    status, output = check_artifact(out)
+    assert status == 0, output
+    assert run(["simulate", "--method", "sideways"]) == 2
