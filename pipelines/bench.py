@@ -5,7 +5,11 @@ Never a pass/fail criterion: the numbers are printed for the issue notes and for
 
 from __future__ import annotations
 
+import json
+import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -63,6 +67,30 @@ def bench_config_load() -> dict:
     return {"load_all_ms": median_s(load_all) * 1e3}
 
 
+def sim_kernel_run(repeats: int) -> dict:
+    """Median time of one dynamic FTP-72 run of the baseline model's kernel (no table building)."""
+    from fmtvproc.sim import kernel as K
+    from fmtvproc.sim import simulate as S
+    from fmtvproc.sim.model import load_sim_model
+
+    model = load_sim_model("fmtv_allison_baseline")
+    params = model.params()
+    dt = model.time_step_s
+    target = S.target_trace(config.load_cycle("ftp72"), dt)
+    args = S.kernel_args(params, S.pack_scalars(params, model.driver, dt), target, S._stride(dt))
+    return {"median_s": median_s(lambda: K.run_dynamic(*args), repeats), "time_step_s": dt, "steps": target.size}
+
+
+def bench_simulator() -> dict:
+    """Compiled kernel against the same code as plain Python (NUMBA_DISABLE_JIT=1, in a subprocess)."""
+    compiled = sim_kernel_run(21)
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    proc = subprocess.run([sys.executable, __file__, "--plain-sim"], capture_output=True, text=True, env=env,
+                          check=True)
+    plain = json.loads(proc.stdout.strip().splitlines()[-1])
+    return {"compiled": compiled, "plain": plain}
+
+
 def main() -> None:
     w = bench_artifact_write()
     print(f"artifact write, {w['rows']} rows x 16 cols: {w['write_ms']:.1f} ms median of {REPEATS} "
@@ -72,7 +100,15 @@ def main() -> None:
           f"ratio {w['read_ms'] / w['plain_read_ms']:.2f}")
     c = bench_config_load()
     print(f"load and validate every config: {c['load_all_ms']:.1f} ms median of {REPEATS}")
+    b = bench_simulator()
+    fast, slow = b["compiled"], b["plain"]
+    print(f"dynamic FTP-72, baseline Allison model, step {fast['time_step_s']} s ({fast['steps']} steps): "
+          f"{fast['median_s'] * 1e3:.2f} ms median of 21 (numba, warm) vs plain-Python step loop of the same "
+          f"code {slow['median_s'] * 1e3:.0f} ms median of 3: ratio {slow['median_s'] / fast['median_s']:.0f}x")
 
 
 if __name__ == "__main__":
-    main()
+    if "--plain-sim" in sys.argv:
+        print(json.dumps(sim_kernel_run(3)))
+    else:
+        main()

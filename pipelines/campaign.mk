@@ -1,18 +1,30 @@
 # Whole-campaign pipeline, driven by the top-level Makefile: make all CAMPAIGN=<name or folder>.
-# Each stage is a real fmtvproc command; stages are added here as they are built (see the issues): decode ->
+# Each stage is a real fmtvproc command; stages are added as they are built (see the issues): decode ->
 # coastdown / bsfc / shifts / economy -> simulate / optimize-shifts / variants -> gap -> report.
 FMTVPROC ?= fmtvproc
 CAMPAIGN ?= fmtv_m1078_2009
+SIM := build/$(CAMPAIGN)/sim
+MODELS := fmtv_allison_baseline fmtv_eaton_base_fd fmtv_zf_base_fd
 
-.PHONY: all configs
+.PHONY: all configs campaign fdr simulate
 
-all: configs
-	@if [ -f sample_logs/$(CAMPAIGN)/manifest.toml ] || [ -f $(CAMPAIGN)/manifest.toml ]; then \
-	  echo "campaign $(CAMPAIGN): found; no processing stage is installed yet"; \
-	else \
-	  echo "campaign $(CAMPAIGN): no manifest.toml yet (the sample campaign comes with the emulator)"; \
-	fi
+all: configs campaign fdr simulate
 
 # every config under configs/ loads and passes its checks (sources, ranges, schedule order, WOT power)
 configs:
 	$(FMTVPROC) config check
+
+campaign:
+	@if [ -f sample_logs/$(CAMPAIGN)/manifest.toml ] || [ -f $(CAMPAIGN)/manifest.toml ]; then \
+	  echo "campaign $(CAMPAIGN): found; its processing stages (decode ...) are not built yet"; \
+	else \
+	  echo "campaign $(CAMPAIGN): no manifest.toml yet (the sample campaign comes with the emulator)"; \
+	fi
+
+# study §7.3: N/V and the final drive for the AMT variants
+fdr:
+	$(FMTVPROC) fdr
+
+# the study's models over FTP-72 (study §6.4, §7.2), with the configs' road load and the default fuel map
+simulate:
+	@for m in $(MODELS); do $(FMTVPROC) --campaign $(CAMPAIGN) simulate --model $$m --cycle ftp72 || exit $$?; done
