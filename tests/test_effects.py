@@ -27,7 +27,10 @@ def base(model):
     return model.params()
 
 
-def cruise(params, v_kph=70.0, duration_s=60.0, method="kinematic", driver=S.Driver()):
+DEFAULT_DRIVER = S.Driver()
+
+
+def cruise(params, v_kph=70.0, duration_s=60.0, method="kinematic", driver=DEFAULT_DRIVER):
     c = DriveCycle(name="c", time_s=np.array([0.0, duration_s]), speed_kph=np.array([v_kph, v_kph]), path=Path("c"))
     return S.simulate_cycle(params, c, method=method, driver=driver).table
 
