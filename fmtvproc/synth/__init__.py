@@ -1,0 +1,2 @@
+"""The proving-ground emulator: a 'truth' truck richer than the analysis models, its sensors, CAN bus and data
+logger, writing raw campaigns in the DESIGN.md §2 formats (``fmtvproc synth``). Only tests read ``truth.toml``."""
