@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-from fmtvproc.canlog.read import write_log
 from fmtvproc.synth import campaign as C
 from fmtvproc.synth.campaign import campaign_summary
 from fmtvproc.synth.toml_out import dumps
@@ -42,6 +41,8 @@ def lapdaq_text(rec: C.Recording) -> str:
 def write_campaign(out_dir: Path, truth, recordings, *, name: str = "fmtv_m1078_2009", seed: int = 0,
                    rng_seed: int = 0) -> dict:
     """Write every file; returns the campaign summary."""
+    from fmtvproc.canlog.read import write_log  # the log writers live with their readers
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(rng_seed)
