@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from fmtvproc import __version__
-from fmtvproc.cli import config_cmd, fdr_cmd, simulate_cmd
+from fmtvproc.cli import config_cmd, decode_cmd, fdr_cmd, simulate_cmd, synth_cmd
 from fmtvproc.cli.output import OPTIONS
 from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError
 
@@ -16,8 +16,10 @@ app = typer.Typer(name="fmtvproc", no_args_is_help=True, add_completion=False, p
                   help="Proving-ground campaign processing: decode logs, fit road load, fuel map and shift "
                        "schedule, simulate and correlate. Errors: exit 2 bad input, 1 no result.")
 app.add_typer(config_cmd.app, name="config")
+app.command("decode")(decode_cmd.decode)
 app.command("fdr")(fdr_cmd.fdr)
 app.command("simulate")(simulate_cmd.simulate)
+app.command("synth")(synth_cmd.synth)
 
 
 def _version(value: bool):

@@ -71,8 +71,13 @@ def read_lapdaq(path: str | Path, track: Track | None = None, *, vane_offset_deg
     lap_distance_m and (with a track) grade_pct."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+        raw_bytes = path.read_bytes()
+        if raw_bytes[:2] == b"\x1f\x8b":  # gzip, whatever the suffix
+            import gzip
+
+            raw_bytes = gzip.decompress(raw_bytes)
+        text = raw_bytes.decode("utf-8")
+    except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise InputDataError(f"cannot read LapDAQ file ({exc})", path=path, hint="give a UTF-8 CSV") from exc
     lines = text.splitlines()
     meta, start_utc, header_line = {}, None, None

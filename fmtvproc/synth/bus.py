@@ -46,7 +46,7 @@ MESSAGES = [
     Message(65265, 0.100, 0x00, 6), Message(65270, 0.500, 0x00, 6), Message(65262, 1.000, 0x00, 6),
 ]
 #: copies from other source addresses that carry "not available" (all 0xFF data)
-NOT_AVAILABLE_COPIES = [Message(61443, 0.100, 0x21, 3), Message(65265, 0.100, 0x17, 6)]
+NOT_AVAILABLE_COPIES = [Message(61443, 1.0, 0x21, 3), Message(65265, 1.0, 0x17, 6)]
 #: other traffic the analysis does not use (engine hours, vehicle distance, electrical power, fuel economy)
 OTHER_TRAFFIC = [Message(65253, 1.0, 0x00, 6), Message(65248, 1.0, 0x00, 6), Message(65271, 1.0, 0x00, 6)]
 STATE_CHANNELS = {"torque_mode", "gear_selected", "gear_current", "tc_lockup"}
@@ -54,6 +54,8 @@ EC1_PGN = 65251
 EC1_PERIOD_S = 5.0
 DROP_FRACTION = 0.002
 JITTER_S = 0.001
+#: [s] the logger's timestamp resolution in the emulated campaign (keeps the shipped logs compressible)
+TIME_RESOLUTION_S = 1e-4
 
 
 def can_id(pgn: int, source: int, priority: int, destination: int = 0xFF) -> int:
@@ -85,7 +87,8 @@ def encode(values: dict[str, np.ndarray], layout, n: int) -> np.ndarray:
 def _times(t0: float, t1: float, period: float, rng) -> np.ndarray:
     phase = rng.uniform(0, period)
     t = np.arange(t0 + phase, t1, period)
-    return t + rng.uniform(-JITTER_S, JITTER_S, t.size)
+    t = t + rng.uniform(-JITTER_S, JITTER_S, t.size)
+    return np.round(t / TIME_RESOLUTION_S) * TIME_RESOLUTION_S
 
 
 def _sample(trace_t, trace, t, name):
@@ -152,8 +155,8 @@ def bus_frames(trace: dict[str, np.ndarray], time_s: np.ndarray, *, reference_to
     keep |= ((ids >> 8) & 0xFF00) == 0xEB00
     order = np.argsort(t[keep], kind="stable")
     t, ids, data = t[keep][order], ids[keep][order], data[keep][order]
-    t = t + clock_offset_s
-    t = np.maximum(np.round(t - t0 + (epoch_start_s or 0.0), 6), 0.0)
+    t = t + np.round(clock_offset_s / TIME_RESOLUTION_S) * TIME_RESOLUTION_S
+    t = np.maximum(np.round(t - t0 + (epoch_start_s or 0.0), 4), 0.0)
     n = t.size
     return FrameArrays(timestamp_s=t, can_id=ids, extended=np.ones(n, bool), dlc=np.full(n, 8, np.uint8),
                        data=data, epoch=epoch_start_s is not None)

@@ -27,17 +27,17 @@ from fmtvproc.synth.environment import heading_deg, relative_wind, wind_sensor, 
 
 BASE_MODEL = "fmtv_allison_baseline"
 FUEL_DENSITY_KG_PER_L = 0.8486  # configs/fuels/df2.toml
-PRECONDITION_S = 300.0  # the study's 30 min, shortened to keep the shipped sample small (documented)
+PRECONDITION_S = 180.0  # the study's 30 min, shortened to keep the shipped sample small (documented)
 COAST_RUNS_PER_DAY = 10
 RELEASE_KPH = 91.0
 COAST_STOP_KPH = 10.0
 
 #: (test id, day, format) of the drive-cycle tests, study §4.4 (021709_0005 the outlier, 021709_0009 the
 #: shift-schedule test, 021909_0003 the correlation test)
-DRIVE_TESTS = [("021709_0003", "2009-02-17", "blf"), ("021709_0005", "2009-02-17", "asc"),
-               ("021709_0009", "2009-02-17", "log"), ("021909_0001", "2009-02-19", "log.gz"),
-               ("021909_0003", "2009-02-19", "txt"), ("021909_0004", "2009-02-19", "asc.gz"),
-               ("021909_0006", "2009-02-19", "trc")]
+DRIVE_TESTS = [("021709_0003", "2009-02-17", "blf"), ("021709_0005", "2009-02-17", "asc.gz"),
+               ("021709_0009", "2009-02-17", "log.gz"), ("021909_0001", "2009-02-19", "log.gz"),
+               ("021909_0003", "2009-02-19", "txt.gz"), ("021909_0004", "2009-02-19", "asc.gz"),
+               ("021909_0006", "2009-02-19", "trc.gz")]
 COAST_TESTS = [("021709_0020", "2009-02-17", "blf"), ("021809_0001", "2009-02-18", "log.gz")]
 
 
@@ -123,8 +123,8 @@ def bus_channels(p, table: pd.DataFrame) -> dict[str, np.ndarray]:
 def _lapdaq(time_s, lap_m, fuel_kgph, vr, yaw, truth, rng, track) -> pd.DataFrame:
     """The LapDAQ export (DESIGN.md §2): the wind sensor's readings of the free-stream relative wind."""
     hz, volts = wind_sensor(truth, vr, yaw, rng)
-    return pd.DataFrame({"Time [s]": np.round(time_s, 3), "WindSpeed [Hz]": hz, "WindVane [V]": volts,
-                         "FuelFlow [kg/h]": np.round(fuel_kgph, 3),
+    return pd.DataFrame({"Time [s]": np.round(time_s, 3), "WindSpeed [Hz]": np.round(hz, 2),
+                         "WindVane [V]": np.round(volts, 3), "FuelFlow [kg/h]": np.round(fuel_kgph, 3),
                          "LapDist [m]": np.round(np.mod(lap_m, track.lap_length_m), 2)})
 
 
@@ -152,8 +152,8 @@ def drive_test(truth: T.Truth, test_id: str, date: str, fmt: str, start_utc: dat
 
 
 def _recording(truth, p, table, lapdaq, vr, yaw, test_id, kind, date, fmt, start_utc, start_lap, rng, facts):
-    offset = float(rng.uniform(0.2, 0.8)) * (1 if rng.random() < 0.5 else -1)
-    epoch = fmt in ("blf", "log", "log.gz", "txt")
+    offset = round(float(rng.uniform(0.2, 0.8)) * (1 if rng.random() < 0.5 else -1), 4)
+    epoch = fmt in ("blf", "log", "log.gz", "txt", "txt.gz")
     frames = bus_frames(bus_channels(p, table), table["time_s"].to_numpy(), reference_torque_nm=1169.0, rng=rng,
                         clock_offset_s=offset, epoch_start_s=start_utc.timestamp() if epoch else None)
     trace = table.copy()
@@ -282,7 +282,8 @@ def build_campaign(seed: int, overrides: dict | None = None, tests: list[str] | 
             continue
         kind_fn = coastdown_test if (test_id, date, fmt) in COAST_TESTS else drive_test
         rec = kind_fn(truth, test_id, date, fmt, clock[date], rng)
-        clock[date] += timedelta(seconds=float(rec.truth_trace["time_s"].iloc[-1]) + 1800.0)
+        # the next test starts half an hour after this one ends, on a whole second (LapDAQ start_utc resolution)
+        clock[date] += timedelta(seconds=math.ceil(float(rec.truth_trace["time_s"].iloc[-1])) + 1800)
         recordings.append(rec)
     return truth, recordings
 

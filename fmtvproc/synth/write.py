@@ -15,9 +15,9 @@ from fmtvproc.synth.campaign import campaign_summary
 from fmtvproc.synth.toml_out import dumps
 
 SUFFIX = {"blf": ".blf", "asc": ".asc", "asc.gz": ".asc.gz", "log": ".log", "log.gz": ".log.gz", "txt": ".txt",
-          "trc": ".trc"}
+          "txt.gz": ".txt.gz", "trc": ".trc", "trc.gz": ".trc.gz"}
 FORMAT_OF = {"blf": "blf", "asc": "asc", "asc.gz": "asc", "log": "candump", "log.gz": "candump",
-             "txt": "candump-console", "trc": "trc"}
+             "txt": "candump-console", "txt.gz": "candump-console", "trc": "trc", "trc.gz": "trc"}
 
 
 def _atomic_text(path: Path, text: str) -> None:
@@ -26,6 +26,22 @@ def _atomic_text(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
             fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _atomic_gzip(path: Path, text: str) -> None:
+    """Deterministic gzip (no file name, mtime 0) written atomically."""
+    import gzip
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0,
+                                                       compresslevel=9) as fh:
+            fh.write(text.encode("utf-8"))
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -51,8 +67,8 @@ def write_campaign(out_dir: Path, truth, recordings, *, name: str = "fmtv_m1078_
     for rec in recordings:
         can_name = f"{rec.test_id}{SUFFIX[rec.fmt]}"
         write_log(out_dir / can_name, rec.frames, fmt=FORMAT_OF[rec.fmt])
-        lap_name = f"{rec.test_id}_lapdaq.csv"
-        _atomic_text(out_dir / lap_name, lapdaq_text(rec))
+        lap_name = f"{rec.test_id}_lapdaq.csv.gz"
+        _atomic_gzip(out_dir / lap_name, lapdaq_text(rec))
         weather = f"weather_{rec.date.replace('-', '')}.csv"
         entry = {"id": rec.test_id, "kind": rec.kind, "date": rec.start_utc.date(), "can_log": can_name,
                  "lapdaq": lap_name, "weather": weather}

@@ -1,0 +1,137 @@
+"""``fmtvproc decode``: a campaign's raw recordings (or single CAN logs) into decoded tables and coast-down runs."""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from fmtvproc import artifacts, j1939
+from fmtvproc.cli.output import OPTIONS, emit, warn
+from fmtvproc.config import load_engine, load_track, load_vehicle
+from fmtvproc.decode.lapdaq import read_lapdaq
+from fmtvproc.decode.manifest import load_manifest
+from fmtvproc.decode.runs import split_runs
+from fmtvproc.decode.stage import add_weather, decode_signals_to_table
+from fmtvproc.decode.weather import read_weather, test_window
+from fmtvproc.errors import UsageError
+from fmtvproc.paths import campaign_paths
+
+
+def _expand(inputs: list[str]) -> list[Path]:
+    paths = []
+    for item in inputs:
+        matches = sorted(glob.glob(item))
+        if not matches:
+            raise UsageError(f"no file matches '{item}'", hint="check the path or the glob")
+        paths.extend(Path(m) for m in matches)
+    return paths
+
+
+def _write_csv(table, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    table.to_csv(tmp, index=False, lineterminator="\n", float_format="%.6g")
+    tmp.replace(path)
+
+
+def decode(
+    inputs: Annotated[list[str] | None, typer.Argument(help="manifest.toml / campaign folder, or CAN log files")]
+    = None,
+    dbc: Annotated[str | None, typer.Option("--dbc", help="DBC name under configs/dbc or a .dbc path")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="build folder (default build/<campaign>)")] = None,
+    csv: Annotated[bool, typer.Option("--csv", help="also write the coast-down runs as CSV")] = False,
+    skip_bad: Annotated[bool, typer.Option("--skip-bad", help="skip garbled lines/records and count them")] = False,
+    tests: Annotated[list[str] | None, typer.Option("--tests", help="only these test ids (repeatable)")] = None,
+    period_s: Annotated[float, typer.Option("--period-s", help="time base period [s]")] = 0.1,
+):
+    """Decode J1939 CAN logs, LapDAQ channels and weather into the decoded tables of DESIGN.md §4, 10 Hz by default,
+    and split coast-down recordings into runs (build/<campaign>/decoded/, runs/)."""
+    from fmtvproc.canlog.read import read_log
+
+    if not 0.001 <= period_s <= 10.0:
+        raise UsageError(f"--period-s {period_s} is out of range", hint="use a period between 0.001 and 10 s")
+    paths = _expand(inputs) if inputs else [campaign_paths(OPTIONS.campaign).manifest]
+    manifest_paths = [p for p in paths if p.is_dir() or p.suffix == ".toml"]
+    if manifest_paths and len(paths) > 1:
+        raise UsageError("give one manifest, or CAN log files, not both")
+    results = []
+    if manifest_paths:
+        manifest = load_manifest(manifest_paths[0])
+        build = out or campaign_paths(str(manifest.folder)).build_dir
+        db = j1939.load_database(dbc or manifest.dbc)
+        vehicle = load_vehicle(manifest.vehicle)
+        engine = load_engine(vehicle.engine)
+        track = load_track(manifest.track)
+        selected = [t for t in manifest.tests if not tests or t.id in tests]
+        if not selected:
+            raise UsageError("no test of the manifest selected", hint="check the --tests ids")
+        weather_cache = {}
+        for test in selected:
+            frames, report = read_log(test.can_log, skip_bad=skip_bad)
+            signals = j1939.decode(frames, db)
+            lap = read_lapdaq(test.lapdaq, track, vane_offset_deg=manifest.vane_offset_deg) if test.lapdaq else None
+            start = lap.start_utc.timestamp() if lap and lap.start_utc else None
+            if start is None and test.date is not None:
+                from datetime import datetime, timezone
+
+                start = datetime(test.date.year, test.date.month, test.date.day, tzinfo=timezone.utc).timestamp()
+            res = decode_signals_to_table(signals, frames_epoch=frames.epoch, start_epoch_s=start, lapdaq=lap,
+                                          engine=engine, lap_length_m=track.lap_length_m, period_s=period_s,
+                                          can_path=test.can_log)
+            if test.weather is not None and start is not None:
+                if test.weather not in weather_cache:
+                    weather_cache[test.weather] = read_weather(test.weather)
+                window = test_window(weather_cache[test.weather], start, start + float(res.table.time_s.iloc[-1]),
+                                     path=test.weather)
+                res.meta["weather_means"] = add_weather(res.table, window, start)
+            res.meta["read"] = report.as_dict() if hasattr(report, "as_dict") else dict(vars(report))
+            inputs_used = [p for p in (test.can_log, test.lapdaq, test.weather, db.path, manifest.path) if p]
+            sources = artifacts.source_entries(inputs_used)
+            config = {"vehicle": vehicle.name, "dbc": Path(db.path).stem if db.path else None, "track": track.name,
+                      "test": test.id, "kind": test.kind}
+            target = build / "decoded" / f"{test.id}.parquet"
+            artifacts.write_table(res.table, target, schema="decoded/1", sources=sources, config=config,
+                                  meta=res.meta)
+            n_runs = 0
+            if test.kind == "coastdown":
+                for k, run in enumerate(split_runs(res.table), start=1):
+                    run_path = build / "runs" / f"{test.id}_run{k:02d}.parquet"
+                    artifacts.write_table(run, run_path, schema="decoded_run/1", sources=sources,
+                                          config={**config, "run": k}, meta={"start_utc": res.meta["start_utc"]})
+                    if csv:
+                        _write_csv(run, run_path.with_suffix(".csv"))
+                    n_runs = k
+            for w in res.warnings:
+                warn(f"{test.can_log.name}: {w}")
+            results.append({"test": test.id, "frames": len(frames), "samples": len(res.table),
+                            "duration_s": float(res.table.time_s.iloc[-1]), "clock_offset_s": res.meta["clock_offset_s"],
+                            "runs": n_runs, "bad_lines_skipped": res.meta["read"].get("bad_lines_skipped", 0),
+                            "decoded": str(target)})
+    else:
+        if dbc is None:
+            raise UsageError("CAN log files need --dbc", hint="e.g. --dbc fmtv_j1939, or give a manifest.toml")
+        db = j1939.load_database(dbc)
+        build = out or Path("build") / "files"
+        engine = load_engine("cat_c7")
+        for path in paths:
+            frames, report = read_log(path, skip_bad=skip_bad)
+            signals = j1939.decode(frames, db)
+            t0 = float(np.min(frames.timestamp_s)) if len(frames) else 0.0
+            res = decode_signals_to_table(signals, frames_epoch=True, start_epoch_s=t0, lapdaq=None, engine=engine,
+                                          lap_length_m=1.0, period_s=period_s, can_path=path)
+            res.meta["read"] = report.as_dict() if hasattr(report, "as_dict") else dict(vars(report))
+            target = build / "decoded" / f"{path.name.split('.')[0]}.parquet"
+            artifacts.write_table(res.table, target, schema="decoded/1",
+                                  sources=artifacts.source_entries([path, db.path]),
+                                  config={"dbc": Path(db.path).stem}, meta=res.meta)
+            results.append({"file": path.name, "frames": len(frames), "samples": len(res.table),
+                            "decoded": str(target)})
+    lines = []
+    for r in results:
+        what = r.get("test", r.get("file"))
+        extra = f", clock offset {r['clock_offset_s']:+.3f} s, {r['runs']} runs" if "runs" in r else ""
+        lines.append(f"{what}: {r['frames']} frames -> {r['samples']} samples{extra} ({r['decoded']})")
+    emit({"decoded": results}, lines)
