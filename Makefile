@@ -2,6 +2,7 @@
 #   make all   [CAMPAIGN=<name or folder>]   create .venv, install, run the pipeline on the campaign
 #   make test                                 same set-up, then pytest and ruff
 #   make bench                                benchmarks (medians and ratios against simple baselines)
+#   make sample                               regenerate the shipped sample campaign (fmtvproc synth, seed 2009)
 #   make clean / make distclean               remove build outputs / also the virtual environment
 PYTHON ?= python3
 VENV := .venv
@@ -9,7 +10,9 @@ BIN := $(VENV)/bin
 CAMPAIGN ?= fmtv_m1078_2009
 STAMP := $(VENV)/.installed
 
-.PHONY: all setup test lint bench clean distclean
+SAMPLE_SEED := 2009
+
+.PHONY: all setup test lint bench sample clean distclean
 
 all: setup
 	$(MAKE) --no-print-directory -f pipelines/campaign.mk CAMPAIGN=$(CAMPAIGN) FMTVPROC=$(abspath $(BIN))/fmtvproc
@@ -30,6 +33,10 @@ lint: setup
 
 bench: setup
 	$(BIN)/python pipelines/bench.py
+
+sample: setup
+	rm -rf sample_logs/fmtv_m1078_2009
+	$(BIN)/fmtvproc synth sample_logs/fmtv_m1078_2009 --seed $(SAMPLE_SEED)
 
 clean:
 	rm -rf build .pytest_cache .ruff_cache .hypothesis

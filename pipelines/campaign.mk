@@ -6,20 +6,17 @@ CAMPAIGN ?= fmtv_m1078_2009
 SIM := build/$(CAMPAIGN)/sim
 MODELS := fmtv_allison_baseline fmtv_eaton_base_fd fmtv_zf_base_fd
 
-.PHONY: all configs campaign fdr simulate
+.PHONY: all configs decode fdr simulate
 
-all: configs campaign fdr simulate
+all: configs decode fdr simulate
 
 # every config under configs/ loads and passes its checks (sources, ranges, schedule order, WOT power)
 configs:
 	$(FMTVPROC) config check
 
-campaign:
-	@if [ -f sample_logs/$(CAMPAIGN)/manifest.toml ] || [ -f $(CAMPAIGN)/manifest.toml ]; then \
-	  echo "campaign $(CAMPAIGN): found; its processing stages (decode ...) are not built yet"; \
-	else \
-	  echo "campaign $(CAMPAIGN): no manifest.toml yet (the sample campaign comes with the emulator)"; \
-	fi
+# raw recordings -> build/<campaign>/decoded/*.parquet, coast-down runs -> runs/*.parquet and .csv
+decode:
+	$(FMTVPROC) --campaign $(CAMPAIGN) decode --csv
 
 # study §7.3: N/V and the final drive for the AMT variants
 fdr:

@@ -244,8 +244,10 @@ def first_frame_line(path: Path, fmt: str) -> int:
     raise AssertionError
 
 
-GARBLED = {"candump": b"(12.500000) can0 18FEF1ZZ#0011", "candump-console": b" (012.500000)  can0  123   [8]  01 02",
-           "asc": b"   1.000000 1  18FEF100x       Rx   d 8 FF FF FF", "trc": b"     17         1.000 DT  1 18F00503 Rx -"}
+GARBLED = {"candump": b"(12.500000) can0 18FEF1ZZ#0011",
+           "candump-console": b" (012.500000)  can0  123   [8]  01 02",
+           "asc": b"   1.000000 1  18FEF100x       Rx   d 8 FF FF FF",
+           "trc": b"     17         1.000 DT  1 18F00503 Rx -"}
 
 
 @pytest.mark.parametrize("fmt", TEXT)

@@ -27,9 +27,12 @@ go into the file). Resolution: float64 offsets in the file, about 0.2 us for epo
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import io
 import logging
 import struct
+import sys
 import zlib
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -57,6 +60,24 @@ def _asammdf():
         raise ImportError("reading and writing MF4 files needs the asammdf package") from exc
     logging.getLogger("asammdf").setLevel(logging.CRITICAL)  # damaged files are reported by us
     return MDF
+
+
+@contextlib.contextmanager
+def _quiet_partial_objects():
+    """Silence the 'Exception ignored in MDF4.__del__' that asammdf prints when its constructor fails half way
+    (the half-built object has no file to close); other unraisable exceptions pass to the usual hook."""
+    previous = sys.unraisablehook
+
+    def hook(unraisable):
+        if not (isinstance(unraisable.exc_value, AttributeError) and "MDF4" in repr(unraisable.object)):
+            previous(unraisable)
+
+    sys.unraisablehook = hook
+    try:
+        yield
+        gc.collect()
+    finally:
+        sys.unraisablehook = previous
 
 
 def _layout_problem(group, names: list[str], file_size: int) -> str | None:
@@ -259,12 +280,16 @@ def _merge(sources: list) -> object:
 def read_mf4(path: Path, ctx: ReadContext, compressed: bool):
     """Frames of an MF4 file in chunks (see the module docstring)."""
     MDF = _asammdf()
-    try:
-        mdf = MDF(str(path), process_bus_logging=False)
-        mdf.configure(read_fragment_size=FRAGMENT_BYTES)
-    except Exception as exc:  # asammdf raises many kinds of errors on files it cannot read
-        raise ctx.fail(f"not a readable MDF file ({type(exc).__name__}: {exc})",
-                       hint="check the file is a complete MF4 file") from None
+    error = None
+    with _quiet_partial_objects():
+        try:
+            mdf = MDF(str(path), process_bus_logging=False)
+            mdf.configure(read_fragment_size=FRAGMENT_BYTES)
+        except Exception as exc:  # asammdf raises many kinds of errors on files it cannot read
+            error = ctx.fail(f"not a readable MDF file ({type(exc).__name__}: {exc})",
+                             hint="check the file is a complete MF4 file")
+    if error is not None:
+        raise error
     try:
         if not str(getattr(mdf, "version", "4")).startswith("4"):
             raise ctx.fail(f"MDF version {mdf.version}: only MDF 4 bus logging is supported")

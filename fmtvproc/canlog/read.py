@@ -113,6 +113,12 @@ class ReadReport:
     #: the timestamps were synthesized (candump console output without timestamps, ``untimed_period_s``)
     timestamps_synthesized: bool = False
 
+    def as_dict(self) -> dict:
+        """The report as JSON-ready values (the start time as ISO 8601 text)."""
+        out = {k: v for k, v in vars(self).items()}
+        out["start_time"] = self.start_time.isoformat() if self.start_time is not None else None
+        return out
+
     def summary(self) -> str:
         """One line for the CLI: counts of frames, of what was skipped and of backwards timestamps."""
         where = "byte offset" if self.format in ("blf", "mf4") else "line"
@@ -307,18 +313,32 @@ def iter_text_blocks(path: Path, compressed: bool, ctx: ReadContext,
     (``ctx.bad`` with no line number: the consumer knows the lines) — an error unless bad lines are skipped.
     """
     tail = b""
+    piece = min(block_bytes, 1 << 20)  # gzip: what was decompressed before damage is kept piece by piece
     with open_binary(path, compressed) as fh:
         while True:
-            try:
-                data = fh.read(block_bytes)
-            except (OSError, EOFError, zlib.error) as exc:
-                if tail:
-                    yield tail
-                yield _Damaged(f"compressed data is damaged or truncated ({exc})")
+            got: list[bytes] = []
+            size = 0
+            damage = None
+            while size < block_bytes:
+                try:
+                    data = fh.read1(piece)
+                except (OSError, EOFError, zlib.error) as exc:
+                    damage = f"compressed data is damaged or truncated ({exc})"
+                    break
+                if not data:
+                    break
+                got.append(data)
+                size += len(data)
+            if damage is not None:
+                rest = tail + b"".join(got)
+                cut = rest.rfind(b"\n") + 1
+                if cut:
+                    yield rest[:cut]
+                yield _Damaged(damage)
                 return
-            if not data:
+            if not got:
                 break
-            data = tail + data if tail else data
+            data = tail + b"".join(got)
             cut = data.rfind(b"\n") + 1
             if cut == 0:
                 tail = data

@@ -23,6 +23,9 @@ OFFSET_REPORT_S = 1.0
 MIN_GAP_S = 1.0
 REQUIRED = ("vehicle_speed_kph",)
 REQUIRED_PGN = {"vehicle_speed_kph": "65265 CCVS"}
+#: decoded but not written: SPN 899 torque mode is optional in DESIGN.md §3, and the artifact checker of
+#: shared/tools refuses its name (it looks physical without a unit suffix); its states go to the metadata
+NOT_IN_TABLE = frozenset({"torque_mode"})
 
 
 @dataclass
@@ -68,6 +71,12 @@ def decode_signals_to_table(signals: DecodedSignals, *, frames_epoch: bool, star
     for key, s in signals.items():
         column = s.column or key
         if column in table.columns or s.time_s.size == 0:
+            continue
+        if column in NOT_IN_TABLE:
+            valid = s.values[np.isfinite(s.values)]
+            modes, counts = np.unique(valid, return_counts=True)
+            sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
+                               "states": {str(int(m)): int(c) for m, c in zip(modes, counts, strict=True)}}
             continue
         t = s.time_s - shift - offset
         table[column] = resample(grid, t, s.values, state=s.is_state, max_gap_s=_max_gap(s.time_s))
