@@ -92,3 +92,17 @@ def test_build_is_deterministic():
     b = campaign.build_campaign(11, tests=["021709_0009"])[1][0]
     assert np.array_equal(a.frames.data, b.frames.data) and np.array_equal(a.frames.timestamp_s, b.frames.timestamp_s)
     assert a.lapdaq.equals(b.lapdaq)
+
+
+def test_truth_driver_stays_inside_the_drivers_aid_tolerance(built):
+    """The emulated driver lags the trace (reaction delay 0.1-0.3 s) but stays within ±2 mph / ±1 s, and the
+    drive-day speed limiter shows at the FTP-72's 91.2 km/h peak (study §4.4: a limit strategy above 90 km/h)."""
+    from fmtvproc.sim.summary import following
+
+    truth, recordings = built
+    assert -0.3 <= truth.driver_lookahead_s <= -0.1
+    for rec in recordings:
+        if rec.kind != "drive_cycle":
+            continue
+        assert following(rec.truth_trace)["outside_tolerance"] == 0, rec.test_id
+        assert rec.truth_trace.vehicle_speed_kph.max() < truth.speed_limiter_kph

@@ -175,7 +175,7 @@ class AscParser(LineParser):
             layout = Layout(length=len(line), ts=(0, dot, end), ts_padded=True,
                             can_id=(toks[2][0], toks[2][0] + len(id_text)), id_base=self.base,
                             data=tuple((t[0], t[1]) for t in data_toks), data_base=self.base,
-                            free=((toks[1][0], toks[1][1]),), choices=((toks[3][0], (b"Rx", b"Tx")),))
+                            digits=((toks[1][0], toks[1][1]),), choices=((toks[3][0], (b"Rx", b"Tx")),))
         return LineFrame(ts_text, can_id, extended, n, bytes(values), layout)
 
     def _canfd(self, toks, ts_text: str) -> LineFrame | Skip:

@@ -44,7 +44,7 @@ import re
 import tempfile
 import zlib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 
@@ -313,7 +313,7 @@ def iter_text_blocks(path: Path, compressed: bool, ctx: ReadContext,
     (``ctx.bad`` with no line number: the consumer knows the lines) — an error unless bad lines are skipped.
     """
     tail = b""
-    piece = min(block_bytes, 1 << 20)  # gzip: what was decompressed before damage is kept piece by piece
+    piece = min(block_bytes, 1 << 20) if compressed else block_bytes  # gzip: keep what precedes damage
     with open_binary(path, compressed) as fh:
         while True:
             got: list[bytes] = []
@@ -505,6 +505,10 @@ class Layout:
     ts_padded: bool = False
     #: right-aligned columns of printable characters (message numbers): spaces, then at least one character
     padded_free: tuple[tuple[int, int], ...] = ()
+    #: spans of decimal digits that are not read (channel numbers)
+    digits: tuple[tuple[int, int], ...] = ()
+    #: right-aligned columns of decimal digits that are not read: spaces, then at least one digit
+    padded_digits: tuple[tuple[int, int], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -589,20 +593,42 @@ def decimal_seconds(text: str, exp: int = 0) -> float:
 
 
 def _digits_value(digits: np.ndarray, base: int) -> np.ndarray:
-    """Integer value of digit rows (k, m) (most significant first): uint32 when it fits, else int64."""
-    wide = digits.shape[0] * math.log2(base) > 32
-    value = np.zeros(digits.shape[1], np.int64 if wide else np.uint32)
-    for row in digits:
-        value *= base
-        value += row
-    return value
+    """Integer value of digit rows (k, m) (most significant first): uint32 when it fits, else int64.
+
+    Pairs of digits are combined first in narrow integers, then pairs of pairs (fewer wide operations)."""
+    k = digits.shape[0]
+    wide = k * math.log2(base) > 32
+    out_type = np.int64 if wide else np.uint32
+    if k == 0:
+        return np.zeros(digits.shape[1], out_type)
+    rows = list(digits)
+    weight = base
+    types = (np.uint16, np.uint32, np.uint64, np.uint64, np.uint64)
+    level = 0
+    while len(rows) > 1:
+        if len(rows) % 2:
+            rows.insert(0, None)
+        kind = types[min(level, 4)]
+        nxt = []
+        for hi, lo in zip(rows[0::2], rows[1::2], strict=True):
+            if hi is None:
+                nxt.append(lo.astype(kind))
+            else:
+                v = hi.astype(kind)
+                v *= kind(weight)
+                v += lo
+                nxt.append(v)
+        rows, weight, level = nxt, weight * weight, level + 1
+    return rows[0].astype(out_type)
 
 
 def _leading_spaces_ok(region: np.ndarray, content_ok: np.ndarray) -> np.ndarray:
     """Columns of a right-aligned field (k, m): spaces, then at least one character with ``content_ok``."""
-    space = region == 32
-    seen = np.logical_or.accumulate(~space, axis=0)
-    return ~(space & seen).any(axis=0) & seen[-1] & (space | content_ok).all(axis=0)
+    filled = region != 32
+    ok = filled[-1] & (~filled | content_ok).all(axis=0)
+    if region.shape[0] > 1:
+        ok &= (filled[1:] >= filled[:-1]).all(axis=0)  # no space after a character
+    return ok
 
 
 def _bulk_decimal(T: np.ndarray, start: int, dot: int, end: int, exp: int,
@@ -612,12 +638,12 @@ def _bulk_decimal(T: np.ndarray, start: int, dot: int, end: int, exp: int,
     int_end = dot if dot >= 0 else end
     nf = end - dot - 1 if dot >= 0 else 0
     region = T[start:int_end]
-    idig = _DEC[region]
+    idig = region - np.uint8(48)  # wraps above 9 for anything but a digit
     pad_ok = None
     if padded:
         pad_ok = _leading_spaces_ok(region, idig < 10)
-        idig = np.where(region == 32, 0, idig).astype(np.uint8)
-    fdig = _DEC[T[dot + 1:end]] if nf else idig[:0]
+        idig[region == 32] = 0
+    fdig = T[dot + 1:end] - np.uint8(48) if nf else idig[:0]
     bad = np.maximum(idig.max(axis=0), fdig.max(axis=0)) if nf else idig.max(axis=0)
     if pad_ok is not None:
         bad = np.where(pad_ok, bad, 255)
@@ -640,12 +666,14 @@ class _Template:
     frame: LineFrame
     lit_pos: np.ndarray
     lit_val: np.ndarray
+    #: (start, end, bytes) of each run of consecutive literal positions
+    lit_runs: list = field(default_factory=list)
 
 
 def _template(frame: LineFrame, line: bytes) -> _Template:
     lay = frame.layout
     covered = np.zeros(lay.length, bool)
-    spans = [lay.can_id, *lay.data, *lay.free, *lay.padded_free]
+    spans = [lay.can_id, *lay.data, *lay.free, *lay.padded_free, *lay.digits, *lay.padded_digits]
     if lay.ts is not None:
         spans.append((lay.ts[0], lay.ts[2]))
     spans += [(s, s + len(opts[0])) for s, opts in lay.choices]
@@ -654,21 +682,35 @@ def _template(frame: LineFrame, line: bytes) -> _Template:
     if lay.ts is not None and lay.ts[1] >= 0:
         covered[lay.ts[1]] = False  # the decimal point is a literal
     pos = np.flatnonzero(~covered)
-    return _Template(frame, pos, np.frombuffer(line, np.uint8)[pos].copy())
+    raw = np.frombuffer(line, np.uint8)
+    runs = []
+    if pos.size:
+        cuts = np.flatnonzero(np.diff(pos) != 1) + 1
+        for run in np.split(pos, cuts):
+            a, b = int(run[0]), int(run[-1]) + 1
+            runs.append((a, b, raw[a:b].copy()))
+    return _Template(frame, pos, raw[pos].copy(), runs)
 
 
 def _apply_template(tpl: _Template, T: np.ndarray, exp: int):
     """Check transposed lines T (width, m) against a layout: (ok, ts, can_id, data (m, 8)), valid where ok."""
     fr, lay = tpl.frame, tpl.frame.layout
     m = T.shape[1]
-    if tpl.lit_pos.size:
-        ok = ~(T[tpl.lit_pos] != tpl.lit_val[:, None]).any(axis=0)
-    else:
-        ok = np.ones(m, bool)
+    diff = np.zeros(m, np.uint8)
+    for a, b, values in tpl.lit_runs:  # runs of consecutive literal positions: OR of XORs along the run
+        if b - a == 1:
+            diff |= T[a] ^ values[0]
+        else:
+            diff |= np.bitwise_or.reduce(T[a:b] ^ values[:, None], axis=0)
+    ok = diff == 0
     for a, b in lay.free:
         ok &= _PRINTABLE[T[a:b]].all(axis=0)
     for a, b in lay.padded_free:
         ok &= _leading_spaces_ok(T[a:b], _PRINTABLE[T[a:b]])
+    for a, b in lay.digits:
+        ok &= (_DEC[T[a:b]] < 10).all(axis=0)
+    for a, b in lay.padded_digits:
+        ok &= _leading_spaces_ok(T[a:b], _DEC[T[a:b]] < 10)
     for s, opts in lay.choices:
         width = len(opts[0])
         block = T[s:s + width]
@@ -762,7 +804,7 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
     has_cr = (ends > starts) & (buf[np.maximum(ends - 1, 0)] == 13)
     ends = ends - has_cr
     eff = ends.copy()
-    if parser.stop_byte is not None:
+    if parser.stop_byte is not None and block.find(bytes([parser.stop_byte])) >= 0:
         pos = np.flatnonzero(buf == parser.stop_byte)
         pos = pos[(pos > 0) & (buf[np.maximum(pos - 1, 0)] == 32)]
         if pos.size:
@@ -808,6 +850,13 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
                 slow.append(pending[mid:mid + 1])
                 pending = np.delete(pending, mid)
                 continue
+            if ok.all() and pending.size == n:  # one layout for the whole block: no scatter
+                out.is_frame[:] = True
+                out.ts, out.can_id, out.data = ts, can_id.astype(np.uint32, copy=False), data
+                out.extended[:] = res.extended
+                out.dlc[:] = res.dlc
+                pending = pending[:0]
+                break
             rows = pending[ok]
             out.is_frame[rows] = True
             out.ts[rows] = ts[ok]
@@ -851,7 +900,7 @@ def tokens(line: str) -> list[tuple[int, int, str]]:
     return [(m.start(), m.end(), m.group()) for m in _TOKEN_RE.finditer(line)]
 
 
-_TOKEN_RE = re.compile(r"\S+")
+_TOKEN_RE = re.compile(r"\S+", re.ASCII)
 
 
 def read_text_frames(path: Path, ctx: ReadContext, compressed: bool,

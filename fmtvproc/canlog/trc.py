@@ -113,12 +113,13 @@ class TrcParser(LineParser):
         ts_text, ts_span = _ts(toks[1])
         ts_span = (toks[0][1] + 1, ts_span[1], ts_span[2])  # right-aligned after 'N) '
         padded = [(0, toks[0][1] - 1)]
-        free = []
+        free: list[tuple[int, int]] = []
+        bus: list[tuple[int, int]] = []
         i = 2
         choices = []
         if self.version != "1.0":
             if toks[i][2].isdigit():  # 1.2/1.3 bus
-                free.append((toks[i][0], toks[i][1]))
+                bus.append((toks[i][0], toks[i][1]))
                 i += 1
             kind = toks[i][2]
             if kind == "Error":
@@ -146,13 +147,15 @@ class TrcParser(LineParser):
             raise BadLine(f"data length code {dlc} above 8")
         data = _data(rest, dlc)
         layout = Layout(len(line), ts_span, id_span, 16, tuple((t[0], t[1]) for t in rest[:dlc]), free=tuple(free),
-                        choices=tuple(choices), ts_padded=True, padded_free=tuple(padded))
+                        choices=tuple(choices), ts_padded=True, padded_digits=tuple(padded), digits=tuple(bus))
         return LineFrame(ts_text, can_id, extended, dlc, data, layout)
 
     def _v2(self, line: str, toks) -> LineFrame | Skip:
         col = self.columns
         if len(toks) <= max(col["O"], col["T"]):
             raise BadLine("line too short (truncated line?)")
+        if "N" in col and col["N"] < len(toks) and not toks[col["N"]][2].isdigit():
+            raise BadLine(f"message number '{toks[col['N']][2]}' is not a number")
         ts_text, ts_span = _ts(toks[col["O"]])
         kind = toks[col["T"]][2]
         if kind == "ER":
@@ -179,14 +182,16 @@ class TrcParser(LineParser):
         data = _data(rest, dlc)
         if len(rest) > dlc:
             raise BadLine(f"unexpected '{rest[dlc][2]}' after the data bytes")
-        free, padded, choices = [], [], []
+        free, padded, digits, choices = [], [], [], []
         o_index = col["O"]
         o_start = toks[o_index - 1][1] + 1 if o_index > 0 else 0  # right-aligned column after the one before
         ts_span = (o_start, ts_span[1], ts_span[2])
         for name, index in col.items():
             if name == "N" and index == 0:
                 padded.append((0, toks[0][1]))
-            elif name in ("N", "B") and index < len(toks):
+            elif name == "N":
+                digits.append((toks[index][0], toks[index][1]))
+            elif name == "B" and index < len(toks):
                 free.append((toks[index][0], toks[index][1]))
             elif name == "d" and index < len(toks):
                 if toks[index][2] not in ("Rx", "Tx"):
@@ -194,7 +199,7 @@ class TrcParser(LineParser):
                 choices.append((toks[index][0], (b"Rx", b"Tx")))
         layout = Layout(len(line), ts_span, (toks[col["I"]][0], toks[col["I"]][1]), 16,
                         tuple((t[0], t[1]) for t in rest[:dlc]), free=tuple(free), choices=tuple(choices),
-                        ts_padded=True, padded_free=tuple(padded))
+                        ts_padded=True, padded_digits=tuple(padded), digits=tuple(digits))
         return LineFrame(ts_text, can_id, extended, dlc, data, layout)
 
 

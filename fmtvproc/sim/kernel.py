@@ -194,7 +194,7 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
     e = np.zeros(N_CHANNELS)  # cumulative energies [J] in the C_E_* slots
     for k in range(n_steps):
         vk = v * 3.6
-        idx = min(k + la, n_steps - 1)
+        idx = max(min(k + la, n_steps - 1), 0)  # look-ahead (>0) or reaction delay (<0)
         vt = target_kph[idx]
         # --- driver ---------------------------------------------------------------------------------------
         pedal = 0.0

@@ -29,7 +29,8 @@ EPA_TIME_TOLERANCE_S = 1.0
 class Driver:
     """Driver PID on speed error. Units (ours; the study's GT-Drive units are not stated, study §6.3): ``kp``
     [% pedal per km/h], ``ki`` [% pedal per (km/h·s)], ``kd`` [% pedal·s per km/h]; positive output is pedal,
-    negative is service brake (-100 % = full brake). ``lookahead_s`` [s]: how far ahead on the trace it aims."""
+    negative is service brake (-100 % = full brake). ``lookahead_s`` [s]: how far ahead on the trace it aims
+    (negative: how far it lags behind, a reaction delay)."""
 
     kp: float = 40.0
     ki: float = 0.4
