@@ -9,10 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from fmtvproc.synth import bus, campaign, truth as T
+from fmtvproc.synth import bus, campaign
+from fmtvproc.synth import truth as T
+from fmtvproc.synth.campaign import campaign_summary
 from fmtvproc.synth.coast import coast, mechanical_factor
 from fmtvproc.synth.environment import relative_wind, wind_sensor
-from fmtvproc.synth.campaign import campaign_summary
 
 
 @pytest.fixture(scope="module")

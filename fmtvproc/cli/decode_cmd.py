@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import glob
+from datetime import UTC
 from pathlib import Path
 from typing import Annotated
 
@@ -35,6 +36,16 @@ def _write_csv(table, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     table.to_csv(tmp, index=False, lineterminator="\n", float_format="%.6g")
     tmp.replace(path)
+
+
+def _report_reading(path: Path, report) -> None:
+    """Warn about what the reader skipped or found out of order (DESIGN.md §5: never silently)."""
+    if report.bad_lines_skipped:
+        warn(f"{path.name}: skipped {report.bad_lines_skipped} bad line(s)/record(s), first at {report.first_bad}: "
+             f"{report.first_bad_reason}")
+    if report.backwards_timestamps:
+        warn(f"{path.name}: {report.backwards_timestamps} timestamp(s) go backwards, first at "
+             f"{report.first_backwards}, by up to {report.largest_backwards_s:.6f} s")
 
 
 def decode(
@@ -75,9 +86,9 @@ def decode(
             lap = read_lapdaq(test.lapdaq, track, vane_offset_deg=manifest.vane_offset_deg) if test.lapdaq else None
             start = lap.start_utc.timestamp() if lap and lap.start_utc else None
             if start is None and test.date is not None:
-                from datetime import datetime, timezone
+                from datetime import datetime
 
-                start = datetime(test.date.year, test.date.month, test.date.day, tzinfo=timezone.utc).timestamp()
+                start = datetime(test.date.year, test.date.month, test.date.day, tzinfo=UTC).timestamp()
             res = decode_signals_to_table(signals, frames_epoch=frames.epoch, start_epoch_s=start, lapdaq=lap,
                                           engine=engine, lap_length_m=track.lap_length_m, period_s=period_s,
                                           can_path=test.can_log)
@@ -87,7 +98,7 @@ def decode(
                 window = test_window(weather_cache[test.weather], start, start + float(res.table.time_s.iloc[-1]),
                                      path=test.weather)
                 res.meta["weather_means"] = add_weather(res.table, window, start)
-            res.meta["read"] = report.as_dict() if hasattr(report, "as_dict") else dict(vars(report))
+            res.meta["read"] = report.as_dict()
             inputs_used = [p for p in (test.can_log, test.lapdaq, test.weather, db.path, manifest.path) if p]
             sources = artifacts.source_entries(inputs_used)
             config = {"vehicle": vehicle.name, "dbc": Path(db.path).stem if db.path else None, "track": track.name,
@@ -106,9 +117,11 @@ def decode(
                     n_runs = k
             for w in res.warnings:
                 warn(f"{test.can_log.name}: {w}")
+            _report_reading(test.can_log, report)
             results.append({"test": test.id, "frames": len(frames), "samples": len(res.table),
-                            "duration_s": float(res.table.time_s.iloc[-1]), "clock_offset_s": res.meta["clock_offset_s"],
-                            "runs": n_runs, "bad_lines_skipped": res.meta["read"].get("bad_lines_skipped", 0),
+                            "duration_s": float(res.table.time_s.iloc[-1]),
+                            "clock_offset_s": res.meta["clock_offset_s"], "runs": n_runs,
+                            "bad_lines_skipped": res.meta["read"].get("bad_lines_skipped", 0),
                             "decoded": str(target)})
     else:
         if dbc is None:
@@ -122,7 +135,8 @@ def decode(
             t0 = float(np.min(frames.timestamp_s)) if len(frames) else 0.0
             res = decode_signals_to_table(signals, frames_epoch=True, start_epoch_s=t0, lapdaq=None, engine=engine,
                                           lap_length_m=1.0, period_s=period_s, can_path=path)
-            res.meta["read"] = report.as_dict() if hasattr(report, "as_dict") else dict(vars(report))
+            res.meta["read"] = report.as_dict()
+            _report_reading(path, report)
             target = build / "decoded" / f"{path.name.split('.')[0]}.parquet"
             artifacts.write_table(res.table, target, schema="decoded/1",
                                   sources=artifacts.source_entries([path, db.path]),

@@ -11,7 +11,7 @@ from __future__ import annotations
 import io
 import re
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +63,7 @@ def _parse_utc(text: str, path: Path, line: int) -> datetime:
     except ValueError as exc:
         raise InputDataError(f"start_utc '{text.strip()}' is not an ISO time", path=path, line=line,
                              hint="write it as 2009-02-17T16:02:11Z") from exc
-    return stamp if stamp.tzinfo else stamp.replace(tzinfo=timezone.utc)
+    return stamp if stamp.tzinfo else stamp.replace(tzinfo=UTC)
 
 
 def read_lapdaq(path: str | Path, track: Track | None = None, *, vane_offset_deg: float = 180.0) -> LapdaqRecord:

@@ -6,7 +6,7 @@ Pure computation on what the readers return; the CLI (``fmtvproc decode``) does 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 import pandas as pd
@@ -135,7 +135,7 @@ def _reference_torque(table: pd.DataFrame, engine: EngineConfig) -> tuple[float,
 def _iso(epoch_s: float | None) -> str | None:
     if epoch_s is None:
         return None
-    return datetime.fromtimestamp(epoch_s, tz=timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+    return datetime.fromtimestamp(epoch_s, tz=UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
 def add_weather(table: pd.DataFrame, weather: pd.DataFrame, start_epoch_s: float) -> dict:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 
 import numpy as np
 import pandas as pd
@@ -275,7 +275,7 @@ def build_campaign(seed: int, overrides: dict | None = None, tests: list[str] | 
     truth = T.sample_truth(seed, overrides)
     rng = np.random.default_rng(seed + 1)
     recordings = []
-    clock = {d: datetime.fromisoformat(d).replace(hour=16, minute=2, second=11, tzinfo=timezone.utc)
+    clock = {d: datetime.fromisoformat(d).replace(hour=16, minute=2, second=11, tzinfo=UTC)
              for d in ("2009-02-17", "2009-02-18", "2009-02-19")}
     for test_id, date, fmt in COAST_TESTS + DRIVE_TESTS:
         if tests and test_id not in tests:
