@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling bench modules
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -91,6 +93,50 @@ def bench_simulator() -> dict:
     return {"compiled": compiled, "plain": plain}
 
 
+def _reference_decode(path: Path, reader_name: str, jdb) -> int:
+    """The plain approach: python-can's reader, then per message the PGN, a lookup and cantools decode_message."""
+    import can
+
+    from fmtvproc.j1939 import pgn_of
+
+    decoded = 0
+    for msg in getattr(can, reader_name)(str(path)):
+        if not msg.is_extended_id:
+            continue
+        pgn = int(pgn_of(msg.arbitration_id)[0])
+        message = jdb.messages.get(pgn)
+        if message is None:
+            continue
+        message.decode(bytes(msg.data), decode_choices=False)
+        decoded += 1
+    return decoded
+
+
+def bench_decode_end_to_end(n_frames: int = 1_000_000, repeats: int = 3) -> None:
+    """Issue 5 speed: our read + bulk J1939 decode against python-can's reader + a cantools decode_message loop,
+    on the same 1 M-frame log per format; frames/s and the ratio (medians)."""
+    from bench_canlog import FORMATS, j1939_like_frames
+
+    from fmtvproc import j1939
+    from fmtvproc.canlog.read import read_log, write_log
+
+    jdb = j1939.load_database("fmtv_j1939")
+    frames = j1939_like_frames(n_frames)
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, name, reader in FORMATS:
+            path = Path(tmp) / name
+            write_log(path, frames)
+            ours = median_s(lambda p=path: j1939.decode(read_log(p)[0], jdb), repeats)
+            line = (f"decode end to end, {label:20s} {n_frames:,} frames: fmtvproc "
+                    f"{n_frames / ours / 1e6:5.2f} M frames/s")
+            if reader is not None:
+                theirs = median_s(lambda p=path, r=reader: _reference_decode(p, r, jdb), repeats)
+                line += (f", python-can + cantools {n_frames / theirs / 1e3:6.0f} k frames/s: ratio "
+                         f"{theirs / ours:5.1f}x (medians of {repeats})")
+            print(line, flush=True)
+            path.unlink()
+
+
 def main() -> None:
     w = bench_artifact_write()
     print(f"artifact write, {w['rows']} rows x 16 cols: {w['write_ms']:.1f} ms median of {REPEATS} "
@@ -105,6 +151,7 @@ def main() -> None:
     print(f"dynamic FTP-72, baseline Allison model, step {fast['time_step_s']} s ({fast['steps']} steps): "
           f"{fast['median_s'] * 1e3:.2f} ms median of 21 (numba, warm) vs plain-Python step loop of the same "
           f"code {slow['median_s'] * 1e3:.0f} ms median of 3: ratio {slow['median_s'] / fast['median_s']:.0f}x")
+    bench_decode_end_to_end()
 
 
 if __name__ == "__main__":
