@@ -7,7 +7,6 @@ from datetime import UTC
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from fmtvproc import artifacts, j1939
@@ -60,7 +59,7 @@ def decode(
 ):
     """Decode J1939 CAN logs, LapDAQ channels and weather into the decoded tables of DESIGN.md §4, 10 Hz by default,
     and split coast-down recordings into runs (build/<campaign>/decoded/, runs/)."""
-    from fmtvproc.canlog.read import read_log
+    from fmtvproc.decode.stream import decode_stream
 
     if not 0.001 <= period_s <= 10.0:
         raise UsageError(f"--period-s {period_s} is out of range", hint="use a period between 0.001 and 10 s")
@@ -81,15 +80,14 @@ def decode(
             raise UsageError("no test of the manifest selected", hint="check the --tests ids")
         weather_cache = {}
         for test in selected:
-            frames, report = read_log(test.can_log, skip_bad=skip_bad)
-            signals = j1939.decode(frames, db)
+            signals, report, n_frames, epoch = decode_stream(test.can_log, db, skip_bad=skip_bad)
             lap = read_lapdaq(test.lapdaq, track, vane_offset_deg=manifest.vane_offset_deg) if test.lapdaq else None
             start = lap.start_utc.timestamp() if lap and lap.start_utc else None
             if start is None and test.date is not None:
                 from datetime import datetime
 
                 start = datetime(test.date.year, test.date.month, test.date.day, tzinfo=UTC).timestamp()
-            res = decode_signals_to_table(signals, frames_epoch=frames.epoch, start_epoch_s=start, lapdaq=lap,
+            res = decode_signals_to_table(signals, frames_epoch=epoch, start_epoch_s=start, lapdaq=lap,
                                           engine=engine, lap_length_m=track.lap_length_m, period_s=period_s,
                                           can_path=test.can_log)
             if test.weather is not None and start is not None:
@@ -118,7 +116,7 @@ def decode(
             for w in res.warnings:
                 warn(f"{test.can_log.name}: {w}")
             _report_reading(test.can_log, report)
-            results.append({"test": test.id, "frames": len(frames), "samples": len(res.table),
+            results.append({"test": test.id, "frames": n_frames, "samples": len(res.table),
                             "duration_s": float(res.table.time_s.iloc[-1]),
                             "clock_offset_s": res.meta["clock_offset_s"], "runs": n_runs,
                             "bad_lines_skipped": res.meta["read"].get("bad_lines_skipped", 0),
@@ -130,9 +128,8 @@ def decode(
         build = out or Path("build") / "files"
         engine = load_engine("cat_c7")
         for path in paths:
-            frames, report = read_log(path, skip_bad=skip_bad)
-            signals = j1939.decode(frames, db)
-            t0 = float(np.min(frames.timestamp_s)) if len(frames) else 0.0
+            signals, report, n_frames, _epoch = decode_stream(path, db, skip_bad=skip_bad)
+            t0 = signals.t0_s + 1.0  # the first frame (decode_stream keeps a second of margin)
             res = decode_signals_to_table(signals, frames_epoch=True, start_epoch_s=t0, lapdaq=None, engine=engine,
                                           lap_length_m=1.0, period_s=period_s, can_path=path)
             res.meta["read"] = report.as_dict()
@@ -141,7 +138,7 @@ def decode(
             artifacts.write_table(res.table, target, schema="decoded/1",
                                   sources=artifacts.source_entries([path, db.path]),
                                   config={"dbc": Path(db.path).stem}, meta=res.meta)
-            results.append({"file": path.name, "frames": len(frames), "samples": len(res.table),
+            results.append({"file": path.name, "frames": n_frames, "samples": len(res.table),
                             "decoded": str(target)})
     lines = []
     for r in results:
