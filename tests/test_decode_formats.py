@@ -70,3 +70,19 @@ def test_format_round_trip_equals_cantools_reference(frames, db, tmp_path, suffi
         np.testing.assert_array_equal(series.values, ref_values[chosen], err_msg=f"{suffix} {column}")
         shift = ref_t[chosen][0] - series.time_s[0]  # relative formats count from the file's start
         assert np.abs(series.time_s + shift - ref_t[chosen]).max() <= RESOLUTION_S[suffix] * 1.01 + 1e-9
+
+
+def test_streaming_decode_equals_whole_log_decode(frames, db, tmp_path):
+    """Chunked decoding (decode_stream, as the CLI runs it) keeps the same samples as one decode of the whole log:
+    times within the 0.1 ms tick, values within float32 rounding (1e-7 relative, far below every SPN's LSB)."""
+    from fmtvproc.decode.stream import TICK_S, decode_stream
+
+    path = write_log(tmp_path / "bus.log", frames)
+    whole = j1939.decode(read_log(path)[0], db)
+    streamed, report, n, epoch = decode_stream(path, db, chunk_frames=7_000)
+    assert n == len(frames) and epoch and report.frames == len(frames)
+    for column in SIGNALS:
+        a, b = whole[column], streamed[column]
+        assert b.source_address == a.source_address
+        np.testing.assert_allclose(b.values, a.values, rtol=1e-7, atol=0, err_msg=column)
+        assert np.abs(b.time_s - a.time_s).max() <= TICK_S / 2 + 1e-9
