@@ -166,6 +166,41 @@ def _shift_logic(gear, shift_timer, vk, s, up, down):
 
 
 @njit(cache=True)
+def _book(e, engine_j, t_acc, w_mean, f_rl, f_gr, f_brake, v_mean, t_c, t_p, win_mean, gear_eff, f_wheel,
+          converter_mode, dt):
+    """Add one step to the energy book [J], each term from its own law at the step's mean speeds: engine work,
+    accessories, road load, grade, brakes, gearbox (efficiency on the transmitted torque), transfer case and
+    axle, and the converter (pump - turbine power) or clutch (torque x slip) loss."""
+    e[C_E_ENGINE] += engine_j
+    e[C_E_ACC] += t_acc * w_mean * dt
+    e[C_E_ROAD] += f_rl * v_mean * dt
+    e[C_E_GRADE] += f_gr * v_mean * dt
+    e[C_E_BRAKE] += f_brake * v_mean * dt
+    p_in = t_c * win_mean
+    p_gear_out = p_in * (gear_eff if t_c >= 0.0 else 1.0 / gear_eff)
+    e[C_E_GEARBOX] += (p_in - p_gear_out) * dt
+    e[C_E_AXLE] += (p_gear_out - f_wheel * v_mean) * dt
+    if converter_mode:
+        e[C_E_CONV] += (t_p * w_mean - t_c * win_mean) * dt
+    else:
+        e[C_E_CLUTCH] += t_p * (w_mean - win_mean) * dt
+
+
+@njit(cache=True)
+def _record(o, e, time_s, speed_kph, target_kph, rpm, torque_nm, friction_nm, pedal_pct, brake_n, fuel_kgph, gear,
+            lockup, mode, dist_m, grade_pct, wheel_n, limited, shifting, fuel_cum_g, ke_vehicle_j, ke_engine_j):
+    """Write one output sample (10 Hz row) of the solvers."""
+    o[C_TIME], o[C_SPEED], o[C_TARGET], o[C_RPM] = time_s, speed_kph, target_kph, rpm
+    o[C_TORQUE], o[C_FRICTION], o[C_PEDAL], o[C_BRAKE] = torque_nm, friction_nm, pedal_pct, brake_n
+    o[C_FUEL], o[C_GEAR], o[C_LOCKUP], o[C_MODE] = fuel_kgph, gear, lockup, mode
+    o[C_DIST], o[C_GRADE], o[C_FWHEEL], o[C_LIMITED] = dist_m, grade_pct, wheel_n, limited
+    o[C_SHIFTING], o[C_FUELCUM] = shifting, fuel_cum_g
+    for c in range(C_E_ENGINE, C_KE_VEH):
+        o[c] = e[c]
+    o[C_KE_VEH], o[C_KE_ENG] = ke_vehicle_j, ke_engine_j
+
+
+@njit(cache=True)
 def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, up, down, lockup, sr_tab, tr_tab,
                 k_tab, grade_d, grade_f, target_kph, n_steps, stride):
     """Forward solver: a driver PID on the speed error [km/h] sets pedal [%] and brake (study §5, §6.3)."""
@@ -349,20 +384,9 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
         v_mean = 0.5 * (v + v_new)
         win_mean = ratio * v_mean / r
         t_acc = s[S_ACC_W] / max(we, 10.0)
-        e[C_E_ENGINE] += (t_e + t_acc) * w_mean * dt
-        e[C_E_ACC] += t_acc * w_mean * dt
-        e[C_E_ROAD] += f_rl * v_mean * dt
-        e[C_E_GRADE] += f_gr * v_mean * dt
-        e[C_E_BRAKE] += f_brake * v_mean * dt
-        p_in = t_c * win_mean
-        p_gear_out = p_in * (g_eff[gear - 1] if t_c >= 0.0 else 1.0 / g_eff[gear - 1])
-        e[C_E_GEARBOX] += (p_in - p_gear_out) * dt
-        e[C_E_AXLE] += (p_gear_out - f_wheel * v_mean) * dt
-        if mode == CONVERTER:
-            e[C_E_CONV] += (t_p * w_mean - t_c * win_mean) * dt
-        else:
-            e[C_E_CLUTCH] += t_p * (w_mean - win_mean) * dt
-        ff = fuel_rate(we, t_brake + k_gov * 0.0, eff, s, fs, ft, ftab)
+        _book(e, (t_e + t_acc) * w_mean * dt, t_acc, w_mean, f_rl, f_gr, f_brake, v_mean, t_c, t_p, win_mean,
+              g_eff[gear - 1], f_wheel, mode == CONVERTER, dt)
+        ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab)
         fuel_cum += ff / 3.6 * dt
         alpha_prev = (max(we_new, 1.0) - we) / dt
         mode_prev = mode
@@ -372,30 +396,13 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
         if (k + 1) % stride == 0 or k == 0:
             row = (k + 1) // stride if k > 0 else 0
             if row < n_out:
-                o = out[row]
-                o[C_TIME] = (k + 1) * dt if k > 0 else 0.0
-                o[C_SPEED] = v * 3.6
-                o[C_TARGET] = target_kph[min(k + 1, n_steps - 1)]
-                o[C_RPM] = we * RPM
-                o[C_TORQUE] = t_e + t_acc
-                o[C_FRICTION] = t_fr
-                o[C_PEDAL] = 100.0 * pedal
-                o[C_BRAKE] = f_brake
-                o[C_FUEL] = ff
-                o[C_GEAR] = 0.0 if neutral else gear
-                o[C_LOCKUP] = 1.0 if (auto and mode == LOCKED) else 0.0
-                o[C_MODE] = mode
-                o[C_DIST] = x
-                o[C_GRADE] = 100.0 * grade
-                o[C_FWHEEL] = f_wheel
                 # at full load: full pedal with the driveline transmitting (not an AMT shift's interruption)
-                o[C_LIMITED] = 1.0 if (pedal >= 0.999 and not neutral and mode != OPEN) else 0.0
-                o[C_SHIFTING] = 1.0 if shifting else 0.0
-                o[C_FUELCUM] = fuel_cum
-                for c in range(C_E_ENGINE, C_KE_VEH):
-                    o[c] = e[c]
-                o[C_KE_VEH] = 0.5 * m_out * v * v
-                o[C_KE_ENG] = 0.5 * j_in * we * we
+                limited = pedal >= 0.999 and not neutral and mode != OPEN
+                _record(out[row], e, (k + 1) * dt if k > 0 else 0.0, v * 3.6, target_kph[min(k + 1, n_steps - 1)],
+                        we * RPM, t_e + t_acc, t_fr, 100.0 * pedal, f_brake, ff, 0.0 if neutral else gear,
+                        1.0 if (auto and mode == LOCKED) else 0.0, mode, x, 100.0 * grade, f_wheel,
+                        1.0 if limited else 0.0, 1.0 if shifting else 0.0, fuel_cum, 0.5 * m_out * v * v,
+                        0.5 * j_in * we * we)
     return out
 
 
@@ -512,19 +519,8 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab)
         fuel_cum += ff / 3.6 * dt
         # energy book
-        e[C_E_ENGINE] += (t_e - t_inertia + t_acc) * we_mean * dt + (ke_eng - ke_eng_prev)
-        e[C_E_ACC] += t_acc * we_mean * dt
-        e[C_E_ROAD] += f_rl * v_mean * dt
-        e[C_E_GRADE] += f_gr * v_mean * dt
-        e[C_E_BRAKE] += f_brake * v_mean * dt
-        p_in = t_c * win_mean
-        p_gear_out = p_in * (g_eff[gear - 1] if t_c >= 0.0 else 1.0 / g_eff[gear - 1])
-        e[C_E_GEARBOX] += (p_in - p_gear_out) * dt
-        e[C_E_AXLE] += (p_gear_out - f_wheel * v_mean) * dt
-        if mode == CONVERTER:
-            e[C_E_CONV] += (t_p * we_mean - t_c * win_mean) * dt
-        else:
-            e[C_E_CLUTCH] += t_p * (we_mean - win_mean) * dt
+        _book(e, (t_e - t_inertia + t_acc) * we_mean * dt + (ke_eng - ke_eng_prev), t_acc, we_mean, f_rl, f_gr,
+              f_brake, v_mean, t_c, t_p, win_mean, g_eff[gear - 1], f_wheel, mode == CONVERTER, dt)
         ke_eng_prev = ke_eng
         # the wheel force that the trace needs is what the driveline and brakes give: the balance uses f_need
         # for the vehicle (m_out a = f_wheel - f_brake - f_rl - f_gr)
@@ -532,27 +528,9 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         if (k + 1) % stride == 0 or k == 0:
             row = (k + 1) // stride if k > 0 else 0
             if row < n_out:
-                o = out[row]
-                o[C_TIME] = (k + 1) * dt if k > 0 else 0.0
-                o[C_SPEED] = v_next * 3.6 if k > 0 else v * 3.6
-                o[C_TARGET] = o[C_SPEED]
-                o[C_RPM] = we * RPM
-                o[C_TORQUE] = t_brake
-                o[C_FRICTION] = tfr
-                o[C_PEDAL] = 100.0 * eff
-                o[C_BRAKE] = f_brake
-                o[C_FUEL] = ff
-                o[C_GEAR] = gear
-                o[C_LOCKUP] = 1.0 if (auto and mode == LOCKED) else 0.0
-                o[C_MODE] = mode
-                o[C_DIST] = x
-                o[C_GRADE] = 100.0 * grade
-                o[C_FWHEEL] = f_wheel
-                o[C_LIMITED] = 1.0 if limited else 0.0
-                o[C_SHIFTING] = 1.0 if shift_timer > 0.0 else 0.0
-                o[C_FUELCUM] = fuel_cum
-                for c in range(C_E_ENGINE, C_KE_VEH):
-                    o[c] = e[c]
-                o[C_KE_VEH] = 0.5 * m_out * v_next * v_next
-                o[C_KE_ENG] = ke_eng
+                speed = v_next * 3.6 if k > 0 else v * 3.6
+                _record(out[row], e, (k + 1) * dt if k > 0 else 0.0, speed, speed, we * RPM, t_brake, tfr,
+                        100.0 * eff, f_brake, ff, gear, 1.0 if (auto and mode == LOCKED) else 0.0, mode, x,
+                        100.0 * grade, f_wheel, 1.0 if limited else 0.0, 1.0 if shift_timer > 0.0 else 0.0, fuel_cum,
+                        0.5 * m_out * v_next * v_next, ke_eng)
     return out
