@@ -73,16 +73,20 @@ def test_format_round_trip_equals_cantools_reference(frames, db, tmp_path, suffi
 
 
 def test_streaming_decode_equals_whole_log_decode(frames, db, tmp_path):
-    """Chunked decoding (decode_stream, as the CLI runs it) keeps the same samples as one decode of the whole log:
-    times within the 0.1 ms tick, values within float32 rounding (1e-7 relative, far below every SPN's LSB)."""
-    from fmtvproc.decode.stream import TICK_S, decode_stream
+    """Chunked decoding (as the CLI runs it) gives the same 10 Hz table as one decode of the whole log: each
+    chunk is resampled onto the grid as it comes, bridging chunk borders with the previous chunk's last sample."""
+    from fmtvproc.canlog.read import ReadReport
+    from fmtvproc.config import load_engine
+    from fmtvproc.decode.stage import decode_signals_to_table, table_from_decoded
+    from fmtvproc.decode.stream import StreamCounts, decoded_chunks
 
     path = write_log(tmp_path / "bus.log", frames)
-    whole = j1939.decode(read_log(path)[0], db)
-    streamed, report, n, epoch = decode_stream(path, db, chunk_frames=7_000)
-    assert n == len(frames) and epoch and report.frames == len(frames)
-    for column in SIGNALS:
-        a, b = whole[column], streamed[column]
-        assert b.source_address == a.source_address
-        np.testing.assert_allclose(b.values, a.values, rtol=1e-7, atol=0, err_msg=column)
-        assert np.abs(b.time_s - a.time_s).max() <= TICK_S / 2 + 1e-9
+    engine = load_engine("cat_c7")
+    common = dict(start_epoch_s=None, lapdaq=None, engine=engine, lap_length_m=1.0)
+    whole = decode_signals_to_table(j1939.decode(read_log(path)[0], db), frames_epoch=True, **common).table
+    counts = StreamCounts(ReadReport(path=str(path)))
+    streamed = table_from_decoded(decoded_chunks(path, db, chunk_frames=3_001, counts=counts), **common).table
+    assert counts.frames == len(frames) and counts.epoch
+    assert list(streamed.columns) == list(whole.columns) and len(streamed) == len(whole)
+    for column in whole.columns:
+        np.testing.assert_allclose(streamed[column], whole[column], rtol=1e-12, atol=1e-9, err_msg=column)

@@ -15,7 +15,7 @@ from fmtvproc.config import load_engine, load_track, load_vehicle
 from fmtvproc.decode.lapdaq import read_lapdaq
 from fmtvproc.decode.manifest import load_manifest
 from fmtvproc.decode.runs import split_runs
-from fmtvproc.decode.stage import add_weather, decode_signals_to_table
+from fmtvproc.decode.stage import add_weather, table_from_decoded
 from fmtvproc.decode.weather import read_weather, test_window
 from fmtvproc.errors import UsageError
 from fmtvproc.paths import campaign_paths
@@ -59,7 +59,8 @@ def decode(
 ):
     """Decode J1939 CAN logs, LapDAQ channels and weather into the decoded tables of DESIGN.md §4, 10 Hz by default,
     and split coast-down recordings into runs (build/<campaign>/decoded/, runs/)."""
-    from fmtvproc.decode.stream import decode_stream
+    from fmtvproc.canlog.read import ReadReport
+    from fmtvproc.decode.stream import StreamCounts, decoded_chunks
 
     if not 0.001 <= period_s <= 10.0:
         raise UsageError(f"--period-s {period_s} is out of range", hint="use a period between 0.001 and 10 s")
@@ -80,22 +81,23 @@ def decode(
             raise UsageError("no test of the manifest selected", hint="check the --tests ids")
         weather_cache = {}
         for test in selected:
-            signals, report, n_frames, epoch = decode_stream(test.can_log, db, skip_bad=skip_bad)
+            counts = StreamCounts(ReadReport(path=str(test.can_log)))
+            chunks = decoded_chunks(test.can_log, db, skip_bad=skip_bad, counts=counts)
             lap = read_lapdaq(test.lapdaq, track, vane_offset_deg=manifest.vane_offset_deg) if test.lapdaq else None
             start = lap.start_utc.timestamp() if lap and lap.start_utc else None
             if start is None and test.date is not None:
                 from datetime import datetime
 
                 start = datetime(test.date.year, test.date.month, test.date.day, tzinfo=UTC).timestamp()
-            res = decode_signals_to_table(signals, frames_epoch=epoch, start_epoch_s=start, lapdaq=lap,
-                                          engine=engine, lap_length_m=track.lap_length_m, period_s=period_s,
-                                          can_path=test.can_log)
+            res = table_from_decoded(chunks, start_epoch_s=start, lapdaq=lap, engine=engine,
+                                     lap_length_m=track.lap_length_m, period_s=period_s, can_path=test.can_log)
             if test.weather is not None and start is not None:
                 if test.weather not in weather_cache:
                     weather_cache[test.weather] = read_weather(test.weather)
                 window = test_window(weather_cache[test.weather], start, start + float(res.table.time_s.iloc[-1]),
                                      path=test.weather)
                 res.meta["weather_means"] = add_weather(res.table, window, start)
+            report, n_frames = counts.report, counts.frames
             res.meta["read"] = report.as_dict()
             inputs_used = [p for p in (test.can_log, test.lapdaq, test.weather, db.path, manifest.path) if p]
             sources = artifacts.source_entries(inputs_used)
@@ -128,10 +130,10 @@ def decode(
         build = out or Path("build") / "files"
         engine = load_engine("cat_c7")
         for path in paths:
-            signals, report, n_frames, _epoch = decode_stream(path, db, skip_bad=skip_bad)
-            t0 = signals.t0_s + 1.0  # the first frame (decode_stream keeps a second of margin)
-            res = decode_signals_to_table(signals, frames_epoch=True, start_epoch_s=t0, lapdaq=None, engine=engine,
-                                          lap_length_m=1.0, period_s=period_s, can_path=path)
+            counts = StreamCounts(ReadReport(path=str(path)))
+            res = table_from_decoded(decoded_chunks(path, db, skip_bad=skip_bad, counts=counts), start_epoch_s=None,
+                                     lapdaq=None, engine=engine, lap_length_m=1.0, period_s=period_s, can_path=path)
+            report, n_frames = counts.report, counts.frames
             res.meta["read"] = report.as_dict()
             _report_reading(path, report)
             target = build / "decoded" / f"{path.name.split('.')[0]}.parquet"

@@ -41,47 +41,169 @@ def _max_gap(t: np.ndarray) -> float:
     return max(MIN_GAP_S, 5.0 * float(np.median(np.diff(t))))
 
 
-def decode_signals_to_table(signals: DecodedSignals, *, frames_epoch: bool, start_epoch_s: float | None,
-                            lapdaq: LapdaqRecord | None, engine: EngineConfig, lap_length_m: float,
-                            period_s: float = 0.1, can_path=None, search_s: float = 5.0) -> DecodedTest:
-    """The decoded table of one test from its decoded CAN signals and LapDAQ record."""
+class _GridResampler:
+    """One channel resampled onto the grid k·period as its samples arrive in time-ordered batches: each batch
+    fills the grid points up to its last sample, the last sample carries over to bridge to the next batch."""
+
+    def __init__(self, period_s: float, state: bool):
+        self.period_s, self.state = period_s, state
+        self.cursor = 0
+        self.last_t = self.last_v = None
+        self.max_gap_s = None
+        self.parts: list[np.ndarray] = []
+
+    def feed(self, t: np.ndarray, v: np.ndarray) -> None:
+        if t.size == 0:
+            return
+        if self.max_gap_s is None:
+            self.max_gap_s = _max_gap(t)
+        if self.last_t is not None:
+            t, v = np.concatenate(([self.last_t], t)), np.concatenate(([self.last_v], v))
+        hi = int(np.floor(t.max() / self.period_s + 1e-9)) + 1
+        if hi > self.cursor:
+            grid = np.arange(self.cursor, hi) * self.period_s
+            self.parts.append(resample(grid, t, v, state=self.state, max_gap_s=self.max_gap_s))
+            self.cursor = hi
+        last = int(np.argmax(t))
+        self.last_t, self.last_v = float(t[last]), float(v[last])
+
+    def finish(self, n: int) -> np.ndarray:
+        if n > self.cursor:
+            grid = np.arange(self.cursor, n) * self.period_s
+            if self.last_t is None:
+                self.parts.append(np.full(grid.size, np.nan))
+            else:
+                self.parts.append(resample(grid, np.array([self.last_t]), np.array([self.last_v]), state=self.state,
+                                           max_gap_s=self.max_gap_s))
+            self.cursor = n
+        out = np.concatenate(self.parts) if self.parts else np.zeros(0)
+        return out[:n]
+
+
+def decode_signals_to_table(signals: DecodedSignals, **kwargs) -> DecodedTest:
+    """The decoded table of one test from its decoded CAN signals (all at once) and LapDAQ record."""
+    return table_from_decoded([signals], **kwargs)
+
+
+def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_s: float | None,
+                       lapdaq: LapdaqRecord | None, engine: EngineConfig, lap_length_m: float,
+                       period_s: float = 0.1, can_path=None,
+                       search_s: float = 5.0, offset_window_s: float = 600.0) -> DecodedTest:
+    """The decoded table of one test from decoded CAN signals that arrive in time-ordered chunks (one
+    ``DecodedSignals`` per chunk of frames), and its LapDAQ record.
+
+    Memory follows the time base, not the log: the chunks are kept only until the clock offset is known (from the
+    first ``offset_window_s`` of wheel speed against the LapDAQ), then each chunk is resampled as it comes.
+    ``frames_epoch`` None takes the chunks' own flag (epoch or relative timestamps). A
+    signal's source is the one its first chunk chose; a later chunk that chose another source for it is left out
+    and noted."""
     warnings: list[str] = []
-    missing = [c for c in REQUIRED if c not in signals]
-    if missing:
-        raise InputDataError(f"no frame carries {missing[0]} (PGN {REQUIRED_PGN[missing[0]]})", path=can_path,
+    notes: list[str] = []
+    meta_of: dict = {}  # key -> first SignalSeries (names, PGN, SPN, source)
+    states: dict = {}  # NOT_IN_TABLE columns: value -> count
+    buffered: list = []
+    resamplers: dict = {}
+    shift = offset = None
+    rms = float("nan")
+    t_max = -np.inf
+
+    def set_offset():
+        nonlocal shift, offset, rms
+        if shift is None:
+            shift = 0.0
+        offset = 0.0
+        if lapdaq is not None and "vehicle_speed_kph" in meta_of:
+            lt = lapdaq.table
+            t_sp = np.concatenate([s.time_s for c in buffered for k, s in c if k == "vehicle_speed_kph"])
+            v_sp = np.concatenate([s.values for c in buffered for k, s in c if k == "vehicle_speed_kph"])
+            lap_speed = np.gradient(travelled_m(lt["lap_distance_m"].to_numpy(), lap_length_m), lt["time_s"]) * 3.6
+            offset, rms = estimate_offset_s(t_sp - shift, v_sp, lt["time_s"].to_numpy(), lap_speed, search_s=search_s)
+            if abs(offset) > OFFSET_REPORT_S:
+                warnings.append(f"CAN clock disagrees with the stated start by {offset:+.2f} s (estimated from wheel "
+                                f"speed against d(LapDist)/dt, rms {rms:.2f} km/h)")
+        for chunk in buffered:
+            feed(chunk)
+        buffered.clear()
+
+    def feed(chunk):
+        for key, s in chunk:
+            column = meta_of[key].column or key
+            if column in NOT_IN_TABLE:
+                for value in s.values[np.isfinite(s.values)]:
+                    states[int(value)] = states.get(int(value), 0) + 1
+                continue
+            if key not in resamplers:
+                resamplers[key] = _GridResampler(period_s, meta_of[key].is_state)
+            resamplers[key].feed(s.time_s - shift - offset, s.values)
+
+    for decoded in chunks:
+        chunk = []
+        notes.extend(n for n in decoded.notes if n not in notes)
+        for key, s in decoded.items():
+            if s.time_s.size == 0:
+                continue
+            first = meta_of.setdefault(key, s)
+            if s.source_address != first.source_address:
+                notes.append(f"{key}: a chunk chose source 0x{s.source_address:02X}, the log's first chose "
+                             f"0x{first.source_address:02X}; that chunk's samples of it are left out")
+                continue
+            chunk.append((key, s))
+            t_max = max(t_max, float(s.time_s.max()))
+        if frames_epoch is None:
+            frames_epoch = bool(decoded.epoch)
+        if shift is None and chunk:  # CAN time relative to the test start (DESIGN.md §2)
+            if frames_epoch and start_epoch_s is not None:
+                shift = start_epoch_s
+            elif lapdaq is None:
+                shift = min(float(s.time_s.min()) for _, s in chunk)
+            else:
+                shift = 0.0  # a relative log is taken to start at the LapDAQ start
+        if offset is None:
+            buffered.append(chunk)
+            speed = [s for c in buffered for k, s in c if k == "vehicle_speed_kph"]
+            if lapdaq is None or (speed and max(x.time_s.max() for x in speed) - min(x.time_s.min() for x in speed)
+                                  >= offset_window_s):
+                set_offset()
+        else:
+            feed(chunk)
+    if "vehicle_speed_kph" not in meta_of:
+        raise InputDataError(f"no frame carries vehicle_speed_kph (PGN {REQUIRED_PGN['vehicle_speed_kph']})",
+                             path=can_path,
                              hint="check the log is of this vehicle's J1939 bus, or give the DBC with --dbc")
-    # CAN time relative to the test start: epoch logs against start_utc, relative logs start at it
-    shift = start_epoch_s if (frames_epoch and start_epoch_s is not None) else 0.0
-    speed = signals["vehicle_speed_kph"]
-    offset, rms = 0.0, float("nan")
-    if lapdaq is not None:
-        lt = lapdaq.table
-        lap_speed = np.gradient(travelled_m(lt["lap_distance_m"].to_numpy(), lap_length_m), lt["time_s"]) * 3.6
-        offset, rms = estimate_offset_s(speed.time_s - shift, speed.values, lt["time_s"].to_numpy(), lap_speed,
-                                        search_s=search_s)
-        if abs(offset) > OFFSET_REPORT_S:
-            warnings.append(f"CAN clock disagrees with the stated start by {offset:+.2f} s (estimated from wheel "
-                            f"speed against d(LapDist)/dt, rms {rms:.2f} km/h)")
-        end_s = float(lt["time_s"].iloc[-1])
-    else:
-        end_s = float(speed.time_s.max() - shift)
+    if offset is None:
+        set_offset()
+    end_s = float(lapdaq.table["time_s"].iloc[-1]) if lapdaq is not None else t_max - shift - offset
     grid = time_base(end_s, period_s)
     table = pd.DataFrame({"time_s": grid})
     sources = {}
-    for key, s in signals.items():
+    for key, r in resamplers.items():
+        s = meta_of[key]
         column = s.column or key
-        if column in table.columns or s.time_s.size == 0:
+        if column in table.columns:
             continue
-        if column in NOT_IN_TABLE:
-            valid = s.values[np.isfinite(s.values)]
-            modes, counts = np.unique(valid, return_counts=True)
-            sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
-                               "states": {str(int(m)): int(c) for m, c in zip(modes, counts, strict=True)}}
-            continue
-        t = s.time_s - shift - offset
-        table[column] = resample(grid, t, s.values, state=s.is_state, max_gap_s=_max_gap(s.time_s))
+        table[column] = r.finish(grid.size)
         sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
                            "signal": f"{s.message}.{s.signal}", "chosen_by": s.chosen_by}
+    for column in NOT_IN_TABLE:
+        if states:
+            s = next(m for k, m in meta_of.items() if (m.column or k) == column)
+            sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
+                               "states": {str(k): v for k, v in sorted(states.items())}}
+    finish_table(table, sources, engine=engine, lapdaq=lapdaq, lap_length_m=lap_length_m)
+    if not np.isfinite(table["vehicle_speed_kph"].to_numpy()).any():
+        raise NoResultError("vehicle_speed_kph has no valid sample in the test's time window", path=can_path,
+                            hint="check the CAN log belongs to this LapDAQ record (start times)")
+    meta = {"start_utc": _iso(start_epoch_s if frames_epoch or lapdaq is not None else None), "period_s": period_s,
+            "clock_offset_s": round(offset, 4), "clock_offset_rms_kph": None if np.isnan(rms) else round(rms, 4),
+            "sources": sources, "notes": notes[:50]}
+    return DecodedTest(table=table, meta=meta, warnings=warnings)
+
+
+def finish_table(table: pd.DataFrame, sources: dict, *, engine: EngineConfig, lapdaq: LapdaqRecord | None,
+                 lap_length_m: float) -> None:
+    """Add the derived and LapDAQ channels to a table of resampled CAN channels (in place): brake torque per
+    DESIGN.md §3, and the LapDAQ's wind, fuel flow, lap distance and grade on the same time base."""
+    grid = table["time_s"].to_numpy()
     # brake torque (DESIGN.md §3): (SPN 513 - SPN 514) / 100 x reference torque
     reference, ref_source = _reference_torque(table, engine)
     table.pop("reference_torque_nm") if "reference_torque_nm" in table else None
@@ -113,14 +235,6 @@ def decode_signals_to_table(signals: DecodedSignals, *, frames_epoch: bool, star
             else:
                 table[col] = np.interp(grid, lt["time_s"], values, left=np.nan, right=np.nan)
             sources[col] = {"lapdaq": lapdaq.path.name}
-    valid_speed = np.isfinite(table["vehicle_speed_kph"].to_numpy())
-    if not valid_speed.any():
-        raise NoResultError("vehicle_speed_kph has no valid sample in the test's time window", path=can_path,
-                            hint="check the CAN log belongs to this LapDAQ record (start times)")
-    meta = {"start_utc": _iso(start_epoch_s), "period_s": period_s, "clock_offset_s": round(offset, 4),
-            "clock_offset_rms_kph": None if np.isnan(rms) else round(rms, 4), "sources": sources,
-            "notes": list(signals.notes)[:50]}
-    return DecodedTest(table=table, meta=meta, warnings=warnings)
 
 
 def _reference_torque(table: pd.DataFrame, engine: EngineConfig) -> tuple[float, str]:
