@@ -29,6 +29,8 @@ META_UNITS = "fmtvproc.units"
 META_SOURCES = "fmtvproc.sources"
 META_CONFIG = "fmtvproc.config"
 META_EXTRA = "fmtvproc.meta"
+#: rows per Parquet row group (and per conversion from pandas when writing)
+ROW_GROUP_ROWS = 262_144
 
 
 @dataclass(frozen=True)
@@ -100,7 +102,7 @@ def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: 
     if "/" not in schema:
         raise ArtifactError(f"schema '{schema}' is not '<name>/<version>'", path=path)
     column_units = units_for(table.columns, units)
-    arrow = pa.Table.from_pandas(table, preserve_index=False)
+    schema_arrow = pa.Schema.from_pandas(table.iloc[:0], preserve_index=False)
     metadata = {
         META_SCHEMA: schema,
         META_VERSION: __version__,
@@ -111,7 +113,7 @@ def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: 
     }
     # keep pandas' own metadata out: it records the pandas version and index details that would make the
     # bytes depend on the environment rather than on the data
-    arrow = arrow.replace_schema_metadata({k.encode(): v.encode() for k, v in metadata.items()})
+    schema_arrow = schema_arrow.with_metadata({k.encode(): v.encode() for k, v in metadata.items()})
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -120,7 +122,12 @@ def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: 
                             hint="check the output folder is a writable directory") from exc
     try:
         with os.fdopen(fd, "wb") as fh:
-            pq.write_table(arrow, fh, compression="zstd", write_statistics=True)
+            # row groups converted one at a time: a long table never exists twice in memory (pandas and Arrow)
+            with pq.ParquetWriter(fh, schema_arrow, compression="zstd", write_statistics=True) as writer:
+                for start in range(0, max(len(table), 1), ROW_GROUP_ROWS):
+                    part = pa.Table.from_pandas(table.iloc[start:start + ROW_GROUP_ROWS], schema=schema_arrow,
+                                                preserve_index=False)
+                    writer.write_table(part)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp_name, path)

@@ -38,3 +38,11 @@ def check_artifact():
         return proc.returncode, proc.stdout + proc.stderr
 
     return run
+
+
+# CI runs the property tests with a fixed example sequence (reproducible); locally they explore anew each run
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", derandomize=True, deadline=None)
+if os.environ.get("CI"):
+    settings.load_profile("ci")

@@ -73,16 +73,13 @@ def test_same_write_twice_gives_identical_bytes(tmp_path, src):
 def test_interrupted_write_leaves_previous_file_intact(tmp_path, src, monkeypatch):
     path = _write(tmp_path / "t.parquet", _decoded(), src)
     before = path.read_bytes()
-    real = pq.write_table
+    def crash_midway(self, table, *args, **kwargs):
+        raise KeyboardInterrupt  # the writer has put its header in the temporary file; then the process fails
 
-    def crash_midway(table, where, **kwargs):
-        where.write(b"PAR1 half a file")  # some bytes reach the temporary file, then the process fails
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(pq, "write_table", crash_midway)
-    with pytest.raises(KeyboardInterrupt):
-        _write(path, _decoded(seed=3), src)
-    monkeypatch.setattr(pq, "write_table", real)
+    with monkeypatch.context() as m:
+        m.setattr(pq.ParquetWriter, "write_table", crash_midway)
+        with pytest.raises(KeyboardInterrupt):
+            _write(path, _decoded(seed=3), src)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == [src.name, "t.parquet"]  # no temporary file left
 

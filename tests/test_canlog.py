@@ -497,8 +497,11 @@ damage = st.one_of(
 )
 
 
+FUZZ_EXAMPLES = int(os.environ.get("FMTVPROC_FUZZ_EXAMPLES", "40"))  # raise it locally to search harder
+
+
 @pytest.mark.parametrize("fmt", list(SUFFIX))
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(change=damage)
 def test_damaged_logs_give_frames_or_input_data_error(fmt, change):
     raw = bytearray(seed_file(fmt))

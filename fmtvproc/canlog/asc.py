@@ -51,6 +51,7 @@ from fmtvproc.canlog.read import (
     ReadContext,
     Skip,
     first_lines,
+    is_digits,
     iter_text_blocks_numbered,
     timestamps_origin,
     tokens,
@@ -134,7 +135,7 @@ class AscParser(LineParser):
         second = toks[1][2]
         if second == "CANFD":
             return self._canfd(toks, ts_text)
-        if not second.isdigit():
+        if not is_digits(second):
             return Skip("other", ts_text)  # Start of measurement, CAN n Status, SV:, log trigger, ...
         if len(toks) < 3:
             raise BadLine("channel without an event (truncated line?)")
@@ -190,7 +191,7 @@ class AscParser(LineParser):
         can_id = _number(id_tok[:-1] if extended else id_tok, self.base)
         if can_id is None or can_id > (MAX_EXT_ID if extended else MAX_STD_ID):
             raise BadLine(f"CANFD identifier '{id_tok}' is not valid")
-        i = 5 if toks[5][2].isdigit() else 6
+        i = 5 if is_digits(toks[5][2]) else 6
         if len(toks) < i + 4:
             raise BadLine("CANFD line too short (truncated line?)")
         length = _number(toks[i + 3][2], 10)
@@ -224,7 +225,7 @@ def _header(path: Path, compressed: bool) -> tuple[int, bool, datetime | None]:
         elif low.startswith("begin triggerblock"):
             block_start = parse_asc_date(line.strip()[len("begin triggerblock"):].strip())
             break
-        elif low and low[0].isdigit():
+        elif low and is_digits(low[0]):
             break
     return base, relative, block_start or start
 

@@ -50,6 +50,7 @@ from fmtvproc.canlog.read import (
     ReadContext,
     Skip,
     first_lines,
+    is_digits,
     read_text_frames,
     tokens,
     write_in_chunks,
@@ -72,7 +73,7 @@ def _timestamp_field(tok: tuple[int, int, str]) -> tuple[str, tuple[int, int, in
     if not (text.startswith("(") and text.endswith(")")) or len(text) < 3:
         raise BadLine("timestamp must be '(seconds)'")
     inner = text[1:-1]
-    if inner.startswith("-") or not all(c.isdigit() or c == "." for c in inner) or inner.count(".") > 1 \
+    if inner.startswith("-") or not all(is_digits(c) or c == "." for c in inner) or inner.count(".") > 1 \
             or inner.startswith(".") or inner.endswith("."):
         raise BadLine(f"timestamp '{inner}' is not a number of seconds")
     dot = inner.find(".")
@@ -125,7 +126,7 @@ class LogParser(LineParser):
         if data.startswith("#"):
             return Skip("fd", ts_text)
         if data[:1] in ("R", "r"):
-            if len(data) > 2 or (len(data) == 2 and not data[1].isdigit()):
+            if len(data) > 2 or (len(data) == 2 and not is_digits(data[1])):
                 raise BadLine(f"remote frame '{frame}' has a bad length")
             return Skip("remote", ts_text)
         reusable = True
@@ -191,7 +192,7 @@ class ConsoleParser(LineParser):
             i += 3
         id_start, id_end, id_text = toks[i]
         len_tok = toks[i + 1][2]
-        if not (len_tok.startswith("[") and len_tok.endswith("]") and len_tok[1:-1].isdigit()):
+        if not (len_tok.startswith("[") and len_tok.endswith("]") and is_digits(len_tok[1:-1])):
             raise BadLine(f"data length '{len_tok}' must be '[n]'")
         ident = _identifier(id_text)
         n = int(len_tok[1:-1])

@@ -895,6 +895,12 @@ def _excerpt(text: str, width: int = 80) -> str:
     return text if len(text) <= width else text[:width - 3] + "..."
 
 
+def is_digits(text: str) -> bool:
+    """True for a non-empty run of ASCII digits (str.isdigit also accepts '²' or Arabic-Indic digits, which a
+    latin-1 decoded line may hold and int() refuses or misreads)."""
+    return text.isascii() and text.isdigit()
+
+
 def tokens(line: str) -> list[tuple[int, int, str]]:
     """Whitespace-separated tokens of a line with their spans: [(start, end, text)]."""
     return [(m.start(), m.end(), m.group()) for m in _TOKEN_RE.finditer(line)]

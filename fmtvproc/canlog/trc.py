@@ -41,6 +41,7 @@ from fmtvproc.canlog.read import (
     ReadContext,
     Skip,
     first_lines,
+    is_digits,
     iter_text_blocks_numbered,
     timestamps_origin,
     tokens,
@@ -77,7 +78,7 @@ def _data(data_toks, n: int) -> bytes:
 
 def _ts(tok: tuple[int, int, str]) -> tuple[str, tuple[int, int, int] | None]:
     start, end, text = tok
-    if not text or not all(c.isdigit() or c == "." for c in text) or text.count(".") > 1 or text[0] == "." \
+    if not text or not all(is_digits(c) or c == "." for c in text) or text.count(".") > 1 or text[0] == "." \
             or text[-1] == ".":
         raise BadLine(f"time offset '{text}' is not a number of milliseconds")
     dot = text.find(".")
@@ -106,7 +107,7 @@ class TrcParser(LineParser):
         return self._v2(line, toks) if self.v2 else self._v1(line, toks)
 
     def _v1(self, line: str, toks) -> LineFrame | Skip:
-        if not (toks[0][2].endswith(")") and toks[0][2][:-1].isdigit()):
+        if not (toks[0][2].endswith(")") and is_digits(toks[0][2][:-1])):
             raise BadLine("expected 'N)' message number")
         if len(toks) < 4:
             raise BadLine("line too short (truncated line?)")
@@ -118,7 +119,7 @@ class TrcParser(LineParser):
         i = 2
         choices = []
         if self.version != "1.0":
-            if toks[i][2].isdigit():  # 1.2/1.3 bus
+            if is_digits(toks[i][2]):  # 1.2/1.3 bus
                 bus.append((toks[i][0], toks[i][1]))
                 i += 1
             kind = toks[i][2]
@@ -137,7 +138,7 @@ class TrcParser(LineParser):
         i += 1
         if toks[i][2] == "-":
             i += 1
-        if len(toks) <= i or not toks[i][2].isdigit():
+        if len(toks) <= i or not is_digits(toks[i][2]):
             raise BadLine("data length code missing or not a number")
         dlc = int(toks[i][2])
         rest = toks[i + 1:]
@@ -154,7 +155,7 @@ class TrcParser(LineParser):
         col = self.columns
         if len(toks) <= max(col["O"], col["T"]):
             raise BadLine("line too short (truncated line?)")
-        if "N" in col and col["N"] < len(toks) and not toks[col["N"]][2].isdigit():
+        if "N" in col and col["N"] < len(toks) and not is_digits(toks[col["N"]][2]):
             raise BadLine(f"message number '{toks[col['N']][2]}' is not a number")
         ts_text, ts_span = _ts(toks[col["O"]])
         kind = toks[col["T"]][2]
@@ -173,7 +174,7 @@ class TrcParser(LineParser):
             raise BadLine("line too short (truncated line?)")
         can_id, extended = _hex_id(toks[col["I"]])
         len_col = col.get("L", col.get("l"))
-        if not toks[len_col][2].isdigit():
+        if not is_digits(toks[len_col][2]):
             raise BadLine(f"data length '{toks[len_col][2]}' is not a number")
         dlc = int(toks[len_col][2])
         if dlc > 8:

@@ -77,6 +77,7 @@ class _GridResampler:
                                            max_gap_s=self.max_gap_s))
             self.cursor = n
         out = np.concatenate(self.parts) if self.parts else np.zeros(0)
+        self.parts = []  # the pieces are in ``out`` now: free them before the next channel is finished
         return out[:n]
 
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from fmtvproc import j1939
 from fmtvproc.canlog.read import ReadReport, iter_log
 
-CHUNK_FRAMES = 500_000
+CHUNK_FRAMES = 250_000
 
 
 @dataclass
