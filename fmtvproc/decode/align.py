@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-STATE_CHANNELS = frozenset({"gear_selected", "gear_current", "tc_lockup", "torque_mode", "gear_park"})
-
 
 def time_base(end_s: float, period_s: float = 0.1) -> np.ndarray:
     """[s] 0, period, ... up to ``end_s``."""
