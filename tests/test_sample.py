@@ -49,13 +49,13 @@ def test_decoded_sample_passes_the_artifact_checker(decoded, check_artifact):
 
 
 def test_clock_offsets_recovered_for_epoch_logs(decoded, truth):
-    """Epoch-stamped logs: the estimated CAN-to-LapDAQ offset equals the truth within 10 ms on FTP-72 tests
-    (5 ms estimator grid + rounding) and 100 ms on coast-down days (smooth speed traces, weaker alignment)."""
+    """Epoch-stamped logs: the estimated CAN-to-LapDAQ offset equals the truth within 10 ms (the estimator's
+    5 ms grid plus the speed signals' rounding), on drive-cycle and coast-down days alike."""
     for test in truth["tests"]:
         if not test["epoch_timestamps"]:
             continue
         art = artifacts.read_table(decoded / "decoded" / f"{test['id']}.parquet", schema="decoded")
-        tol = 0.1 if test["id"] in ("021709_0020", "021809_0001") else 0.01
+        tol = 0.01
         if test["can_format"] == "blf":  # BLF times count from the file's start: the offset is absorbed there
             continue
         assert art.meta["clock_offset_s"] == pytest.approx(test["clock_offset_s"], abs=tol), test["id"]

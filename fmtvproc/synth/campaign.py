@@ -189,7 +189,9 @@ def coastdown_test(truth: T.Truth, test_id: str, date: str, fmt: str, start_utc:
             ok = np.flatnonzero(crossing & (table["vehicle_speed_kph"].to_numpy() >= RELEASE_KPH - 1.5))
             ok = ok[ok > 0]
             table = table.iloc[: int(ok[0]) + 1] if ok.size else table
-        table = table.copy()
+        # a piece starts in the state the previous one ended in: drop that duplicate sample, so that position and
+        # speed stay continuous over the joins of the one continuous record
+        table = (table.iloc[1:] if pieces else table).copy()
         table["time_s"] = table["time_s"] + t_now
         table["distance_m"] = table["distance_m"] + lap
         table["rel_wind_kph"], table["yaw_deg"] = _free_stream(table, table["distance_m"].to_numpy(), day, track,
@@ -209,7 +211,7 @@ def coastdown_test(truth: T.Truth, test_id: str, date: str, fmt: str, start_utc:
         c = coast(truth, day, track, start_lap_m=lap, start_kph=v_now, stop_kph=COAST_STOP_KPH, wind_mps=wind,
                   wind_from_deg=wind_dir)
         p_idle = pieces[-1][0]
-        idle = _idle_table(p_idle, c, t_now, lap)
+        idle = _idle_table(p_idle, c, t_now, lap).iloc[1:]
         runs.append({"run": k + 1, "start_point": starts[k % 2], "release_kph": float(c["v"][0]),
                      "start_time_s": t_now, "start_lap_m": float(np.mod(lap, track.lap_length_m)),
                      "time_90_to_20_s": _time_between(c["t"], c["v"], 90.0, 20.0)})
