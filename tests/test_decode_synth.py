@@ -85,3 +85,16 @@ def test_coastdown_recording_splits_into_runs():
     for run, fact in zip(runs, rec.facts["runs"], strict=True):
         assert run.vehicle_speed_kph.iloc[0] == pytest.approx(fact["release_kph"], abs=0.5)
         assert run.vehicle_speed_kph.iloc[-1] <= 15.0 and run.vehicle_speed_kph.iloc[-2] > 15.0
+
+
+def test_offset_at_the_search_limit_is_reported(drive, signals, tmp_path):
+    """A log 8 s off its LapDAQ record cannot be aligned within ±5 s: the stage says so instead of guessing."""
+    truth, rec = drive
+    path = tmp_path / "lapdaq.csv"
+    path.write_text(lapdaq_text(rec))
+    lap = read_lapdaq(path, load_track("apg_oval"))
+    result = decode_signals_to_table(signals, frames_epoch=rec.frames.epoch,
+                                     start_epoch_s=rec.start_utc.timestamp() - 8.0, lapdaq=lap,
+                                     engine=load_engine("cat_c7"), lap_length_m=T.track(truth).lap_length_m)
+    assert any("at the limit" in w for w in result.warnings)
+    assert any("differ by" in w for w in result.warnings)

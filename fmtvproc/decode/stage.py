@@ -19,6 +19,8 @@ from fmtvproc.j1939 import DecodedSignals
 
 #: a disagreement between the stated start and the estimated clock offset above this is reported (DESIGN.md §2)
 OFFSET_REPORT_S = 1.0
+#: [km/h] rms mismatch of wheel speed against d(LapDist)/dt above which the pairing of the files is in doubt
+POOR_MATCH_KPH = 3.0
 #: a channel reads missing where its source is silent this long (or 5 broadcast periods, if longer)
 MIN_GAP_S = 1.0
 REQUIRED = ("vehicle_speed_kph",)
@@ -122,6 +124,13 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
             if abs(offset) > OFFSET_REPORT_S:
                 warnings.append(f"CAN clock disagrees with the stated start by {offset:+.2f} s (estimated from wheel "
                                 f"speed against d(LapDist)/dt, rms {rms:.2f} km/h)")
+            if abs(offset) >= search_s - 0.05:
+                warnings.append(f"the clock offset {offset:+.2f} s is at the limit of the ±{search_s:g} s search: "
+                                "the CAN log may not belong to this LapDAQ record, or starts further off; the "
+                                "alignment is unreliable (check start_utc and the log's timestamps)")
+            if np.isfinite(rms) and rms > POOR_MATCH_KPH:
+                warnings.append(f"wheel speed and d(LapDist)/dt differ by {rms:.1f} km/h rms after alignment: check "
+                                "that the CAN log and the LapDAQ record are of the same test")
         for chunk in buffered:
             feed(chunk)
         buffered.clear()
