@@ -70,3 +70,17 @@ def test_coastdown_runs_written(decoded, truth):
     assert speed[0] > 88 and speed[-1] <= 15.0 and np.all(np.diff(speed) < 0.5)
     day = truth["truth"]["days"]["2009-02-17"]
     assert first.table.ambient_temp_c.mean() == pytest.approx(day["air_temp_c"], abs=0.2)
+
+
+def test_test_without_lapdaq_starts_at_its_first_frame(tmp_path):
+    """No LapDAQ record: the time base starts at the log's first frame (epoch log), not at the manifest's date."""
+    import shutil
+
+    camp = tmp_path / "camp"
+    shutil.copytree(SAMPLE, camp)
+    manifest = camp / "manifest.toml"
+    manifest.write_text(manifest.read_text().replace('lapdaq = "021909_0001_lapdaq.csv.gz"\n', ""))
+    assert run(["decode", str(manifest), "--tests", "021909_0001", "--out", str(tmp_path / "b")]) == 0
+    art = artifacts.read_table(tmp_path / "b" / "decoded" / "021909_0001.parquet")
+    assert 1360 < art.table.time_s.iloc[-1] < 1380  # the FTP-72's 1369 s, not hours from midnight
+    assert "ambient_temp_c" in art.table and art.meta["start_utc"].startswith("2009-02-19T")

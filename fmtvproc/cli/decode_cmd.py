@@ -91,6 +91,7 @@ def decode(
                 start = datetime(test.date.year, test.date.month, test.date.day, tzinfo=UTC).timestamp()
             res = table_from_decoded(chunks, start_epoch_s=start, lapdaq=lap, engine=engine,
                                      lap_length_m=track.lap_length_m, period_s=period_s, can_path=test.can_log)
+            start = res.meta["start_epoch_s"]  # the test's start: the LapDAQ's, or the log's first frame
             if test.weather is not None and start is not None:
                 if test.weather not in weather_cache:
                     weather_cache[test.weather] = read_weather(test.weather)

@@ -107,6 +107,7 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
     buffered: list = []
     resamplers: dict = {}
     shift = offset = None
+    start_effective = start_epoch_s
     rms = float("nan")
     t_max = -np.inf
 
@@ -162,12 +163,14 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
         if frames_epoch is None:
             frames_epoch = bool(decoded.epoch)
         if shift is None and chunk:  # CAN time relative to the test start (DESIGN.md §2)
-            if frames_epoch and start_epoch_s is not None:
-                shift = start_epoch_s
-            elif lapdaq is None:
-                shift = min(float(s.time_s.min()) for _, s in chunk)
-            else:
-                shift = 0.0  # a relative log is taken to start at the LapDAQ start
+            first_s = min(float(s.time_s.min()) for _, s in chunk)
+            if lapdaq is not None:  # the LapDAQ record defines the test: epoch logs against its start_utc,
+                shift = start_epoch_s if frames_epoch and start_epoch_s is not None else 0.0  # relative ones at it
+                start_effective = start_epoch_s
+            else:  # no LapDAQ: the test starts with the log's first frame
+                shift = first_s
+                start_effective = first_s if frames_epoch else (
+                    None if start_epoch_s is None else start_epoch_s + first_s)
         if offset is None:
             buffered.append(chunk)
             speed = [s for c in buffered for k, s in c if k == "vehicle_speed_kph"]
@@ -203,7 +206,7 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
     if not np.isfinite(table["vehicle_speed_kph"].to_numpy()).any():
         raise NoResultError("vehicle_speed_kph has no valid sample in the test's time window", path=can_path,
                             hint="check the CAN log belongs to this LapDAQ record (start times)")
-    meta = {"start_utc": _iso(start_epoch_s if frames_epoch or lapdaq is not None else None), "period_s": period_s,
+    meta = {"start_utc": _iso(start_effective), "start_epoch_s": start_effective, "period_s": period_s,
             "clock_offset_s": round(offset, 4), "clock_offset_rms_kph": None if np.isnan(rms) else round(rms, 4),
             "sources": sources, "notes": notes[:50]}
     return DecodedTest(table=table, meta=meta, warnings=warnings)
