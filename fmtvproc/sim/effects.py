@@ -117,10 +117,20 @@ class LockupSchedule:
         return p.with_(lockup_kph=np.asarray(self.lockup_kph, dtype=float))
 
 
+@dataclass(frozen=True)
+class LoadDependentShifts:
+    """Shift speeds that rise with load: both up and down speeds + ``gain_kph`` x pedal (0-1)."""
+
+    gain_kph: float
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(shift_load_gain_kph=self.gain_kph)
+
+
 EFFECTS = {
     "grade": Grade, "head_wind": HeadWind, "accessory": Accessory, "speed_limiter": SpeedLimiter,
     "fuel_meter_lag": FuelMeterLag, "payload": Payload, "overrun_fuel_cutoff": OverrunFuelCutoff,
-    "rr_warmup": RollingResistanceWarmup, "tc_lockup": LockupSchedule,
+    "rr_warmup": RollingResistanceWarmup, "tc_lockup": LockupSchedule, "load_dependent_shifts": LoadDependentShifts,
 }
 
 
@@ -155,6 +165,8 @@ def parse_effect(name: str, node) -> object:
     if name == "rr_warmup":
         return RollingResistanceWarmup(amplitude=node.number("amplitude", min=0.0, max=2.0),
                                        distance_constant_m=node.number("distance_constant_m", positive=True))
+    if name == "load_dependent_shifts":
+        return LoadDependentShifts(gain_kph=node.number("gain_kph", min=0.0, max=50.0))
     if name == "tc_lockup":
         speeds = node.numbers("lockup_kph")  # 0: always locked, negative: never
         return LockupSchedule(lockup_kph=tuple(float("inf") if v < 0 else v for v in speeds))

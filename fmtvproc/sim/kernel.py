@@ -27,8 +27,8 @@ S_JENG, S_IDLE, S_MAXRPM, S_TREF = 10, 11, 12, 13
 S_AUTO, S_LAUNCH, S_TOP, S_SHIFT_S, S_INTERRUPT, S_CLUTCH_CAP, S_LAUNCH_RPM = 14, 15, 16, 17, 18, 19, 20
 S_LAP, S_START, S_WIND, S_ACC_W, S_LIMIT, S_LIMIT_BAND, S_CUTOFF, S_RRA, S_RRD = 21, 22, 23, 24, 25, 26, 27, 28, 29
 S_KP, S_KI, S_KD, S_LOOKAHEAD_S, S_DT, S_NEUTRAL, S_V0_KPH = 30, 31, 32, 33, 34, 35, 36
-S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G = 37, 38, 39, 40
-N_SCALARS = 41
+S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G, S_SHIFT_LOAD = 37, 38, 39, 40, 41
+N_SCALARS = 42
 
 # --- output channels ------------------------------------------------------------------------------------------
 (C_TIME, C_SPEED, C_TARGET, C_RPM, C_TORQUE, C_PEDAL, C_BRAKE, C_FUEL, C_GEAR, C_LOCKUP, C_MODE, C_DIST, C_GRADE,
@@ -154,13 +154,15 @@ def resistance(v, x, s, grade_d, grade_f):
 
 
 @njit(cache=True)
-def _shift_logic(gear, shift_timer, vk, s, up, down):
-    """Speed-based schedule with the hysteresis of its up/down speeds; one shift at a time (study §4.4)."""
+def _shift_logic(gear, shift_timer, vk, s, up, down, load):
+    """Speed-based schedule with the hysteresis of its up/down speeds; one shift at a time (study §4.4). A
+    load-dependent schedule moves both speeds up by ``S_SHIFT_LOAD`` [km/h] x load (pedal, 0-1); 0 by default."""
     if shift_timer > 0.0:
         return gear, shift_timer - s[S_DT], False
-    if gear < int(s[S_TOP]) and vk > up[gear - 1]:
+    lift = s[S_SHIFT_LOAD] * load
+    if gear < int(s[S_TOP]) and vk > up[gear - 1] + lift:
         return gear + 1, s[S_SHIFT_S], True
-    if gear > int(s[S_LAUNCH]) and vk < down[gear - 1]:
+    if gear > int(s[S_LAUNCH]) and vk < down[gear - 1] + lift:
         return gear - 1, s[S_SHIFT_S], True
     return gear, 0.0, False
 
@@ -252,7 +254,7 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
         shifting = False
         if not neutral:
             old_gear = gear
-            gear, shift_timer, started = _shift_logic(gear, shift_timer, vk, s, up, down)
+            gear, shift_timer, started = _shift_logic(gear, shift_timer, vk, s, up, down, pedal)
             shifting = shift_timer > 0.0
             if started:
                 # the gearbox input inertia re-meshes: its kinetic energy change goes to the synchroniser/clutch
@@ -441,6 +443,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
     x = 0.0
     fuel_cum = 0.0
     e = np.zeros(N_CHANNELS)
+    eff_prev = 0.0
     mode = CONVERTER if auto else OPEN
     for k in range(n_steps):
         v = target_kph[k] / 3.6
@@ -448,7 +451,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         vk = v * 3.6
         a = (v_next - v) / dt
         v_mean = 0.5 * (v + v_next)
-        gear, shift_timer, _started = _shift_logic(gear, shift_timer, vk, s, up, down)
+        gear, shift_timer, _started = _shift_logic(gear, shift_timer, vk, s, up, down, eff_prev)
         ratio = g_ratio[gear - 1] * s[S_AXLE]
         eta = g_eff[gear - 1] * s[S_ETA_AXLE]
         j_in = s[S_JENG] + g_j[gear - 1]
@@ -515,6 +518,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         limited = t_e + t_acc > twot + 1e-6
         span = twot + tfr
         eff = min(max((t_e + t_acc + tfr) / span, 0.0), 1.0) if span > 0.0 else 0.0
+        eff_prev = eff
         t_brake = t_e + t_acc
         ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab)
         fuel_cum += ff / 3.6 * dt

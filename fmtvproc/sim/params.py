@@ -98,6 +98,7 @@ class SimParams:
     rr_warmup_amplitude: float = 0.0
     rr_warmup_distance_m: float = 1.0
     fuel_meter_lag_s: float = 0.0
+    shift_load_gain_kph: float = 0.0  # load-dependent schedule: shift speeds + gain x pedal (0-1)
     effects: tuple[str, ...] = ()
 
     @property

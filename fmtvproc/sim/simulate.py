@@ -60,6 +60,7 @@ def pack_scalars(p: SimParams, driver: Driver, dt_s: float, *, neutral: bool = F
     s[K.S_LOCKUP_S], s[K.S_LOCKUP_HYST], s[K.S_GOV_BAND] = LOCKUP_DURATION_S, LOCKUP_HYSTERESIS_KPH, \
         IDLE_GOVERNOR_BAND_RPM
     s[K.S_G] = G_MPS2
+    s[K.S_SHIFT_LOAD] = p.shift_load_gain_kph
     return s
 
 

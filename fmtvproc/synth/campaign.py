@@ -79,7 +79,7 @@ def truth_params(truth: T.Truth, day: T.Day, *, drive_day: bool, start_lap_m: fl
         fuel_speed_rpm=np.asarray(fmap.speed_rpm), fuel_torque_nm=np.asarray(fmap.torque_nm),
         fuel_kgph=np.asarray(fmap.fuel_kgph),
         tc_capacity_factor=base.tc_capacity_factor * truth.converter_k_factor / base.tc_capacity_factor[0],
-        up_kph=up, down_kph=down, effects=(),
+        up_kph=up, down_kph=down, effects=(), shift_load_gain_kph=truth.shift_load_gain_kph,
     )
     effects = [E.Grade(T.track(truth), start_lap_distance_m=start_lap_m),
                E.Accessory(truth.accessory_kw + extra_accessory_kw), E.FuelMeterLag(truth.fuel_meter_lag_s)]

@@ -74,6 +74,8 @@ class Truth:
     # the oval's true curve slope (run per rise): the config takes the study's "1:42" as grade and flags it
     # "verify against survey"; the truth is that it is mostly banking, a far milder climb
     track_curve_run_per_rise: float = 420.0
+    # a load-dependent shift schedule: shift speeds + gain x pedal (0 = speed-based, as the study found)
+    shift_load_gain_kph: float = 0.0
     outlier_test: str = ""
     outlier_accessory_kw: float = 0.0
 
