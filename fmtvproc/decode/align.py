@@ -51,7 +51,12 @@ def estimate_offset_s(can_t_s, can_speed_kph, lap_t_s, lap_speed_kph, *, search_
     can_t_s, can_v = can_t_s[ok], can_v[ok]
     lap_t_s = np.asarray(lap_t_s, float)
     lap_v = _smooth(np.asarray(lap_speed_kph, float))
-    inner = (lap_t_s > lap_t_s[0] + search_s) & (lap_t_s < lap_t_s[-1] - search_s)
+    if can_t_s.size < 50:
+        return 0.0, float("nan")
+    # compare only where both records are, less the search range at either end
+    lo = max(lap_t_s[0], can_t_s.min()) + search_s
+    hi = min(lap_t_s[-1], can_t_s.max()) - search_s
+    inner = (lap_t_s > lo) & (lap_t_s < hi)
     t, ref = lap_t_s[inner], lap_v[inner]
     if t.size < 50 or can_t_s.size < 50:
         return 0.0, float("nan")

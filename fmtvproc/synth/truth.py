@@ -156,6 +156,7 @@ def sample_truth(seed: int, overrides: dict | None = None) -> Truth:
         anemometer_angle_offset_deg=u(-2.0, 2.0), fuel_meter_lag_s=u(1.0, 2.0), speed_limiter_kph=90.5,
         driver_kp=u(45, 60), driver_ki=u(0.4, 0.6), driver_lookahead_s=u(-0.3, -0.1), days=days,
         outlier_test="021709_0005", outlier_accessory_kw=u(6.0, 7.0), track_curve_run_per_rise=u(380.0, 460.0),
+        shift_load_gain_kph=0.0,
     )
     for key, value in (overrides or {}).items():
         if key not in fields:
