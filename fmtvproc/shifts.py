@@ -23,6 +23,8 @@ from fmtvproc.errors import InputDataError, NoResultError
 
 #: a load slope counts when significant at this level *and* it moves the shift speed by more than
 LOAD_P_VALUE = 0.01
+#: short names of the load variables in the output columns (tq: actual % torque SPN 513, app: pedal SPN 91)
+LOAD_NAMES = {"engine_torque_pct": "tq", "accel_pedal_pct": "app"}
 LOAD_EFFECT_KPH = 1.0
 
 
@@ -95,10 +97,10 @@ def _load_regression(group: pd.DataFrame) -> dict:
         if len(group) < 5 or not np.isfinite(x).all() or np.std(x) == 0:
             continue
         fit = sm.OLS(group["speed_kph"].to_numpy(), sm.add_constant(x)).fit()
-        name = col.removesuffix("_pct")
-        out[f"{name}_slope_kph_per_pct"] = float(fit.params[1])
-        out[f"{name}_p_value"] = float(fit.pvalues[1])
-        out[f"{name}_effect_kph"] = float(abs(fit.params[1]) * (np.quantile(x, 0.9) - np.quantile(x, 0.1)))
+        name = LOAD_NAMES[col]
+        out[f"slope_{name}_kph_per_pct"] = float(fit.params[1])
+        out[f"p_value_{name}"] = float(fit.pvalues[1])
+        out[f"effect_{name}_kph"] = float(abs(fit.params[1]) * (np.quantile(x, 0.9) - np.quantile(x, 0.1)))
     return out
 
 
@@ -120,9 +122,9 @@ def analyse(events: pd.DataFrame, *, n_gears: int) -> ShiftAnalysis:
     up = {(r["from_gear"], r["to_gear"]): r["speed_kph"] for r in rows if r["direction"] == "up"}
     down = {(r["from_gear"], r["to_gear"]): r["speed_kph"] for r in rows if r["direction"] == "down"}
     load_bound = []
-    for col in ("engine_torque", "accel_pedal"):
-        if f"{col}_p_value" in table:
-            sig = (table[f"{col}_p_value"] < LOAD_P_VALUE) & (table[f"{col}_effect_kph"] > LOAD_EFFECT_KPH)
+    for name in LOAD_NAMES.values():
+        if f"p_value_{name}" in table:
+            sig = (table[f"p_value_{name}"] < LOAD_P_VALUE) & (table[f"effect_{name}_kph"] > LOAD_EFFECT_KPH)
             load_bound.append(sig.fillna(False))
     speed_based = not (load_bound and bool(np.logical_or.reduce([s.to_numpy() for s in load_bound]).any()))
     return ShiftAnalysis(latency_s=latency, events=events, table=table, skipped=tuple(skipped),

@@ -1,0 +1,84 @@
+"""``fmtvproc shifts``: the speed-based shift schedule from the requested-shift events of decoded tests."""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+from typing import Annotated
+
+import pandas as pd
+import typer
+
+from fmtvproc import artifacts, plots
+from fmtvproc.cli.output import OPTIONS, emit, warn
+from fmtvproc.config import load_transmission, load_vehicle
+from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
+from fmtvproc.paths import campaign_paths
+from fmtvproc.shifts import analyse, request_events
+
+UNITS = {"slope_tq_kph_per_pct": "km/h/%", "slope_app_kph_per_pct": "km/h/%"}
+
+
+def shifts(
+    inputs: Annotated[list[str] | None, typer.Argument(help="decoded tables (default build/<campaign>/decoded)")]
+    = None,
+    test: Annotated[list[str] | None, typer.Option("--test", help="only these test ids (repeatable)")] = None,
+    transmission: Annotated[str | None, typer.Option("--transmission", help="gearbox config (default: the "
+                                                     "vehicle's)")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="params folder (default build/<campaign>/params)")]
+    = None,
+):
+    """Extract the shift schedule (study §4.4): requested shifts per gear pair, the mean speed after removing the
+    request latency, skipped pairs, the order check, and whether the schedule depends on load."""
+    paths = campaign_paths(OPTIONS.campaign)
+    files = [Path(f) for item in (inputs or [str(paths.stage_dir("decoded") / "*.parquet")])
+             for f in sorted(glob.glob(item))]
+    if not files:
+        raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
+    events, used, vehicle_name = [], [], None
+    for f in files:
+        try:
+            art = artifacts.read_table(f, schema="decoded")
+        except FmtvprocError as exc:
+            warn(exc.message())
+            continue
+        test_id = art.config.get("test", f.stem)
+        if (test and test_id not in test) or art.config.get("kind", "drive_cycle") != "drive_cycle":
+            continue
+        vehicle_name = vehicle_name or art.config.get("vehicle")
+        box = load_transmission(transmission or load_vehicle(vehicle_name or "fmtv_m1078_a1r").transmission)
+        try:
+            ev = request_events(art.table, test_id=test_id, n_gears=box.n_gears, path=f)
+        except FmtvprocError as exc:
+            warn(exc.message())
+            continue
+        if ev.empty:
+            warn(f"{f}: no requested shift in test {test_id}")
+            continue
+        events.append(ev)
+        used.append(f)
+    if not events:
+        raise NoResultError("no test with requested shifts", hint="give decoded drive-cycle tests (--test ID)")
+    result = analyse(pd.concat(events, ignore_index=True), n_gears=box.n_gears)
+    folder = out or paths.stage_dir("params")
+    target = artifacts.write_table(
+        result.table, folder / "shift_schedule.parquet", schema="shift_schedule/1", units=UNITS,
+        sources=artifacts.source_entries(used), config={"transmission": box.name, "tests": sorted(set(
+            e.test.iloc[0] for e in events))},
+        meta={"latency_s": result.latency_s, "skipped": list(result.skipped),
+              "order_problems": list(result.order_problems), "speed_based": result.speed_based})
+    plots.shift_histograms(result, folder / "figures" / "shift_histograms.png")
+    plots.shift_schedule(result.table, folder / "figures" / "shift_schedule.png")
+    lines = [f"{len(result.events)} requested shifts in {len(used)} tests; request latency {result.latency_s:.3f} s "
+             "(estimated)", "shift event  speed [km/h]  median  std   n"]
+    for r in result.table.itertuples():
+        lines.append(f"{r.direction:>4} {r.from_gear}-{r.to_gear}     {r.speed_kph:8.2f}  {r.median_kph:6.2f} "
+                     f"{r.std_kph:5.2f} {r.count:4d}")
+    lines.append("skipped: " + (", ".join(result.skipped) or "none"))
+    lines.append("order check: " + ("; ".join(result.order_problems) or "ordered"))
+    lines.append("schedule is " + ("speed-based (no load slope matters)" if result.speed_based
+                                   else "LOAD-DEPENDENT: shift speed rises with torque/pedal (see slopes)"))
+    lines.append(f"schedule: {target}")
+    emit({"schedule": result.table.to_dict(orient="records"), "latency_s": result.latency_s,
+          "skipped": list(result.skipped), "order_problems": list(result.order_problems),
+          "speed_based": result.speed_based, "artifact": str(target)}, lines)

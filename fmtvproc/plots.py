@@ -1,0 +1,55 @@
+"""Figures (PNG, matplotlib without a screen). An edge module: it draws what the computation returned."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def shift_histograms(analysis, path: Path) -> Path:
+    """One histogram of vehicle speed per gear pair with its mean (study Figures 13/14)."""
+    groups = list(analysis.events.groupby(["direction", "from_gear", "to_gear"], sort=True))
+    cols = 5
+    rows = max(1, math.ceil(len(groups) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False)
+    for ax in axes.flat[len(groups):]:
+        ax.axis("off")
+    for ax, ((direction, a, b), g) in zip(axes.flat, groups, strict=False):
+        ax.hist(g["speed_kph"], bins=15, color="tab:blue" if direction == "up" else "tab:orange")
+        ax.axvline(g["speed_kph"].mean(), color="k", lw=1)
+        ax.set_title(f"{'US' if direction == 'up' else 'DS'}_{a}-{b}: {g['speed_kph'].mean():.2f} km/h (n={len(g)})",
+                     fontsize=8)
+        ax.set_xlabel("vehicle speed [km/h]", fontsize=7)
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def shift_schedule(table, path: Path) -> Path:
+    """The extracted schedule: shift speed per gear pair, up and down (study Figure 28)."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for direction, marker in (("up", "^"), ("down", "v")):
+        t = table[table["direction"] == direction]
+        gears = t["from_gear"] if direction == "up" else t["to_gear"]
+        ax.errorbar(t["speed_kph"], gears + (0.5 if direction == "up" else 0.5), xerr=t["std_kph"], fmt=marker,
+                    label=f"{direction}shift", capsize=3)
+    ax.set_xlabel("vehicle speed [km/h]")
+    ax.set_ylabel("gear pair (lower gear + 0.5)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    return _save(fig, path)

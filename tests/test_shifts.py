@@ -1,0 +1,120 @@
+"""Shift schedule extraction against the emulator's truth (study §4.4; issue: every true shift speed within
+0.5 km/h, skipped gears named, a load-dependent truth detected, the gear sequence reproduced on >= 95 %)."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fmtvproc import artifacts
+from fmtvproc.cli.main import run
+from fmtvproc.config.cycle import DriveCycle
+from fmtvproc.errors import InputDataError
+from fmtvproc.shifts import analyse, request_events, schedule_arrays
+from fmtvproc.sim import simulate as S
+from fmtvproc.sim.model import load_sim_model
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009"
+DRIVE = ["021709_0003", "021709_0009", "021909_0001", "021909_0006"]
+
+
+def _decode(campaign: Path, out: Path, tests) -> list:
+    args = ["decode", str(campaign / "manifest.toml"), "--out", str(out)]
+    for t in tests:
+        args += ["--tests", t]
+    assert run(args) == 0
+    return [artifacts.read_table(out / "decoded" / f"{t}.parquet") for t in tests]
+
+
+@pytest.fixture(scope="module")
+def sample_tables(tmp_path_factory):
+    return _decode(SAMPLE, tmp_path_factory.mktemp("b"), DRIVE)
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return tomllib.loads((SAMPLE / "truth.toml").read_text())["truth"]
+
+
+def _events(tables):
+    return pd.concat([request_events(a.table, test_id=a.config["test"], n_gears=7) for a in tables],
+                     ignore_index=True)
+
+
+def test_true_shift_speeds_recovered_within_half_a_kph(sample_tables, truth):
+    result = analyse(_events(sample_tables), n_gears=7)
+    for r in result.table.itertuples():
+        key = f"{r.from_gear}-{r.to_gear}"
+        true = truth["up_kph" if r.direction == "up" else "down_kph"][key]
+        assert r.speed_kph == pytest.approx(true, abs=0.5), (r.direction, key)
+    assert result.skipped == ("up 1-2", "down 2-1")  # the Allison skips 1st (study §3.1)
+    assert result.order_problems == () and result.speed_based
+    assert 0.05 < result.latency_s < 0.4  # ETC2 100 ms + the 10 Hz time base + the truth's own step
+
+
+def test_a_naive_reading_at_the_sample_is_off(sample_tables, truth):
+    """Without the latency correction at least one pair is off by more than the 0.5 km/h the issue allows."""
+    ev = _events(sample_tables)
+    naive = ev.groupby(["direction", "from_gear", "to_gear"])["raw_speed_kph"].mean()
+    worst = max(abs(v - truth["up_kph" if d == "up" else "down_kph"][f"{a}-{b}"]) for (d, a, b), v in naive.items())
+    assert worst > 0.5
+
+
+def test_extracted_schedule_reproduces_the_gear_sequence(sample_tables):
+    """The measured speed trace driven kinematically with the extracted schedule gives the measured gear on
+    at least 95 % of the moving samples (issue)."""
+    result = analyse(_events(sample_tables), n_gears=7)
+    up, down = schedule_arrays(result.table, 7)
+    params = load_sim_model("fmtv_allison_baseline").params().with_(up_kph=up, down_kph=down)
+    for art in sample_tables:
+        t = art.table.dropna(subset=["vehicle_speed_kph", "gear_selected"])
+        cycle = DriveCycle(name="measured", time_s=t.time_s.to_numpy() - t.time_s.iloc[0],
+                           speed_kph=t.vehicle_speed_kph.to_numpy(), path=Path("measured"))
+        sim = S.simulate_cycle(params, cycle, method="kinematic", dt_s=0.05).table
+        n = min(len(sim), len(t))
+        measured = t.gear_selected.to_numpy()[:n]
+        moving = t.vehicle_speed_kph.to_numpy()[:n] > 0.5
+        agree = np.mean(sim.gear_selected.to_numpy()[:n][moving] == measured[moving])
+        assert agree >= 0.95, (art.config["test"], agree)
+
+
+def test_load_dependent_truth_is_detected(tmp_path):
+    """A truth whose shift speeds rise 6 km/h from released to full pedal is reported as load-dependent."""
+    camp = tmp_path / "c"
+    assert run(["synth", str(camp), "--seed", "5", "--effect", "shift_load_gain_kph=6", "--tests", "021709_0003",
+                "--tests", "021709_0009"]) == 0
+    tables = _decode(camp, tmp_path / "b", ["021709_0003", "021709_0009"])
+    assert not analyse(_events(tables), n_gears=7).speed_based
+
+
+def test_order_break_is_reported_naming_the_pairs():
+    """Extracted speeds that break the order (as the study's printed §4.4 table does) are named."""
+    rows = [("up", 3, 4, 28.23), ("up", 4, 5, 22.46), ("down", 5, 4, 24.05), ("down", 4, 3, 16.95)]
+    ev = pd.DataFrame([{"test": "x", "time_s": float(i), "direction": d, "from_gear": a, "to_gear": b,
+                        "raw_speed_kph": v + 0.01 * (i % 3), "accel_kph_per_s": 0.0, "engine_torque_pct": np.nan,
+                        "accel_pedal_pct": np.nan} for i, (d, a, b, v) in enumerate(rows * 5)])
+    result = analyse(ev, n_gears=7)
+    text = "; ".join(result.order_problems)
+    assert "up 3-4" in text and "up 4-5" in text and "down 5-4" in text
+
+
+def test_missing_gear_channel_is_a_clear_error():
+    with pytest.raises(InputDataError, match="no gear_current channel"):
+        request_events(pd.DataFrame({"time_s": [0.0, 0.1], "vehicle_speed_kph": [1.0, 2.0],
+                                     "gear_selected": [2, 3]}))
+
+
+def test_shifts_command_writes_a_checked_artifact(sample_tables, tmp_path, check_artifact, capsys):
+    import json
+
+    files = [str(a.path) for a in sample_tables]
+    assert run(["--json", "shifts", *files, "--out", str(tmp_path)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["skipped"] == ["up 1-2", "down 2-1"] and summary["speed_based"]
+    status, output = check_artifact(tmp_path / "shift_schedule.parquet")
+    assert status == 0, output
+    assert (tmp_path / "figures" / "shift_histograms.png").stat().st_size > 10_000
