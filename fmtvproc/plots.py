@@ -53,3 +53,18 @@ def shift_schedule(table, path: Path) -> Path:
     ax.legend()
     fig.tight_layout()
     return _save(fig, path)
+
+
+def gear_comparison(time_s, speed_kph, measured, simulated, title: str, path: Path) -> Path:
+    """Measured against simulated gear position over a cycle, with the speed trace (study Figure 29)."""
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 5), sharex=True)
+    ax1.plot(time_s, speed_kph, lw=0.8)
+    ax1.set_ylabel("speed [km/h]")
+    ax1.set_title(title, fontsize=9)
+    ax2.step(time_s, measured, where="post", lw=1.0, label="measured")
+    ax2.step(time_s, simulated, where="post", lw=0.8, ls="--", label="simulated")
+    ax2.set_ylabel("gear")
+    ax2.set_xlabel("time [s]")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)

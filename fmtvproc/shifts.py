@@ -141,3 +141,23 @@ def schedule_arrays(table: pd.DataFrame, n_gears: int) -> tuple[np.ndarray, np.n
         else:
             down[r.from_gear - 1] = r.speed_kph
     return up, down
+
+
+def gear_agreement(params, table: pd.DataFrame, up: np.ndarray, down: np.ndarray) -> tuple[pd.DataFrame, float]:
+    """Drive a decoded test's measured speed kinematically with a schedule; the measured and simulated gear per
+    sample and the share of moving samples on which they agree (issue 8: >= 95 %; study Figure 29)."""
+    from fmtvproc.config.cycle import DriveCycle
+    from fmtvproc.sim.simulate import simulate_cycle
+
+    t = table.dropna(subset=["vehicle_speed_kph", "gear_selected"])
+    cycle = DriveCycle(name="measured", time_s=t["time_s"].to_numpy() - t["time_s"].iloc[0],
+                       speed_kph=t["vehicle_speed_kph"].to_numpy(), path=None)
+    sim = simulate_cycle(params.with_(up_kph=up, down_kph=down), cycle, method="kinematic", dt_s=0.05).table
+    n = min(len(sim), len(t))
+    out = pd.DataFrame({"time_s": t["time_s"].to_numpy()[:n],
+                        "vehicle_speed_kph": t["vehicle_speed_kph"].to_numpy()[:n],
+                        "measured_gear": t["gear_selected"].to_numpy()[:n],
+                        "simulated_gear": sim["gear_selected"].to_numpy()[:n]})
+    moving = out["vehicle_speed_kph"] > 0.5
+    agree = float(np.mean(out["measured_gear"][moving] == out["simulated_gear"][moving])) if moving.any() else 0.0
+    return out, agree

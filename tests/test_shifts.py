@@ -12,10 +12,8 @@ import pytest
 
 from fmtvproc import artifacts
 from fmtvproc.cli.main import run
-from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.errors import InputDataError
-from fmtvproc.shifts import analyse, request_events, schedule_arrays
-from fmtvproc.sim import simulate as S
+from fmtvproc.shifts import analyse, gear_agreement, request_events, schedule_arrays
 from fmtvproc.sim.model import load_sim_model
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009"
@@ -69,17 +67,13 @@ def test_extracted_schedule_reproduces_the_gear_sequence(sample_tables):
     at least 95 % of the moving samples (issue)."""
     result = analyse(_events(sample_tables), n_gears=7)
     up, down = schedule_arrays(result.table, 7)
-    params = load_sim_model("fmtv_allison_baseline").params().with_(up_kph=up, down_kph=down)
+    params = load_sim_model("fmtv_allison_baseline").params()
     for art in sample_tables:
-        t = art.table.dropna(subset=["vehicle_speed_kph", "gear_selected"])
-        cycle = DriveCycle(name="measured", time_s=t.time_s.to_numpy() - t.time_s.iloc[0],
-                           speed_kph=t.vehicle_speed_kph.to_numpy(), path=Path("measured"))
-        sim = S.simulate_cycle(params, cycle, method="kinematic", dt_s=0.05).table
-        n = min(len(sim), len(t))
-        measured = t.gear_selected.to_numpy()[:n]
-        moving = t.vehicle_speed_kph.to_numpy()[:n] > 0.5
-        agree = np.mean(sim.gear_selected.to_numpy()[:n][moving] == measured[moving])
+        _, agree = gear_agreement(params, art.table, up, down)
         assert agree >= 0.95, (art.config["test"], agree)
+    # and it can fail: a schedule 5 km/h too high disagrees far more often
+    _, worse = gear_agreement(params, sample_tables[0].table, up + 5.0, down + 5.0)
+    assert worse < 0.9
 
 
 def test_load_dependent_truth_is_detected(tmp_path):

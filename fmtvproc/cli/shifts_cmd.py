@@ -14,7 +14,8 @@ from fmtvproc.cli.output import OPTIONS, emit, warn
 from fmtvproc.config import load_transmission, load_vehicle
 from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
 from fmtvproc.paths import campaign_paths
-from fmtvproc.shifts import analyse, request_events
+from fmtvproc.shifts import analyse, gear_agreement, request_events, schedule_arrays
+from fmtvproc.sim.model import load_sim_model
 
 UNITS = {"slope_tq_kph_per_pct": "km/h/%", "slope_app_kph_per_pct": "km/h/%"}
 
@@ -27,6 +28,8 @@ def shifts(
                                                      "vehicle's)")] = None,
     out: Annotated[Path | None, typer.Option("--out", help="params folder (default build/<campaign>/params)")]
     = None,
+    model: Annotated[str, typer.Option("--model", help="model for the gear comparison (Figure 29)")]
+    = "fmtv_allison_baseline",
 ):
     """Extract the shift schedule (study §4.4): requested shifts per gear pair, the mean speed after removing the
     request latency, skipped pairs, the order check, and whether the schedule depends on load."""
@@ -35,7 +38,7 @@ def shifts(
              for f in sorted(glob.glob(item))]
     if not files:
         raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
-    events, used, vehicle_name = [], [], None
+    events, used, tables, vehicle_name = [], [], [], None
     for f in files:
         try:
             art = artifacts.read_table(f, schema="decoded")
@@ -57,6 +60,7 @@ def shifts(
             continue
         events.append(ev)
         used.append(f)
+        tables.append(art)
     if not events:
         raise NoResultError("no test with requested shifts", hint="give decoded drive-cycle tests (--test ID)")
     result = analyse(pd.concat(events, ignore_index=True), n_gears=box.n_gears)
@@ -69,6 +73,14 @@ def shifts(
               "order_problems": list(result.order_problems), "speed_based": result.speed_based})
     plots.shift_histograms(result, folder / "figures" / "shift_histograms.png")
     plots.shift_schedule(result.table, folder / "figures" / "shift_schedule.png")
+    # study Figure 29: measured vs simulated gear over the correlation test (021909_0003 in the study)
+    up, down = schedule_arrays(result.table, box.n_gears)
+    params = load_sim_model(model).params()
+    compare = next((a for a in tables if a.config.get("test") == "021909_0003"), tables[0])
+    gears, agreement = gear_agreement(params, compare.table, up, down)
+    plots.gear_comparison(gears.time_s, gears.vehicle_speed_kph, gears.measured_gear, gears.simulated_gear,
+                          f"{compare.config.get('test')}: gear, measured vs simulated with the extracted schedule "
+                          f"({100 * agreement:.1f} % agree)", folder / "figures" / "gear_comparison.png")
     lines = [f"{len(result.events)} requested shifts in {len(used)} tests; request latency {result.latency_s:.3f} s "
              "(estimated)", "shift event  speed [km/h]  median  std   n"]
     for r in result.table.itertuples():
@@ -78,7 +90,9 @@ def shifts(
     lines.append("order check: " + ("; ".join(result.order_problems) or "ordered"))
     lines.append("schedule is " + ("speed-based (no load slope matters)" if result.speed_based
                                    else "LOAD-DEPENDENT: shift speed rises with torque/pedal (see slopes)"))
+    lines.append(f"simulated gear with this schedule agrees with the measured one on {100 * agreement:.1f} % of the "
+                 f"moving samples of {compare.config.get('test')}")
     lines.append(f"schedule: {target}")
     emit({"schedule": result.table.to_dict(orient="records"), "latency_s": result.latency_s,
           "skipped": list(result.skipped), "order_problems": list(result.order_problems),
-          "speed_based": result.speed_based, "artifact": str(target)}, lines)
+          "speed_based": result.speed_based, "gear_agreement": agreement, "artifact": str(target)}, lines)
