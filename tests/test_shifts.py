@@ -109,6 +109,6 @@ def test_shifts_command_writes_a_checked_artifact(sample_tables, tmp_path, check
     assert run(["--json", "shifts", *files, "--out", str(tmp_path)]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["skipped"] == ["up 1-2", "down 2-1"] and summary["speed_based"]
-    status, output = check_artifact(tmp_path / "shift_schedule.parquet")
+    status, output = check_artifact(tmp_path / "shift_schedule.parquet", tmp_path / "shift_events.parquet")
     assert status == 0, output
     assert (tmp_path / "figures" / "shift_histograms.png").stat().st_size > 10_000
