@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from fmtvproc import __version__
+from fmtvproc.atomic import atomic_write
 from fmtvproc.errors import ArtifactError, InputDataError
 from fmtvproc.units import unit_of
 
@@ -114,30 +113,15 @@ def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: 
     # keep pandas' own metadata out: it records the pandas version and index details that would make the
     # bytes depend on the environment rather than on the data
     schema_arrow = schema_arrow.with_metadata({k.encode(): v.encode() for k, v in metadata.items()})
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise ArtifactError(f"cannot create the artifact folder or file: {exc.strerror or exc}", path=path,
-                            hint="check the output folder is a writable directory") from exc
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            # row groups converted one at a time: a long table never exists twice in memory (pandas and Arrow)
-            with pq.ParquetWriter(fh, schema_arrow, compression="zstd", write_statistics=True) as writer:
-                for start in range(0, max(len(table), 1), ROW_GROUP_ROWS):
-                    part = pa.Table.from_pandas(table.iloc[start:start + ROW_GROUP_ROWS], schema=schema_arrow,
-                                                preserve_index=False)
-                    writer.write_table(part)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp_name, path)
-    except BaseException as exc:
-        Path(tmp_name).unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise ArtifactError(f"cannot write artifact: {exc.strerror or exc}", path=path,
-                                hint="check the folder exists and is writable, and the disk is not full") from exc
-        raise
-    return path
+    def write(fh):
+        # row groups converted one at a time: a long table never exists twice in memory (pandas and Arrow)
+        with pq.ParquetWriter(fh, schema_arrow, compression="zstd", write_statistics=True) as writer:
+            for start in range(0, max(len(table), 1), ROW_GROUP_ROWS):
+                part = pa.Table.from_pandas(table.iloc[start:start + ROW_GROUP_ROWS], schema=schema_arrow,
+                                            preserve_index=False)
+                writer.write_table(part)
+
+    return atomic_write(path, write, make_parents=True)
 
 
 def read_table(path: str | Path, *, schema: str | None = None, required: Iterable[str] = ()) -> Artifact:

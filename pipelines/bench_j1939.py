@@ -14,10 +14,10 @@ Run: ``.venv/bin/python pipelines/bench_j1939.py [--frames N]``.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import numpy as np
+from bench import median_s  # noqa: E402  (the sibling bench module)
 
 from fmtvproc import j1939
 from fmtvproc.canlog.frames import FrameArrays
@@ -68,16 +68,6 @@ def bench_decode_reference(frames: FrameArrays, db) -> dict[str, np.ndarray]:
         for name, value in decode_message(frame_id, blob[8 * i:8 * i + dlc], decode_choices=False).items():
             out.setdefault(name, []).append(value)
     return {name: np.asarray(values, float) for name, values in out.items()}
-
-
-def median_s(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

@@ -41,7 +41,6 @@ import gzip
 import math
 import os
 import re
-import tempfile
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
@@ -50,9 +49,10 @@ from pathlib import Path
 
 import numpy as np
 
+from fmtvproc.atomic import atomic_write as _atomic_write
 from fmtvproc.canlog import registry
 from fmtvproc.canlog.frames import FrameArrays
-from fmtvproc.errors import ArtifactError, InputDataError
+from fmtvproc.errors import InputDataError
 
 #: a file whose first frame is later than this [s] is taken to carry epoch time (1e8 s is 1973-03-03 UTC)
 EPOCH_THRESHOLD_S = 1e8
@@ -378,32 +378,8 @@ def _sniff_text_format(path: Path, compressed: bool, fallback: str) -> str:
 
 
 def atomic_write(path: Path, write: Callable, *, gzip_text: bool = False) -> Path:
-    """Write through ``write(binary_file)`` to a temporary file beside ``path``, then rename it over ``path``.
-
-    With ``gzip_text`` the stream is gzip-compressed deterministically (no file name, modification time 0)."""
-    path = Path(path)
-    try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise ArtifactError(f"cannot create the file: {exc.strerror or exc}", path=path,
-                            hint="check the output folder exists and is writable") from exc
-    try:
-        with os.fdopen(fd, "w+b") as raw:
-            if gzip_text:
-                with gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0, compresslevel=6) as gz:
-                    write(gz)
-            else:
-                write(raw)
-            raw.flush()
-            os.fsync(raw.fileno())
-        os.replace(tmp_name, path)
-    except BaseException as exc:
-        Path(tmp_name).unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise ArtifactError(f"cannot write the file: {exc.strerror or exc}", path=path,
-                                hint="check the folder is writable and the disk is not full") from exc
-        raise
-    return path
+    """Write through ``write(binary_file)`` atomically (fmtvproc.atomic); ``gzip_text`` compresses at level 6."""
+    return _atomic_write(path, write, gzip_level=6 if gzip_text else None)
 
 
 def check_frames(frames: FrameArrays) -> None:

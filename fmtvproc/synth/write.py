@@ -3,13 +3,12 @@ truth.toml. Every file is written atomically; the same seed and options give the
 
 from __future__ import annotations
 
-import os
-import tempfile
 from datetime import timedelta
 from pathlib import Path
 
 import numpy as np
 
+from fmtvproc.atomic import atomic_write
 from fmtvproc.synth import campaign as C
 from fmtvproc.synth.campaign import campaign_summary
 from fmtvproc.synth.toml_out import dumps
@@ -21,31 +20,11 @@ FORMAT_OF = {"blf": "blf", "asc": "asc", "asc.gz": "asc", "log": "candump", "log
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda fh: fh.write(text.encode("utf-8")))
 
 
 def _atomic_gzip(path: Path, text: str) -> None:
-    """Deterministic gzip (no file name, mtime 0) written atomically."""
-    import gzip
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as raw, gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0,
-                                                       compresslevel=9) as fh:
-            fh.write(text.encode("utf-8"))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda fh: fh.write(text.encode("utf-8")), gzip_level=9)
 
 
 def lapdaq_text(rec: C.Recording) -> str:
