@@ -6,9 +6,9 @@ CAMPAIGN ?= fmtv_m1078_2009
 SIM := build/$(CAMPAIGN)/sim
 MODELS := fmtv_allison_baseline fmtv_eaton_base_fd fmtv_zf_base_fd
 
-.PHONY: all configs decode shifts fdr simulate
+.PHONY: all configs decode shifts economy fdr simulate
 
-all: configs decode shifts fdr simulate
+all: configs decode shifts economy fdr simulate
 
 # every config under configs/ loads and passes its checks (sources, ranges, schedule order, WOT power)
 configs:
@@ -21,6 +21,10 @@ decode:
 # study §4.4: the speed-based shift schedule from the drive-cycle tests' requested shifts
 shifts: decode
 	$(FMTVPROC) --campaign $(CAMPAIGN) shifts
+
+# study §4.4: fuel economy per test and for the campaign, with the outlier test
+economy: decode
+	$(FMTVPROC) --campaign $(CAMPAIGN) economy
 
 # study §7.3: N/V and the final drive for the AMT variants
 fdr:

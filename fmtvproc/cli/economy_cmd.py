@@ -1,0 +1,62 @@
+"""``fmtvproc economy``: fuel used, distance and fuel economy per test, campaign statistics and the outlier test."""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fmtvproc import artifacts
+from fmtvproc.cli.output import OPTIONS, emit, warn
+from fmtvproc.config import load_fuel
+from fmtvproc.economy import campaign_economy, economy_of_test
+from fmtvproc.errors import FmtvprocError, UsageError
+from fmtvproc.paths import campaign_paths
+
+
+def economy(
+    inputs: Annotated[list[str] | None, typer.Argument(help="decoded tables (default build/<campaign>/decoded)")]
+    = None,
+    fuel: Annotated[str, typer.Option("--fuel", help="fuel config (density for L <-> g and mi/gal)")] = "df2",
+    out: Annotated[Path | None, typer.Option("--out", help="params folder (default build/<campaign>/params)")]
+    = None,
+):
+    """Fuel [g] from the meter and the ECU, distance and mi/gal per drive-cycle test; mean, std (n - 1), COV,
+    Grubbs' outlier test and the statistics without the most extreme test (study §4.4)."""
+    paths = campaign_paths(OPTIONS.campaign)
+    files = [Path(f) for item in (inputs or [str(paths.stage_dir("decoded") / "*.parquet")])
+             for f in sorted(glob.glob(item))]
+    if not files:
+        raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
+    fuel_cfg = load_fuel(fuel)
+    rows, used = [], []
+    for f in files:
+        try:
+            art = artifacts.read_table(f, schema="decoded")
+            if art.config.get("kind", "drive_cycle") != "drive_cycle":
+                continue
+            rows.append(economy_of_test(art.table, fuel_cfg, test_id=art.config.get("test", f.stem), path=f))
+            used.append(f)
+        except FmtvprocError as exc:  # one bad file does not stop the others
+            warn(exc.message())
+    table, summary = campaign_economy(rows)
+    target = artifacts.write_table(table, (out or paths.stage_dir("params")) / "fuel_economy.parquet",
+                                   schema="fuel_economy/1", sources=artifacts.source_entries(used),
+                                   config={"fuel": fuel_cfg.name, "density_kg_per_l": fuel_cfg.density_kg_per_l},
+                                   meta=summary)
+    lines = ["test           fuel [g] (meter / ECU)   distance [km]   mi/gal"]
+    for r in table.itertuples():
+        meter, ecu = getattr(r, "fuel_meter_g", float("nan")), getattr(r, "fuel_ecu_g", float("nan"))
+        lines.append(f"{r.test:12s} {meter:9.1f} / {ecu:7.1f}   {r.distance_km:10.3f}   {r.fuel_economy_mpg:6.3f}")
+    a, g = summary["all"], summary["grubbs"]
+    lines.append(f"campaign: mean {a['mean_mpg']:.2f} mi/gal, std {a['std_mpg']:.3f}, COV {a['cov_pct']:.2f} % "
+                 f"(n = {a['n']}; min {a['min_mpg']:.2f}, max {a['max_mpg']:.2f})")
+    if g["index"] is not None:
+        w = summary["without_most_extreme"]
+        lines.append(f"Grubbs (two-sided, alpha {g['alpha']}): G = {g['statistic']:.2f} for {g['test']}, critical "
+                     f"{g['critical']:.2f}: {'OUTLIER' if g['outlier'] else 'not an outlier'}; without it mean "
+                     f"{w['mean_mpg']:.2f}, std {w['std_mpg']:.3f}, COV {w['cov_pct']:.2f} %")
+    lines.append(f"table: {target}")
+    emit({"tests": table.to_dict(orient="records"), **summary, "artifact": str(target)}, lines)
