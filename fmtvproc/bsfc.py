@@ -1,0 +1,350 @@
+"""Engine fuel-rate / BSFC map from drive-cycle data (study §4.4 "Caterpillar C7 BSFC map", steps 1-6, App. 1).
+
+Steps, as in the study:
+
+1. all drive-cycle tests combined into one table (:func:`combine_tests`);
+2. time derivatives [%/s] of accelerator pedal (SPN 91) and actual % torque (SPN 513, ``engine_torque_pct``),
+   per test (:func:`add_derivatives`). The study's "Rounding functions were applied, 3rd order was final
+   choice" is read here as: the derivative is rounded to 3 decimals (a spreadsheet ``ROUND(x, 3)``), which only
+   decides what counts as exactly steady; it is *not* read as a 3rd-order smoothing (assumed: the study gives
+   nothing more);
+3. keep ``|d(%TQ)/dt| <= torque_rate_max_pct_per_s`` (the study: 0.5, 127,353 -> 71,331 rows, 56 %);
+4. drop % torque below ``min_torque_pct`` (10 %: deceleration, fuel meter near zero; 51,950 rows, 41 %);
+5. drop vehicle speed at or above ``max_speed_kph`` (90 km/h: the speed limiter; 47,774 rows, 37.5 %);
+6. ordinary least squares of the fuel-METER rate ``fuel_flow_kgph`` [kg/h] on the nine terms
+   1, N, N², T, T², N·T, N·T², N²·T, N²·T² (N engine speed [rpm], T brake torque [N·m], DESIGN.md §3)
+   (:func:`fit_fuel_rate`), then the grid (:func:`build_map`).
+
+The study's printed equation (Appendix 1) cannot be evaluated: four of its nine coefficients print as
+0.000000 (N·Trq², N²·Trq, N²·Trq²; and -0.000005 N² to one digit), and the torque's unit (N·m, lb-ft, %) is
+not stated. Only its R² = 92.3 % and S = 3.119 kg/h are usable as comparison figures.
+
+The regression is done on centred and scaled regressors (n = (N - 1500)/1000, t = (T - 500)/1000) so the
+design matrix is well conditioned; the coefficients are then converted exactly to the raw polynomial in N and T
+(with their covariance, hence standard errors, t and p, transformed the same way).
+
+Map outside the data (:func:`build_map`), on the grid 600..2600 rpm x 0..1300 N·m:
+
+- ``fitted``: grid nodes inside the convex hull of the filtered (N, T) points: the polynomial;
+- ``extrapolated``: above the hull at a speed with fitted nodes, a Willans line (fuel linear in torque)
+  fitted on the top ``WILLANS_POINTS`` fitted nodes of that speed, continued from the top fitted node; at a
+  speed without any fitted node, linear extrapolation in speed at each torque from the two nearest speeds
+  (fuel at constant torque is close to linear in speed), clamped at >= 0;
+- ``idle``: between zero brake torque and the lowest fitted node of a speed: the low-torque model, a plane
+  fuel = a + b·N + c·T fitted to the steady samples that step 4 removed with 0 <= T (the idle-in-drive and
+  light-load points), blended linearly into the lowest fitted node;
+- ``overrun``: the T = 0 column, where a negative brake torque lands when a map reader clamps it; its value is
+  the low-torque model at T = 0. The fuel cut-off itself (0 kg/h for T < 0 above idle + ``OVERRUN_BAND_RPM``,
+  the emulator's and the simulator's rule, study §5.1) is a rule, recorded in the artifact's metadata and
+  applied by :func:`trace_fuel_kgph`.
+
+Finally every speed row is made non-decreasing in torque (running maximum) so the map passes
+:func:`fmtvproc.config.fuel_map.load_fuel_map`. Computation only: nothing here reads files, prints or plots.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from itertools import product
+
+import numpy as np
+import pandas as pd
+import statsmodels.api as sm
+from scipy.spatial import Delaunay
+
+from fmtvproc.errors import InputDataError, NoResultError
+
+#: derivative rounding, decimals (the study's "3rd order" rounding, read as ROUND(x, 3); module docstring)
+DERIVATIVE_DECIMALS = 3
+#: [%/s] default |d(%TQ)/dt| cut-off. The study's 0.5 was on its own CAN rate; on the shipped sample campaign
+#: (10 Hz, integer % torque, so central differences come in steps of 5 %/s) 0.5 keeps 52.6 % of rows, 4.9 keeps
+#: 55.4 % (the study: 56 %) and then 40.9 % after step 4 (the study: 41 %); 5.0 would jump to 71.8 %
+TORQUE_RATE_MAX_PCT_PER_S = 4.9
+#: [%] step 4: below this actual % torque the sample is a deceleration (study §4.4 step 4)
+MIN_TORQUE_PCT = 10.0
+#: [km/h] step 5: at and above this speed the speed limiter upsets torque and fuel (study §4.4 step 5)
+MAX_SPEED_KPH = 90.0
+#: [rpm], [N·m] the map grid (DESIGN.md §1 bsfc_map; the simulator's fuel-map grid)
+SPEED_GRID_RPM = np.arange(600.0, 2601.0, 100.0)
+TORQUE_GRID_NM = np.arange(0.0, 1301.0, 50.0)
+#: number of top fitted nodes per speed the Willans line is fitted on
+WILLANS_POINTS = 3
+#: [rpm] fuel cut-off on overrun above idle + this band (the simulator's governor band)
+OVERRUN_BAND_RPM = 100.0
+#: [rpm] default idle speed for the overrun rule (configs/engines/cat_c7.toml calibration.idle_speed_rpm)
+IDLE_SPEED_RPM = 750.0
+#: centring and scaling of the regressors: n = (N - N0)/NS, t = (T - T0)/TS
+SPEED_CENTRE_RPM, SPEED_SCALE_RPM = 1500.0, 1000.0
+TORQUE_CENTRE_NM, TORQUE_SCALE_NM = 500.0, 1000.0
+#: condition number of the scaled design above which a collinearity warning is given (statsmodels' own limit)
+CONDITION_WARN = 1000.0
+#: (power of N, power of T) of the nine terms, in the study's order
+TERMS = ((0, 0), (1, 0), (2, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 1), (2, 2))
+TERM_NAMES = ("const", "N", "N^2", "T", "T^2", "N*T", "N*T^2", "N^2*T", "N^2*T^2")
+CELL_FLAGS = ("fitted", "extrapolated", "idle", "overrun")
+_KW_PER_NM_RPM = math.pi / 30.0 / 1000.0
+
+REQUIRED = ("time_s", "engine_speed_rpm", "engine_torque_pct", "engine_torque_nm", "fuel_flow_kgph",
+            "vehicle_speed_kph")
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """Rows kept after each step (study §4.4 steps 1-5) and the tables."""
+
+    steps: pd.DataFrame        # step, rows, kept_pct (of the combined table)
+    filtered: pd.DataFrame     # the rows the regression uses
+    low_torque: pd.DataFrame   # steady rows step 4 removed with brake torque >= 0 (the idle model's data)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The regression: coefficients raw and scaled, statistics, residuals in data order."""
+
+    coefficients: pd.DataFrame   # term, exponent_n, exponent_t, coef, std_err, t, p, coef_scaled, std_err_scaled
+    s_kgph: float
+    r_squared: float
+    r_squared_adj: float
+    n_obs: int
+    condition_number_scaled: float
+    condition_number_raw: float
+    warnings: list = field(default_factory=list)
+    fitted_kgph: np.ndarray = None
+    residuals_kgph: np.ndarray = None
+
+    def predict(self, speed_rpm, torque_nm) -> np.ndarray:
+        """Fuel rate [kg/h] of the polynomial at engine speed [rpm] and brake torque [N·m] (scaled form)."""
+        return _poly(self.coefficients["coef_scaled"].to_numpy(), speed_rpm, torque_nm)
+
+    def summary(self) -> dict:
+        return {"s_kgph": self.s_kgph, "r_squared": self.r_squared, "r_squared_adj": self.r_squared_adj,
+                "n_obs": self.n_obs, "condition_number_scaled": self.condition_number_scaled,
+                "condition_number_raw": self.condition_number_raw, "warnings": list(self.warnings)}
+
+
+def _scaled(speed_rpm, torque_nm):
+    n = (np.asarray(speed_rpm, float) - SPEED_CENTRE_RPM) / SPEED_SCALE_RPM
+    t = (np.asarray(torque_nm, float) - TORQUE_CENTRE_NM) / TORQUE_SCALE_NM
+    return n, t
+
+
+def _design(n, t) -> np.ndarray:
+    return np.column_stack([n ** i * t ** j for i, j in TERMS])
+
+
+def _poly(coef_scaled, speed_rpm, torque_nm) -> np.ndarray:
+    n, t = _scaled(speed_rpm, torque_nm)
+    n, t = np.broadcast_arrays(n, t)
+    return sum(c * n ** i * t ** j for c, (i, j) in zip(coef_scaled, TERMS, strict=True))
+
+
+def _raw_transform() -> np.ndarray:
+    """Matrix M with raw = M @ scaled: expands c_ij ((N - N0)/NS)^i ((T - T0)/TS)^j into powers of N and T."""
+    index = {term: k for k, term in enumerate(TERMS)}
+    m = np.zeros((len(TERMS), len(TERMS)))
+    for (i, j), col in index.items():
+        for k, ll in product(range(i + 1), range(j + 1)):
+            fn = math.comb(i, k) * (-SPEED_CENTRE_RPM) ** (i - k) / SPEED_SCALE_RPM ** i
+            ft = math.comb(j, ll) * (-TORQUE_CENTRE_NM) ** (j - ll) / TORQUE_SCALE_NM ** j
+            m[index[(k, ll)], col] += fn * ft
+    return m
+
+
+def combine_tests(tables: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
+    """Step 1: the decoded drive-cycle tables ``(test id, table)`` stacked, with ``test`` and ``order``
+    (row number in the combined table, for the residual-vs-order plot). Raises InputDataError for a table
+    without a required channel (DESIGN.md §4), NoResultError when there is no table."""
+    if not tables:
+        raise NoResultError("no drive-cycle table to fit the fuel map on", hint="decode the drive-cycle tests")
+    parts = []
+    for test, table in tables:
+        missing = [c for c in REQUIRED if c not in table.columns]
+        if missing:
+            raise InputDataError(f"test {test}: missing channel(s) {', '.join(missing)}",
+                                 hint="decode the test with its CAN log (EEC1, EC1/engine config) and LapDAQ record")
+        cols = [*REQUIRED, *(["accel_pedal_pct"] if "accel_pedal_pct" in table else [])]
+        parts.append(add_derivatives(table.loc[:, cols]).assign(test=test))
+    out = pd.concat(parts, ignore_index=True)
+    out["order"] = np.arange(len(out))
+    return out
+
+
+def add_derivatives(table: pd.DataFrame, decimals: int = DERIVATIVE_DECIMALS) -> pd.DataFrame:
+    """Step 2: ``torque_rate`` = d(engine_torque_pct)/dt and ``pedal_rate`` = d(accel_pedal_pct)/dt [%/s],
+    central differences in ``time_s`` (one test at a time), rounded to ``decimals`` (module docstring)."""
+    out = table.copy()
+    t = out["time_s"].to_numpy(float)
+    for src, dst in (("engine_torque_pct", "torque_rate"), ("accel_pedal_pct", "pedal_rate")):
+        if src in out and len(out) > 1:
+            out[dst] = np.round(np.gradient(out[src].to_numpy(float), t), decimals)
+    return out
+
+
+def filter_steady(combined: pd.DataFrame, *, torque_rate_max_pct_per_s: float | None = TORQUE_RATE_MAX_PCT_PER_S,
+                  min_torque_pct: float = MIN_TORQUE_PCT, max_speed_kph: float = MAX_SPEED_KPH) -> FilterResult:
+    """Steps 3-5 with the row count after each. ``torque_rate_max_pct_per_s=None`` skips the transient filter
+    (the study's "preliminary" model). Rows with a missing value in a used channel are dropped first."""
+    total = len(combined)
+    valid = combined.dropna(subset=list(REQUIRED))
+    rows = [("combined", total)]
+    if torque_rate_max_pct_per_s is None:
+        steady = valid
+        rows.append(("transient filter skipped", len(steady)))
+    else:
+        steady = valid[valid["torque_rate"].abs() <= torque_rate_max_pct_per_s]
+        rows.append((f"|d(%TQ)/dt| <= {torque_rate_max_pct_per_s:g} %/s", len(steady)))
+    low = steady["engine_torque_pct"] < min_torque_pct
+    low_torque = steady[low & (steady["engine_torque_nm"] >= 0)]
+    loaded = steady[~low]
+    rows.append((f"% torque >= {min_torque_pct:g}", len(loaded)))
+    filtered = loaded[loaded["vehicle_speed_kph"] < max_speed_kph]
+    rows.append((f"speed < {max_speed_kph:g} km/h", len(filtered)))
+    steps = pd.DataFrame(rows, columns=["step", "rows"])
+    steps["kept_pct"] = 100.0 * steps["rows"] / max(total, 1)
+    return FilterResult(steps=steps, filtered=filtered.reset_index(drop=True),
+                        low_torque=low_torque.reset_index(drop=True))
+
+
+def fit_fuel_rate(filtered: pd.DataFrame) -> FitResult:
+    """Step 6: OLS of fuel_flow_kgph [kg/h] on the nine terms (module docstring), statsmodels.
+
+    Coefficients are reported for the scaled regressors and, transformed exactly, for the raw N [rpm] and
+    T [N·m]; S [kg/h] is the residual standard error. A warning is added when the scaled design's condition
+    number exceeds ``CONDITION_WARN`` (collinear terms: coefficients individually unreliable)."""
+    if len(filtered) <= 2 * len(TERMS):
+        raise NoResultError(f"only {len(filtered)} steady rows left after filtering, too few for 9 terms",
+                            hint="relax the filter thresholds or give more drive-cycle tests")
+    speed = filtered["engine_speed_rpm"].to_numpy(float)
+    torque = filtered["engine_torque_nm"].to_numpy(float)
+    y = filtered["fuel_flow_kgph"].to_numpy(float)
+    x = _design(*_scaled(speed, torque))
+    res = sm.OLS(y, x).fit()
+    m = _raw_transform()
+    raw = m @ res.params
+    cov = m @ res.cov_params() @ m.T
+    se = np.sqrt(np.diag(cov))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tval = raw / se
+    from scipy import stats
+
+    p = 2 * stats.t.sf(np.abs(tval), res.df_resid)
+    coefficients = pd.DataFrame({"term": TERM_NAMES, "exponent_n": [i for i, _ in TERMS],
+                                 "exponent_t": [j for _, j in TERMS], "coef": raw, "std_err": se, "t": tval, "p": p,
+                                 "coef_scaled": res.params, "std_err_scaled": res.bse})
+    cond_scaled = float(np.linalg.cond(x))
+    cond_raw = float(np.linalg.cond(_design(speed, torque)))
+    warnings = []
+    if cond_scaled > CONDITION_WARN:
+        warnings.append(f"collinearity: condition number {cond_scaled:.3g} of the scaled design exceeds "
+                        f"{CONDITION_WARN:g}; individual coefficients are unreliable")
+    warnings.append(f"raw-form design condition number {cond_raw:.3g}: evaluate the raw coefficients in "
+                    "double precision with all digits (the study's printed equation lost four of them)")
+    return FitResult(coefficients=coefficients, s_kgph=float(np.sqrt(res.scale)), r_squared=float(res.rsquared),
+                     r_squared_adj=float(res.rsquared_adj), n_obs=int(res.nobs),
+                     condition_number_scaled=cond_scaled, condition_number_raw=cond_raw, warnings=warnings,
+                     fitted_kgph=np.asarray(res.fittedvalues), residuals_kgph=np.asarray(res.resid))
+
+
+def fit_low_torque(low_torque: pd.DataFrame) -> np.ndarray:
+    """The idle / low-torque model: fuel [kg/h] = a + b·N + c·T (N [rpm], T [N·m]), least squares on the steady
+    samples below ``MIN_TORQUE_PCT`` with T >= 0. Returns (a, b, c)."""
+    if len(low_torque) < 10:
+        raise NoResultError(f"only {len(low_torque)} steady low-torque rows for the idle model",
+                            hint="give drive-cycle tests with idle periods")
+    n = low_torque["engine_speed_rpm"].to_numpy(float)
+    t = low_torque["engine_torque_nm"].to_numpy(float)
+    x = np.column_stack([np.ones_like(n), n, t])
+    coef, *_ = np.linalg.lstsq(x, low_torque["fuel_flow_kgph"].to_numpy(float), rcond=None)
+    return coef
+
+
+def build_map(fit: FitResult, filtered: pd.DataFrame, idle_coef, *, speed_grid_rpm=SPEED_GRID_RPM,
+              torque_grid_nm=TORQUE_GRID_NM) -> pd.DataFrame:
+    """The map in long format: engine_speed_rpm, engine_torque_nm, fuel_kgph, bsfc_gpkwh, cell (one of
+    ``CELL_FLAGS``), sorted by speed then torque (rules in the module docstring)."""
+    s = np.asarray(speed_grid_rpm, float)
+    q = np.asarray(torque_grid_nm, float)
+    ns, nt = np.meshgrid(s, q, indexing="ij")
+    hull = Delaunay(filtered[["engine_speed_rpm", "engine_torque_nm"]].to_numpy(float) / [1000.0, 1000.0])
+    inside = hull.find_simplex(np.column_stack([ns.ravel(), nt.ravel()]) / 1000.0).reshape(ns.shape) >= 0
+    inside[:, 0] = False  # zero brake torque is the overrun/idle edge, never the polynomial
+    fuel = np.full(ns.shape, np.nan)
+    cell = np.full(ns.shape, "extrapolated", dtype=object)
+    fuel[inside] = fit.predict(ns[inside], nt[inside])
+    cell[inside] = "fitted"
+    a, b, c = idle_coef
+    low_model = lambda n, t: np.maximum(a + b * n + c * t, 0.0)  # noqa: E731
+    for i in range(s.size):
+        cols = np.flatnonzero(inside[i])
+        fuel[i, 0] = low_model(s[i], 0.0)
+        cell[i, 0] = "overrun"
+        if cols.size == 0:
+            continue
+        lo, hi = cols[0], cols[-1]
+        inside[i, lo:hi + 1] = True  # a hole inside a row (hull concavity cannot occur; keep the polynomial)
+        fuel[i, lo:hi + 1] = fit.predict(s[i], q[lo:hi + 1])
+        cell[i, lo:hi + 1] = "fitted"
+        for j in range(1, lo):  # low-torque band: blend the low-torque model into the lowest fitted node
+            w = q[j] / q[lo]
+            fuel[i, j] = low_model(s[i], q[j]) + w * (fuel[i, lo] - low_model(s[i], q[lo]))
+            cell[i, j] = "idle"
+        top = cols[-WILLANS_POINTS:] if cols.size >= 2 else cols
+        if top.size >= 2:
+            slope = np.polyfit(q[top], fuel[i, top], 1)[0]
+        else:
+            slope = c
+        slope = max(slope, c)  # fuel never rises more slowly with torque than at light load (Willans)
+        for j in range(hi + 1, q.size):
+            fuel[i, j] = fuel[i, hi] + slope * (q[j] - q[hi])
+    have = np.flatnonzero(np.any(cell == "fitted", axis=1))
+    if have.size < 2:
+        raise NoResultError("the steady data cover fewer than two grid speeds", hint="give more drive-cycle data")
+    for i in range(s.size):  # speeds without data: linear in speed from the two nearest rows with data
+        if i in have:
+            continue
+        k = have[:2] if i < have[0] else have[-2:] if i > have[-1] else None
+        if k is None:  # a gap inside: interpolate between neighbours
+            lo_k, hi_k = have[have < i].max(), have[have > i].min()
+            k = np.array([lo_k, hi_k])
+        w = (s[i] - s[k[0]]) / (s[k[1]] - s[k[0]])
+        row = (1 - w) * fuel[k[0]] + w * fuel[k[1]]
+        fuel[i, 1:] = np.maximum(row[1:], 0.0)
+        cell[i, 1:] = "extrapolated"
+    fuel = np.maximum.accumulate(np.maximum(fuel, 0.0), axis=1)
+    power_kw = ns * nt * _KW_PER_NM_RPM
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bsfc = np.where(power_kw > 0, fuel * 1000.0 / power_kw, np.nan)
+    return pd.DataFrame({"engine_speed_rpm": ns.ravel(), "engine_torque_nm": nt.ravel(),
+                         "fuel_kgph": np.round(fuel.ravel(), 6), "bsfc_gpkwh": np.round(bsfc.ravel(), 4),
+                         "cell": cell.ravel().astype(str)})
+
+
+def map_grid(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(speed [rpm], torque [N·m], fuel [kg/h] 2-D, cell flags 2-D) of a long-format map table."""
+    s = np.unique(table["engine_speed_rpm"].to_numpy())
+    q = np.unique(table["engine_torque_nm"].to_numpy())
+    t = table.sort_values(["engine_speed_rpm", "engine_torque_nm"])
+    return (s, q, t["fuel_kgph"].to_numpy().reshape(s.size, q.size),
+            t["cell"].to_numpy().reshape(s.size, q.size))
+
+
+def trace_fuel_kgph(fuel_map, speed_rpm, torque_nm, *, idle_speed_rpm: float = IDLE_SPEED_RPM,
+                    overrun_band_rpm: float = OVERRUN_BAND_RPM) -> np.ndarray:
+    """Fuel rate [kg/h] along a trace: the map (a :class:`~fmtvproc.config.fuel_map.FuelMap`) at engine speed
+    [rpm] and brake torque [N·m]; on overrun (T < 0) 0 kg/h above idle + band and the T = 0 value at and below
+    (the simulator's rule, study §5.1). Missing samples give 0."""
+    n = np.nan_to_num(np.asarray(speed_rpm, float), nan=idle_speed_rpm)
+    t = np.nan_to_num(np.asarray(torque_nm, float), nan=-1.0)
+    fuel = np.asarray(fuel_map.fuel_kgph_at(n, np.maximum(t, 0.0)), float)
+    cut = (t < 0) & (n > idle_speed_rpm + overrun_band_rpm)
+    return np.where(cut, 0.0, fuel)
+
+
+def analyse(tables: list[tuple[str, pd.DataFrame]], **thresholds) -> tuple[FilterResult, FitResult, pd.DataFrame]:
+    """Steps 1-6 and the map: (filter result, fit, map table). ``thresholds`` go to :func:`filter_steady`."""
+    combined = combine_tests(tables)
+    filt = filter_steady(combined, **thresholds)
+    fit = fit_fuel_rate(filt.filtered)
+    idle = fit_low_torque(filt.low_torque)
+    return filt, fit, build_map(fit, filt.filtered, idle)

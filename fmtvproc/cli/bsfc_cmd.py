@@ -1,0 +1,75 @@
+"""``fmtvproc bsfc``: the engine fuel-rate / BSFC map from the drive-cycle tests (study §4.4, Appendix 1)."""
+
+from __future__ import annotations
+
+import glob
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fmtvproc import artifacts, plots
+from fmtvproc import bsfc as B
+from fmtvproc.cli.output import OPTIONS, emit, warn
+from fmtvproc.errors import FmtvprocError, UsageError
+from fmtvproc.paths import campaign_paths
+
+
+def bsfc(
+    inputs: Annotated[list[str] | None, typer.Argument(help="decoded tables (default build/<campaign>/decoded)")]
+    = None,
+    torque_rate_max: Annotated[float, typer.Option("--torque-rate-max", help="keep |d(%TQ)/dt| <= this [%/s]")]
+    = B.TORQUE_RATE_MAX_PCT_PER_S,
+    min_torque: Annotated[float, typer.Option("--min-torque", help="drop actual % torque below this [%]")]
+    = B.MIN_TORQUE_PCT,
+    max_speed: Annotated[float, typer.Option("--max-speed", help="drop vehicle speed at/above this [km/h]")]
+    = B.MAX_SPEED_KPH,
+    out: Annotated[Path | None, typer.Option("--out", help="params folder (default build/<campaign>/params)")]
+    = None,
+):
+    """Steady-state filter (d(%TQ)/dt, % torque, speed), 9-term OLS of the fuel-meter rate on speed and brake
+    torque, the fuel/BSFC grid with extrapolation and idle rules, residual and contour figures (study §4.4).
+    Work in progress: on the synthetic campaign the map is still ~10 % off its truth (issue 7 open)."""
+    paths = campaign_paths(OPTIONS.campaign)
+    files = [Path(f) for item in (inputs or [str(paths.stage_dir("decoded") / "*.parquet")])
+             for f in sorted(glob.glob(item))]
+    if not files:
+        raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
+    tables, used = [], []
+    for f in files:
+        try:
+            art = artifacts.read_table(f, schema="decoded")
+            if art.config.get("kind", "drive_cycle") != "drive_cycle":
+                continue
+            B.combine_tests([(art.config.get("test", f.stem), art.table)])  # checks the channels, names the file
+        except FmtvprocError as exc:  # one bad file does not stop the others
+            warn(f"{f}: {exc.message()}" if exc.path is None else exc.message())
+            continue
+        tables.append((art.config.get("test", f.stem), art.table))
+        used.append(f)
+    filt, fit, table = B.analyse(tables, torque_rate_max_pct_per_s=torque_rate_max, min_torque_pct=min_torque,
+                                 max_speed_kph=max_speed)
+    for w in fit.warnings:
+        warn(w)
+    folder = out or paths.stage_dir("params")
+    config = {"torque_rate_max_pct_per_s": torque_rate_max, "min_torque_pct": min_torque,
+              "max_speed_kph": max_speed, "derivative_decimals": B.DERIVATIVE_DECIMALS}
+    steps = filt.steps.to_dict(orient="records")
+    sources = artifacts.source_entries(used)
+    fit_path = artifacts.write_table(fit.coefficients, folder / "bsfc_fit.parquet", schema="bsfc_fit/1",
+                                     sources=sources, config=config, meta={**fit.summary(), "steps": steps})
+    map_path = artifacts.write_table(
+        table, folder / "bsfc_map.parquet", schema="bsfc_map/1", sources=sources, config=config,
+        meta={"steps": steps, "cells": B.CELL_FLAGS,
+              "overrun": {"rule": "fuel 0 kg/h for brake torque < 0 above idle + band, else the T = 0 value",
+                          "idle_speed_rpm": B.IDLE_SPEED_RPM, "band_rpm": B.OVERRUN_BAND_RPM}})
+    residuals = plots.bsfc_residuals(fit, folder / "bsfc_residuals.png")
+    contour = plots.bsfc_map(table, folder / "bsfc_map.png", points=filt.filtered)
+    lines = [f"{r['step']:32s} {r['rows']:8d} rows ({r['kept_pct']:.1f} %)" for r in steps]
+    lines.append(f"fuel rate fit: S = {fit.s_kgph:.3f} kg/h, R² = {100 * fit.r_squared:.2f} %, "
+                 f"adj. {100 * fit.r_squared_adj:.2f} % (n = {fit.n_obs})")
+    for r in fit.coefficients.itertuples():
+        lines.append(f"  {r.term:8s} {r.coef:14.6g} (se {r.std_err:.3g}, t {r.t:7.2f}, p {r.p:.3g})")
+    lines += [f"map: {map_path}", f"fit: {fit_path}", f"figures: {residuals}, {contour}"]
+    emit({"steps": steps, **fit.summary(), "coefficients": fit.coefficients.to_dict(orient="records"),
+          "artifacts": [str(map_path), str(fit_path)]}, lines)
