@@ -89,6 +89,9 @@ IDLE_SPEED_RPM = 750.0
 #: centring and scaling of the regressors: n = (N - N0)/NS, t = (T - T0)/TS
 SPEED_CENTRE_RPM, SPEED_SCALE_RPM = 1500.0, 1000.0
 TORQUE_CENTRE_NM, TORQUE_SCALE_NM = 500.0, 1000.0
+#: [rows] Newey-West lag window of the map's covariance: 5 s of 10 Hz samples, past the fuel meter's settling
+#: (3 x its ~1.65 s lag) within one steady stretch (assumed)
+HAC_MAXLAGS = 50
 #: condition number of the scaled design above which a collinearity warning is given (statsmodels' own limit)
 CONDITION_WARN = 1000.0
 #: (power of N, power of T) of the nine terms, in the study's order
@@ -151,6 +154,7 @@ class FitResult:
     warnings: list = field(default_factory=list)
     fitted_kgph: np.ndarray = None
     residuals_kgph: np.ndarray = None
+    covariance_scaled_hac: np.ndarray = None  # [(kg/h)^2] of coef_scaled, Newey-West with HAC_MAXLAGS
 
     def predict(self, speed_rpm, torque_nm) -> np.ndarray:
         """Fuel rate [kg/h] of the polynomial at engine speed [rpm] and brake torque [N·m] (scaled form)."""
@@ -170,6 +174,12 @@ def _scaled(speed_rpm, torque_nm):
 
 def _design(n, t) -> np.ndarray:
     return np.column_stack([n ** i * t ** j for i, j in TERMS])
+
+
+def design_scaled(speed_rpm, torque_nm) -> np.ndarray:
+    """The nine regressors of the scaled form at engine speed [rpm] and brake torque [N·m], one row per point:
+    ``design_scaled(N, T) @ coef_scaled`` is the polynomial's fuel rate [kg/h]."""
+    return _design(*_scaled(np.ravel(speed_rpm), np.ravel(torque_nm)))
 
 
 def _poly(coef_scaled, speed_rpm, torque_nm) -> np.ndarray:
@@ -337,6 +347,9 @@ def fit_fuel_rate(filtered: pd.DataFrame) -> FitResult:
     y = _response(filtered)
     x = _design(*_scaled(speed, torque))
     res = sm.OLS(y, x).fit()
+    # the rows are 10 Hz samples, strongly autocorrelated: the OLS covariance is optimistic; the Newey-West one
+    # is what an uncertainty band on the map must use (variants stage)
+    hac = np.asarray(res.get_robustcov_results(cov_type="HAC", maxlags=HAC_MAXLAGS).cov_params())
     m = _raw_transform()
     raw = m @ res.params
     cov = m @ res.cov_params() @ m.T
@@ -360,7 +373,8 @@ def fit_fuel_rate(filtered: pd.DataFrame) -> FitResult:
     return FitResult(coefficients=coefficients, s_kgph=float(np.sqrt(res.scale)), r_squared=float(res.rsquared),
                      r_squared_adj=float(res.rsquared_adj), n_obs=int(res.nobs),
                      condition_number_scaled=cond_scaled, condition_number_raw=cond_raw, warnings=warnings,
-                     fitted_kgph=np.asarray(res.fittedvalues), residuals_kgph=np.asarray(res.resid))
+                     fitted_kgph=np.asarray(res.fittedvalues), residuals_kgph=np.asarray(res.resid),
+                     covariance_scaled_hac=hac)
 
 
 def fit_low_torque(low_torque: pd.DataFrame) -> np.ndarray:

@@ -63,7 +63,9 @@ def bsfc(
     sources = artifacts.source_entries(used)
     fit_path = artifacts.write_table(fit.coefficients, folder / "bsfc_fit.parquet", schema="bsfc_fit/1",
                                      sources=sources, config=config,
-                                     meta={**fit.summary(), "steps": steps, "meter_lag": lag.summary()})
+                                     meta={**fit.summary(), "steps": steps, "meter_lag": lag.summary(),
+                                           "covariance_scaled_hac": fit.covariance_scaled_hac.tolist(),
+                                           "hac_maxlags": B.HAC_MAXLAGS})
     map_path = artifacts.write_table(
         table, folder / "bsfc_map.parquet", schema="bsfc_map/1", sources=sources, config=config,
         meta={"steps": steps, "cells": B.CELL_FLAGS, "meter_lag": lag.summary(),

@@ -10,6 +10,7 @@ from fmtvproc.config.registry import KINDS, available, configs_root, resolve
 from fmtvproc.config.shift_schedule import ShiftSchedule, load_shift_schedule, order_problems
 from fmtvproc.config.track import Track, load_track
 from fmtvproc.config.transmission import TransmissionConfig, load_transmission
+from fmtvproc.config.variants import VariantStudy, load_variant_study
 from fmtvproc.config.vehicle import VehicleConfig, load_vehicle
 
 LOADERS = {
@@ -21,6 +22,7 @@ LOADERS = {
     "fuels": load_fuel,
     "fuel_maps": load_fuel_map,
     "coastdown": load_coastdown_settings,
+    "variants": load_variant_study,
     "cycles": load_cycle,
 }
 
@@ -36,7 +38,8 @@ def load(kind: str, ref):
 
 __all__ = [
     "KINDS", "LOADERS", "CoastdownSettings", "DriveCycle", "EngineConfig", "Fuel", "FuelMap", "ShiftSchedule",
-    "Track", "TransmissionConfig", "VehicleConfig", "VehicleModel", "available", "check_schedule_fits",
+    "Track", "TransmissionConfig", "VariantStudy", "VehicleConfig", "VehicleModel", "available", "check_schedule_fits",
     "configs_root", "load", "load_coastdown_settings", "load_cycle", "load_engine", "load_fuel", "load_fuel_map",
-    "load_model", "load_shift_schedule", "load_track", "load_transmission", "load_vehicle", "order_problems", "resolve",
+    "load_model", "load_shift_schedule", "load_track", "load_transmission", "load_variant_study", "load_vehicle",
+    "order_problems", "resolve",
 ]

@@ -3,18 +3,28 @@
 A schedule maps each gear pair to the vehicle speed [km/h] at which the shift is requested: up ``g -> g+1``
 and down ``g+1 -> g``. It is refused unless upshift speeds rise with gear, downshift speeds rise with gear, and
 each downshift lies below the upshift of the same pair (otherwise the gearbox hunts between the two gears).
+
+The optimizer tables (Figures 39, 41, 48, 50) also print the engine speed [rpm] of each shift; a schedule may
+carry that column in ``[printed_rpm.up]`` / ``[printed_rpm.down]``, and :func:`printed_rpm_errors` tells how
+well a reading (gear ratio set, overall axle ratio) reproduces it (docs/transmission_ratios.md).
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 from fmtvproc.config.registry import resolve
 from fmtvproc.config.toml_node import Node
+from fmtvproc.constants import NV_CONSTANT
 from fmtvproc.errors import ConfigError
+
+if TYPE_CHECKING:
+    from fmtvproc.config.transmission import TransmissionConfig
+    from fmtvproc.config.vehicle import VehicleConfig
 
 _PAIR = re.compile(r"^(\d+)-(\d+)$")
 
@@ -33,6 +43,9 @@ class ShiftSchedule:
     as_printed: bool
     provenance: MappingProxyType
     path: Path
+    # the figure's rpm column as printed [rpm], same keys as up_kph / down_kph; empty when the file has none
+    printed_up_rpm: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))  # (g, g+1) -> rpm
+    printed_down_rpm: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))  # (g+1, g) -> rpm
 
     @property
     def gears(self) -> tuple[int, ...]:
@@ -81,6 +94,26 @@ def _pairs(node: Node, direction: str) -> dict:
     return pairs
 
 
+def _printed_rpm(node: Node | None, up_kph: dict, down_kph: dict) -> tuple[dict, dict]:
+    """The optional ``[printed_rpm]`` tables; each pair must be one of the speed tables of its direction."""
+    if node is None:
+        return {}, {}
+    tables = {}
+    for direction, speeds in (("up", up_kph), ("down", down_kph)):
+        child = node.child(direction, optional=True)
+        pairs = {} if child is None else _pairs(child, direction)
+        for (a, b) in pairs:
+            if (a, b) not in speeds:
+                child.error(f"{a}-{b}", f"printed rpm for a {direction}shift {a}-{b} that the "
+                                        f"{direction}_kph table does not have",
+                            hint=f"add \"{a}-{b}\" to [{direction}_kph] or drop it from [{child.prefix}]")
+        tables[direction] = pairs
+    if not tables["up"] and not tables["down"]:
+        node.error("", "has neither an [up] nor a [down] table",
+                   hint=f"add [{node.prefix}.up] / [{node.prefix}.down] or drop the table")
+    return tables["up"], tables["down"]
+
+
 def load_shift_schedule(ref: str | Path, *, as_printed: bool = False) -> ShiftSchedule:
     """Load a schedule and check its order.
 
@@ -106,6 +139,7 @@ def load_shift_schedule(ref: str | Path, *, as_printed: bool = False) -> ShiftSc
         printed_down = _pairs(printed.child("down_kph"), "down")
         if as_printed:
             up, down = printed_up, printed_down
+    rpm_up, rpm_down = _printed_rpm(root.child("printed_rpm", optional=True), up, down)
     root.finish()
     if not as_printed:
         problems = order_problems(up, down)
@@ -116,4 +150,43 @@ def load_shift_schedule(ref: str | Path, *, as_printed: bool = False) -> ShiftSc
     return ShiftSchedule(name=name, description=description, transmission=transmission,
                          up_kph=MappingProxyType(up), down_kph=MappingProxyType(down), axle_ratio_overall=ratio,
                          rpm_column_axle_ratio_overall=rpm_ratio, as_printed=as_printed,
-                         provenance=MappingProxyType(root.provenance), path=path)
+                         provenance=MappingProxyType(root.provenance), path=path,
+                         printed_up_rpm=MappingProxyType(rpm_up), printed_down_rpm=MappingProxyType(rpm_down))
+
+
+def printed_rpm_errors(schedule: ShiftSchedule, transmission: TransmissionConfig, vehicle: VehicleConfig,
+                       axle_ratio_overall: float) -> list[dict]:
+    """How far one reading of the driveline is from the schedule's printed rpm column, row by row.
+
+    The engine speed of each printed row (study §7.1 Figures 39, 41; §7.3 Figures 48, 50) is predicted from its
+    shift speed with study §7.3's relation (NV_CONSTANT = 2652.5824, the study's unit-conversion constant)
+
+        rpm = V [km/h] × NV_CONSTANT × R_gear × R_transfer × R_rear_TC × R_axle / R_R [mm]
+
+    in the gear shifted **out of** (an upshift 5-6 and a downshift 6-5 are read in 5th and 6th); see
+    docs/transmission_ratios.md. Nothing is checked against ``schedule.transmission``: the point is to try other
+    readings (e.g. ``zf_astronic_12_fig6`` against ``zf_astronic_12_implied``, axle 7.8 / 3.766 / 4.50).
+
+    Parameters
+    ----------
+    schedule : a schedule with ``printed_up_rpm`` / ``printed_down_rpm`` (none gives an empty list).
+    transmission : the gear ratio set to read the rows with [-].
+    vehicle : transfer case and rear transfer case ratios [-] and rolling radius ``rolling_radius_m`` [m].
+    axle_ratio_overall : overall axle ratio, final drive × wheel end [-] (e.g. 7.8, 3.766, 4.50).
+
+    Returns
+    -------
+    list of dict, upshifts then downshifts in file order, each with ``direction`` ("up"/"down"),
+    ``from_gear``, ``to_gear``, ``speed_kph`` [km/h], ``printed_rpm`` [rpm], ``predicted_rpm`` [rpm] and
+    ``error_pct`` [%] = 100 × (predicted / printed − 1).
+    """
+    rows = []
+    for direction, printed, speeds in (("up", schedule.printed_up_rpm, schedule.up_kph),
+                                       ("down", schedule.printed_down_rpm, schedule.down_kph)):
+        for (a, b), rpm in printed.items():
+            kph = speeds[(a, b)]
+            ratio = vehicle.overall_ratio(transmission.gear_ratio(a), axle_ratio_overall)
+            predicted = kph * NV_CONSTANT * ratio / (vehicle.rolling_radius_m * 1000.0)
+            rows.append({"direction": direction, "from_gear": a, "to_gear": b, "speed_kph": kph,
+                         "printed_rpm": rpm, "predicted_rpm": predicted, "error_pct": 100.0 * (predicted / rpm - 1.0)})
+    return rows

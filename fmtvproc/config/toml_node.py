@@ -255,8 +255,15 @@ class Node:
             self.error(key, f"must be one of {', '.join(choices)}, got {raw!r}")
         return raw
 
-    def strings(self, key: str, *, length: int | None = None) -> tuple[str, ...]:
-        raw, _ = self._raw(key, False)
+    def strings(self, key: str, *, length: int | None = None, sourced: bool = True) -> tuple[str, ...]:
+        """An array of texts; names and references (``sourced=False``) need no source, like ``string``."""
+        if sourced:
+            raw, _ = self._raw(key, False)
+        else:
+            if key not in self.data:
+                self.error(key, "missing key")
+            self._used.add(key)
+            raw = self.data[key]
         if not isinstance(raw, list) or not all(isinstance(v, str) and v for v in raw):
             self.error(key, f"must be an array of texts, got {raw!r}")
         if length is not None and len(raw) != length:

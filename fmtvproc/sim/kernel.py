@@ -202,7 +202,7 @@ def _record(o, e, time_s, speed_kph, target_kph, rpm, torque_nm, friction_nm, pe
     o[C_KE_VEH], o[C_KE_ENG] = ke_vehicle_j, ke_engine_j
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, up, down, lockup, sr_tab, tr_tab,
                 k_tab, grade_d, grade_f, target_kph, n_steps, stride):
     """Forward solver: a driver PID on the speed error [km/h] sets pedal [%] and brake (study §5, §6.3)."""
@@ -424,7 +424,7 @@ def _converter_engine_speed(wt, tt_need, s, sr_tab, tr_tab, k_tab):
     return 0.5 * (lo + hi)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, up, down, lockup, sr_tab, tr_tab,
                   k_tab, grade_d, grade_f, target_kph, n_steps, stride):
     """Backward solver: the trace is imposed and the engine must deliver (study §5 'kinematic method'). The

@@ -12,6 +12,7 @@ from fmtvproc.config.fuel_map import FuelMap, load_fuel_map
 from fmtvproc.config.model import VehicleModel, load_model
 from fmtvproc.config.registry import resolve
 from fmtvproc.config.toml_node import Node
+from fmtvproc.config.transmission import TransmissionConfig
 from fmtvproc.sim.effects import apply_all, parse_effect
 from fmtvproc.sim.params import SimParams, build_params
 from fmtvproc.sim.simulate import OUTPUT_PERIOD_S, Driver
@@ -31,11 +32,13 @@ class SimModel:
     provenance: MappingProxyType
     path: Path
 
-    def params(self, extra_effects=()) -> SimParams:
-        """The solver parameters with the model's effects (and ``extra_effects``) applied."""
-        base = build_params(self.parts.vehicle, self.parts.engine, self.parts.transmission, self.parts.schedule,
-                            self.fuel_map, fuel_density_kg_per_l=self.fuel.density_kg_per_l,
-                            axle_ratio_overall=self.axle_ratio_overall)
+    def params(self, extra_effects=(), *, transmission: TransmissionConfig | None = None,
+               axle_ratio_overall: float | None = None) -> SimParams:
+        """The solver parameters with the model's effects (and ``extra_effects``) applied; ``transmission`` and
+        ``axle_ratio_overall`` replace the model's (a variant study's readings, study §7.3)."""
+        base = build_params(self.parts.vehicle, self.parts.engine, transmission or self.parts.transmission,
+                            self.parts.schedule, self.fuel_map, fuel_density_kg_per_l=self.fuel.density_kg_per_l,
+                            axle_ratio_overall=axle_ratio_overall or self.axle_ratio_overall)
         return apply_all(base, (*self.effects, *extra_effects))
 
 

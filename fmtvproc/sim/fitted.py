@@ -1,0 +1,232 @@
+"""The analysis model from a campaign's fitted parameters, and draws of their uncertainty.
+
+The parameter stages write (DESIGN.md §1, ``build/<campaign>/params/``): the still-air road load at standard
+conditions (``roadload.parquet``, coastdown stage, the row marked ``selected``), the fuel map (``bsfc_map.parquet``
+with its regression in ``bsfc_fit.parquet``, bsfc stage) and the measured shift schedule
+(``shift_schedule.parquet``, shifts stage). ``CampaignParams.apply`` puts the first two into a model's
+parameter set in place of the configs' values; ``measured_schedule`` gives the third.
+
+Uncertainty (``CampaignParams.draw``), for paired comparisons (the same draw for every variant):
+
+- road load: (A, B, C, a0) from a normal law with the coastdown fit's standard errors and correlations (HAC,
+  coastdown stage); f0 = A, f1 = B, the mechanical f2 = C, the aerodynamic f2 scaled with a0;
+- fuel map: the regression's scaled coefficients from a normal law with their Newey-West covariance (bsfc
+  stage); the change of the polynomial is added at every fitted node, carried to the idle and extrapolated nodes
+  of a speed row from its nearest fitted node (they are built from those nodes), never to the overrun edge;
+  the map is then kept >= 0 and non-decreasing in torque as the bsfc stage keeps it;
+- gearbox: one efficiency factor per transmission, normal with ``GEAR_EFFICIENCY_SD``, applied to all its gears
+  (a systematic error of the published efficiencies, not gear-by-gear noise).
+
+Pure computation except the readers at the bottom, which take paths and raise our errors.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fmtvproc import bsfc as B
+from fmtvproc.artifacts import read_table
+from fmtvproc.config.fuel_map import FuelMap, load_fuel_map
+from fmtvproc.config.shift_schedule import order_problems
+from fmtvproc.errors import InputDataError, NoResultError
+from fmtvproc.optimize import Schedule
+from fmtvproc.sim.params import SimParams
+
+#: [-] standard deviation of a transmission's efficiency factor (assumed: study Figures 5-7 print efficiencies
+#: to two or three digits with no source; a 1 % systematic error is the spread between published figures for
+#: the same class of gearbox)
+GEAR_EFFICIENCY_SD = 0.01
+#: [-] no gear is drawn more efficient than this
+GEAR_EFFICIENCY_MAX = 0.995
+_RL_TERMS = ("A", "B", "C", "a0")
+
+
+@dataclass(frozen=True, eq=False)
+class RoadLoad:
+    """Still-air road load at standard conditions: f0 [N], f1 [N/(km/h)], f2 split into a mechanical and an
+    aerodynamic part [N/(km/h)²]; ``mean``/``cov`` of (A [N], B [N/(km/h)], C [N/(km/h)²], a0 [-])."""
+
+    f0_n: float
+    f1_n_per_kph: float
+    f2_mech_n_per_kph2: float
+    f2_aero_n_per_kph2: float
+    mean: np.ndarray
+    cov: np.ndarray
+
+    def apply(self, p: SimParams) -> SimParams:
+        return p.with_(road_load_f0_n=self.f0_n, road_load_f1_n_per_kph=self.f1_n_per_kph,
+                       road_load_f2_mech_n_per_kph2=self.f2_mech_n_per_kph2,
+                       road_load_f2_aero_n_per_kph2=self.f2_aero_n_per_kph2)
+
+    def drawn(self, rng: np.random.Generator) -> RoadLoad:
+        a, b, c, a0 = rng.multivariate_normal(self.mean, self.cov)
+        aero = self.f2_aero_n_per_kph2 * a0 / self.mean[3]
+        return RoadLoad(f0_n=a, f1_n_per_kph=b, f2_mech_n_per_kph2=c, f2_aero_n_per_kph2=aero, mean=self.mean,
+                        cov=self.cov)
+
+
+@dataclass(frozen=True, eq=False)
+class FittedMap:
+    """The bsfc stage's map with what is needed to draw it: the regressors at every node (``design``), which
+    node takes the change of which fitted node (``carry``, -1: none) and the coefficients' covariance."""
+
+    fuel_map: FuelMap
+    coef_scaled: np.ndarray
+    cov_scaled: np.ndarray
+    design: np.ndarray  # (nodes, 9)
+    carry: np.ndarray  # (speeds, torques) -> flat index of the fitted node whose change a node takes, or -1
+
+    def apply(self, p: SimParams, fuel_kgph: np.ndarray | None = None) -> SimParams:
+        m = self.fuel_map
+        return p.with_(fuel_speed_rpm=np.asarray(m.speed_rpm, float), fuel_torque_nm=np.asarray(m.torque_nm, float),
+                       fuel_kgph=np.ascontiguousarray(m.fuel_kgph if fuel_kgph is None else fuel_kgph, dtype=float))
+
+    def drawn_fuel_kgph(self, rng: np.random.Generator) -> np.ndarray:
+        delta_coef = rng.multivariate_normal(np.zeros(self.coef_scaled.size), self.cov_scaled)
+        node_delta = self.design @ delta_coef
+        shape = self.carry.shape
+        delta = np.where(self.carry >= 0, node_delta[np.maximum(self.carry, 0).ravel()].reshape(shape), 0.0)
+        fuel = np.maximum(np.asarray(self.fuel_map.fuel_kgph) + delta, 0.0)
+        return np.maximum.accumulate(fuel, axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class Draw:
+    """One joint draw of the fitted parameters' uncertainty (module docstring)."""
+
+    road_load: RoadLoad
+    fuel_kgph: np.ndarray
+    efficiency_factor: dict  # transmission name -> factor
+
+    def apply(self, p: SimParams, fitted_map: FittedMap, transmission: str) -> SimParams:
+        factor = self.efficiency_factor.get(transmission, 1.0)
+        eff = np.minimum(np.asarray(p.gear_efficiency) * factor, GEAR_EFFICIENCY_MAX)
+        return fitted_map.apply(self.road_load.apply(p), self.fuel_kgph).with_(gear_efficiency=eff)
+
+
+@dataclass(frozen=True, eq=False)
+class CampaignParams:
+    """A campaign's fitted road load and fuel map, and the files they came from."""
+
+    road_load: RoadLoad
+    fitted_map: FittedMap
+    sources: tuple[Path, ...]
+
+    def apply(self, p: SimParams) -> SimParams:
+        return self.fitted_map.apply(self.road_load.apply(p))
+
+    def draw(self, rng: np.random.Generator, transmissions: list[str]) -> Draw:
+        return Draw(road_load=self.road_load.drawn(rng), fuel_kgph=self.fitted_map.drawn_fuel_kgph(rng),
+                    efficiency_factor={t: float(rng.normal(1.0, GEAR_EFFICIENCY_SD)) for t in sorted(transmissions)})
+
+
+def _carry_index(cells: np.ndarray) -> np.ndarray:
+    """For each node of a (speeds, torques) grid of cell flags, the flat index of the fitted node whose change
+    it takes: itself if fitted; the nearest fitted node of its row by torque for idle and extrapolated nodes;
+    rows without a fitted node take the nearest row that has one; overrun nodes (T = 0) take none."""
+    ns, nt = cells.shape
+    carry = np.full(cells.shape, -1, dtype=np.int64)
+    rows_with = [i for i in range(ns) if np.any(cells[i] == "fitted")]
+    if not rows_with:
+        return carry
+    for i in range(ns):
+        src = min(rows_with, key=lambda r: (abs(r - i), r))
+        cols = np.flatnonzero(cells[src] == "fitted")
+        for j in range(nt):
+            if cells[i, j] == "overrun":
+                continue
+            k = cols[np.argmin(np.abs(cols - j))]
+            carry[i, j] = src * nt + k
+    return carry
+
+
+def read_road_load(path: Path) -> RoadLoad:
+    """The selected row of a coastdown stage's ``roadload.parquet``."""
+    art = read_table(path, schema="roadload", required=("selected", "status", "f0_n", "f1_n_per_kph",
+                                                         "f2_n_per_kph2", "mech_c_n_per_kph2", "a0", "correlation"))
+    t = art.table
+    chosen = t[t["selected"].astype(bool)]
+    if chosen.empty:
+        raise NoResultError("no road-load row is marked selected", path=path,
+                            hint="rerun fmtvproc coastdown, or pick a scope with its --use option")
+    row = chosen.iloc[0]
+    if row["status"] != "fitted" or not np.isfinite([row["f0_n"], row["f1_n_per_kph"], row["f2_n_per_kph2"]]).all():
+        raise NoResultError(f"the selected road load ({row.get('scope', '?')}) is {row['status']}: "
+                            f"{row.get('reason', '') or 'A, B or C missing'}", path=path,
+                            hint="select a scope whose fit identifies A, B and C")
+    mean = np.array([row["mech_a_n"], row["mech_b_n_per_kph"], row["mech_c_n_per_kph2"], row["a0"]], float)
+    se = np.array([row["mech_a_se_n"], row["mech_b_se_n_per_kph"], row["mech_c_se_n_per_kph2"], row["a0_se"]], float)
+    if not (np.isfinite(mean).all() and np.isfinite(se).all()):
+        raise NoResultError("the selected road load has no mechanical C or a0 with standard errors", path=path,
+                            hint="select a scope whose pooled fit separates C and a0 (a day with wind, or the "
+                                 "campaign)")
+    try:
+        corr_pairs = json.loads(row["correlation"] or "{}")
+    except (TypeError, json.JSONDecodeError) as exc:
+        raise InputDataError(f"unreadable correlation column ({exc})", path=path,
+                             hint="rerun fmtvproc coastdown") from exc
+    corr = np.eye(4)
+    for i, a in enumerate(_RL_TERMS):
+        for j, b in enumerate(_RL_TERMS):
+            if i < j:
+                r = corr_pairs.get(f"{a},{b}", corr_pairs.get(f"{b},{a}", 0.0))
+                corr[i, j] = corr[j, i] = float(r)
+    cov = corr * np.outer(se, se)
+    aero = float(row["f2_n_per_kph2"] - row["mech_c_n_per_kph2"])
+    return RoadLoad(f0_n=float(row["f0_n"]), f1_n_per_kph=float(row["f1_n_per_kph"]),
+                    f2_mech_n_per_kph2=float(row["mech_c_n_per_kph2"]), f2_aero_n_per_kph2=aero, mean=mean, cov=cov)
+
+
+def read_fitted_map(map_path: Path, fit_path: Path) -> FittedMap:
+    """The bsfc stage's map and, from its fit, the scaled coefficients and their Newey-West covariance."""
+    fuel_map = load_fuel_map(map_path)
+    cells_art = read_table(map_path, schema="bsfc_map", required=("engine_speed_rpm", "engine_torque_nm", "cell"))
+    fit = read_table(fit_path, schema="bsfc_fit", required=("term", "coef_scaled"))
+    cov = fit.meta.get("covariance_scaled_hac")
+    coef = fit.table["coef_scaled"].to_numpy(float)
+    if cov is None or np.shape(cov) != (coef.size, coef.size):
+        raise InputDataError("the fit carries no coefficient covariance (covariance_scaled_hac)", path=fit_path,
+                             hint="rerun fmtvproc bsfc with this version")
+    ct = cells_art.table.sort_values(["engine_speed_rpm", "engine_torque_nm"])
+    cells = ct["cell"].to_numpy(str).reshape(fuel_map.speed_rpm.size, fuel_map.torque_nm.size)
+    ns, nt = np.meshgrid(fuel_map.speed_rpm, fuel_map.torque_nm, indexing="ij")
+    return FittedMap(fuel_map=fuel_map, coef_scaled=coef, cov_scaled=np.asarray(cov, float),
+                     design=B.design_scaled(ns, nt), carry=_carry_index(cells))
+
+
+def read_campaign_params(params_dir: Path) -> CampaignParams:
+    """Road load and fuel map of a campaign's ``params/`` folder; a missing file says which stage writes it."""
+    need = {"roadload.parquet": "fmtvproc coastdown", "bsfc_map.parquet": "fmtvproc bsfc",
+            "bsfc_fit.parquet": "fmtvproc bsfc"}
+    for name, stage in need.items():
+        if not (params_dir / name).is_file():
+            raise InputDataError(f"no {name} in {params_dir}", path=params_dir / name,
+                                 hint=f"run {stage} first, or use the configs' parameters (--no-fitted)")
+    road_load = read_road_load(params_dir / "roadload.parquet")
+    fitted_map = read_fitted_map(params_dir / "bsfc_map.parquet", params_dir / "bsfc_fit.parquet")
+    return CampaignParams(road_load=road_load, fitted_map=fitted_map,
+                          sources=tuple(params_dir / n for n in need))
+
+
+def read_measured_schedule(path: Path, n_gears: int, transmission: str) -> Schedule:
+    """The shifts stage's schedule (``shift_schedule.parquet``) for a gearbox, order-checked (study §4.4)."""
+    art = read_table(path, schema="shift_schedule", required=("direction", "from_gear", "to_gear", "speed_kph"))
+    made_for = art.config.get("transmission")
+    if made_for and made_for != transmission:
+        raise InputDataError(f"the measured schedule is for {made_for}, the model has {transmission}", path=path,
+                             hint="start from the model's own schedule (--start model) or give its measured one")
+    up, down = {}, {}
+    for r in art.table.itertuples():
+        if not np.isfinite(r.speed_kph):
+            raise InputDataError(f"{r.direction} {r.from_gear}-{r.to_gear} has no speed", path=path,
+                                 hint="rerun fmtvproc shifts with more drive-cycle tests")
+        (up if r.direction == "up" else down)[(int(r.from_gear), int(r.to_gear))] = float(r.speed_kph)
+    problems = order_problems(up, down)
+    if problems:
+        raise InputDataError(f"the measured schedule fails the order check: {'; '.join(problems)}", path=path,
+                             hint="correct the schedule, or start from a config schedule (--start NAME)")
+    return Schedule.from_pairs(n_gears, up, down)
