@@ -204,3 +204,61 @@ def coastdown_day(res, day: str, path: Path) -> Path:
     a2.legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def optimizer_curves(points, curves, title: str, path: Path) -> Path:
+    """Cycle fuel against each shift point's speed in the optimizer's last sweep, relative to the point's best,
+    with the chosen speed and the flat band (study Figures 35-41)."""
+    last = points.groupby("event", sort=False).tail(1)
+    n = len(last)
+    cols = min(5, max(1, n))
+    rows = max(1, math.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.0 * cols, 2.4 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    for ax, r in zip(axes.flat, last.itertuples(), strict=False):
+        c = curves[(curves.event == r.event) & (curves.iteration == r.iteration)].sort_values("speed_kph")
+        best = c["fuel_g"].min()
+        ax.plot(c["speed_kph"], c["fuel_g"] - best, ".-", color="tab:blue" if r.direction == "up" else "tab:orange",
+                ms=3, lw=1)
+        ax.axvline(r.best_kph, color="k", lw=0.8)
+        if r.flat_lo_kph == r.flat_lo_kph:  # not NaN
+            ax.axvspan(r.flat_lo_kph, r.flat_hi_kph, color="0.85", zorder=0)
+        ax.set_title(f"{r.event}: {r.best_kph:.2f} km/h{' (flat)' if r.flat else ''}", fontsize=8)
+        ax.set_xlabel("shift speed [km/h]", fontsize=7)
+        ax.set_ylabel("fuel - best [g]", fontsize=7)
+        ax.tick_params(labelsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def cumulative_fuel(traces: dict, title: str, path: Path) -> Path:
+    """Cumulative fuel [g] against time for several simulated traces (study Figures 42, 43, 51)."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for label, t in traces.items():
+        ax.plot(t["time_s"], t["fuel_cum_g"], lw=1, label=f"{label}: {t['fuel_cum_g'].iloc[-1]:.0f} g")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("cumulative fuel [g]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def road_load_power(table, title: str, path: Path) -> Path:
+    """Road-load power and the wheel power available in top gear [kW] against speed (study Figures 45/46)."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    v = table["vehicle_speed_kph"]
+    ax.plot(v, table["road_load_power_kw"], "k", lw=1.5, label="road load")
+    for col in table.columns:
+        if col.startswith("wheel_power_"):
+            ax.plot(v, table[col], lw=1, label=col.removeprefix("wheel_power_").removesuffix("_kw") + ", top gear WOT")
+    ax.set_xlabel("vehicle speed [km/h]")
+    ax.set_ylabel("power at the wheels [kW]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -198,7 +198,9 @@ def evaluate(study: VariantStudy, setups: dict, cycles: dict, *, campaign: Campa
                        s.model.parts.vehicle.transfer_case_ratio * s.model.parts.vehicle.rear_transfer_case_ratio),
                    "gears": f"{s.schedule.launch_gear}-{s.schedule.top_gear}", "schedule": s.schedule_source,
                    "fuel_g": n["fuel_g"], "delta_g": delta, "reduction_pct": 100.0 * delta / b["fuel_g"],
-                   "distance_km": n["distance_km"], "fuel_economy_mpg": n["fuel_economy_mpg"],
+                   "distance_km": n["distance_km"],
+                   "distance_vs_baseline_pct": 100.0 * (n["distance_km"] / b["distance_km"] - 1.0),
+                   "fuel_economy_mpg": n["fuel_economy_mpg"],
                    "mpg_gain_pct": 100.0 * (n["fuel_economy_mpg"] / b["fuel_economy_mpg"] - 1.0),
                    "rms_error_kph": n["rms_error_kph"], "power_limited_s": n["power_limited_s"]}
             if not draws.empty:
@@ -225,7 +227,8 @@ def schedule_from_config(schedule: ShiftSchedule, n_gears: int) -> Schedule:
     return Schedule.from_pairs(n_gears, dict(schedule.up_kph), dict(schedule.down_kph))
 
 
-def readings(study: VariantStudy, setups: dict, models: dict, cycle: DriveCycle, baseline_fuel_g: float, *,
+def readings(study: VariantStudy, setups: dict, models: dict, cycle: DriveCycle, baseline_fuel_g: float,
+             baseline_distance_km: float, *,
              campaign: CampaignParams | None, schedules: dict, transmissions: dict, workers: int = 2) -> pd.DataFrame:
     """Each reading's printed schedules under each alternative: fuel on ``cycle``, reduction against the
     baseline's ``baseline_fuel_g``, the study's reduction, and the printed rpm column's error."""
@@ -256,9 +259,11 @@ def readings(study: VariantStudy, setups: dict, models: dict, cycle: DriveCycle,
                                                      if v.study_fuel_g and study_base else math.nan)})
                 jobs.append((sched.apply(p), cycle, model))
     results = _pool_map(_run, jobs, workers)
+    base_distance_km = baseline_distance_km
     for row, (fuel, dist) in zip(rows, results, strict=True):
         row["fuel_g"] = fuel
         row["distance_km"] = dist / 1e3
+        row["distance_vs_baseline_pct"] = 100.0 * (dist / 1e3 / base_distance_km - 1.0)
         row["reduction_pct"] = 100.0 * (baseline_fuel_g - fuel) / baseline_fuel_g
         row["reproduces_rpm"] = bool(row["printed_rpm_max_error_pct"] < 0.1)
     return pd.DataFrame(rows)
@@ -306,4 +311,45 @@ def wheel_power(p: SimParams, wot_speed_rpm, wot_torque_nm, transfer_ratio: floa
         rpm = v * nv_rpm_per_kph(p.gear_ratio[top - 1] * transfer_ratio * axle, p.rolling_radius_m)
         torque = np.interp(rpm, wot_speed_rpm, wot_torque_nm, left=0.0, right=0.0)
         out[f"wheel_power_{label}_kw"] = torque * rpm * math.pi / 30.0 / 1000.0 * eta
+    return out
+
+
+#: [%] a variant whose distance over a cycle differs from the baseline's by more than this gets a note: its
+#: fuel-mass reduction (the study's basis) then mixes fuel and distance; the mi/gal gain does not
+FOLLOW_NOTE_PCT = 1.0
+
+
+def following_notes(table: pd.DataFrame) -> list[str]:
+    """Notes on variants that do not drive the baseline's distance (``FOLLOW_NOTE_PCT``)."""
+    notes = []
+    for r in table.itertuples():
+        if abs(r.distance_vs_baseline_pct) > FOLLOW_NOTE_PCT:
+            notes.append(f"{r.variant} over {r.cycle} drives {r.distance_vs_baseline_pct:+.1f} % of the baseline's "
+                         f"distance ({r.distance_km:.2f} km; power-limited {r.power_limited_s:.0f} s): its fuel-mass "
+                         "reduction mixes fuel and distance, its mi/gal gain does not")
+    return notes
+
+
+def with_draws(study: VariantStudy, draws: int) -> VariantStudy:
+    """The study with another number of uncertainty draws."""
+    from dataclasses import replace
+
+    return replace(study, draws=int(draws))
+
+
+def power_figures(study: VariantStudy, setups: dict, speed_kph: np.ndarray) -> dict:
+    """Road load and top-gear wheel power (Figures 45/46) for each variant whose axle ratio the study changes,
+    at that ratio and at every alternative ratio its readings run."""
+    out = {}
+    for name, s in setups.items():
+        axles = [s.variant.axle_ratio_overall] if s.variant.axle_ratio_overall else []
+        for rd in study.readings:
+            if name in rd.variants:
+                axles += list(rd.axle_ratio_overall)
+        if not axles:
+            continue
+        veh = s.model.parts.vehicle
+        transfer = veh.transfer_case_ratio * veh.rear_transfer_case_ratio
+        out[name] = wheel_power(s.params, s.params.wot_speed_rpm, s.params.wot_torque_nm, transfer,
+                                {f"axle {a:g}": a for a in dict.fromkeys(axles)}, speed_kph)
     return out

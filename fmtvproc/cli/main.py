@@ -15,9 +15,11 @@ from fmtvproc.cli import (
     decode_cmd,
     economy_cmd,
     fdr_cmd,
+    optimize_cmd,
     shifts_cmd,
     simulate_cmd,
     synth_cmd,
+    variants_cmd,
 )
 from fmtvproc.cli.output import OPTIONS
 from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError
@@ -31,9 +33,11 @@ app.command("coastdown")(coastdown_cmd.coastdown)
 app.command("decode")(decode_cmd.decode)
 app.command("economy")(economy_cmd.economy)
 app.command("fdr")(fdr_cmd.fdr)
+app.command("optimize-shifts")(optimize_cmd.optimize_shifts)
 app.command("shifts")(shifts_cmd.shifts)
 app.command("simulate")(simulate_cmd.simulate)
 app.command("synth")(synth_cmd.synth)
+app.command("variants")(variants_cmd.variants)
 
 
 def _version(value: bool):

@@ -30,3 +30,9 @@ def emit(summary: dict, lines: list[str]) -> None:
 
 def warn(text: str) -> None:
     sys.stderr.write(f"warning: {text}\n")
+
+
+def progress(text: str) -> None:
+    """A long step's progress line: on a terminal only, never in batch or with --json (DESIGN.md §5)."""
+    if not OPTIONS.json and sys.stderr.isatty():
+        sys.stderr.write(f"  {text}\n")

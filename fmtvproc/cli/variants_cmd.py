@@ -1,0 +1,124 @@
+"""``fmtvproc variants``: the transmission-variant study (study §7, Figures 42-52) with uncertainty bands and the
+readings of the study's own tables."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from fmtvproc import artifacts, plots
+from fmtvproc import variants as V
+from fmtvproc.cli.optimize_cmd import fitted_inputs
+from fmtvproc.cli.output import OPTIONS, emit, progress, warn
+from fmtvproc.config import load_cycle, load_shift_schedule, load_transmission, load_variant_study
+from fmtvproc.errors import UsageError
+from fmtvproc.optimize import OptimizerSettings
+from fmtvproc.paths import campaign_paths
+from fmtvproc.sim.model import load_sim_model
+
+#: [km/h] speeds of the road-load / wheel-power figure (study Figures 45/46 run to about 100 km/h)
+POWER_SPEEDS_KPH = np.arange(0.0, 100.5, 1.0)
+
+
+def variants(
+    study: Annotated[str, typer.Option("--study", help="variant study config (configs/variants) or .toml path")]
+    = "study_s7",
+    cycles: Annotated[list[str] | None, typer.Option("--cycle", help="cycles to compare on (repeatable; default "
+                                                     "the study's)")] = None,
+    draws: Annotated[int | None, typer.Option("--draws", help="parameter draws for the uncertainty band (0: none; "
+                                              "default the study's)")] = None,
+    fitted: Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load and "
+                                         "fuel map (params/) instead of the configs'")] = True,
+    workers: Annotated[int, typer.Option("--workers", help="threads for the independent runs")] = 2,
+    out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/sim)")] = None,
+):
+    """Run the study's transmission variants (study §7): optimize the schedules the study optimizes, then compare
+    every variant on every cycle against the baseline (fuel, Δ, fuel-mass reduction, mi/gal gain) with a paired
+    uncertainty band from the fitted parameters, and run the readings of the study's printed tables."""
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
+    if draws is not None and draws < 0:
+        raise UsageError(f"--draws must be 0 or more, got {draws}", hint="give 0 to skip the band")
+    paths = campaign_paths(OPTIONS.campaign)
+    cfg = load_variant_study(study)
+    if draws is not None:
+        cfg = V.with_draws(cfg, draws)
+    models = {v.model: load_sim_model(v.model) for v in cfg.variants}
+    names = list(dict.fromkeys([cfg.optimize_cycle, *(cycles or cfg.cycles)]))
+    drive_cycles = {n: load_cycle(n) for n in names}
+    campaign, measured, sources = fitted_inputs(paths, fitted)
+    if campaign is None and cfg.draws > 0:
+        warn("no uncertainty band without the fitted parameters (--no-fitted)")
+    setups, notes = V.prepare(cfg, models, drive_cycles[cfg.optimize_cycle], campaign=campaign, measured=measured,
+                              settings=OptimizerSettings(), workers=workers, progress=progress)
+    progress(f"{len(setups)} variants over {', '.join(drive_cycles)}, {cfg.draws if campaign else 0} draws")
+    table, draw_table, traces = V.evaluate(cfg, setups, drive_cycles, campaign=campaign, workers=workers)
+    base_row = table[(table.cycle == cfg.optimize_cycle) & (table.variant == cfg.baseline)].iloc[0]
+    printed = {n: load_shift_schedule(n) for rd in cfg.readings for n in rd.schedules}
+    boxes = {t: load_transmission(t) for rd in cfg.readings for t in rd.transmissions}
+    readings = V.readings(cfg, setups, models, drive_cycles[cfg.optimize_cycle], float(base_row.fuel_g),
+                          float(base_row.distance_km), campaign=campaign,
+                          schedules=printed, transmissions=boxes, workers=workers)
+    notes += V.following_notes(table)
+    folder = out or paths.stage_dir("sim")
+    inputs = [cfg.path, *(m.path for m in models.values()), *(c.path for c in drive_cycles.values()), *sources,
+              *(s.path for s in printed.values())]
+    src = artifacts.source_entries(dict.fromkeys(inputs))
+    config = {"study": cfg.name, "baseline": cfg.baseline, "optimize_cycle": cfg.optimize_cycle,
+              "cycles": list(drive_cycles), "draws": cfg.draws if campaign else 0, "seed": cfg.seed,
+              "fitted": fitted}
+    points, iterations, curves = V.optimizer_tables(setups)
+    written = [
+        artifacts.write_table(table, folder / "variants.parquet", schema="variants/1", sources=src, config=config,
+                              meta={"notes": notes, "band_pct": list(V.BAND_PCT)}),
+        artifacts.write_table(V.schedules_table(setups), folder / "variants_schedules.parquet",
+                              schema="variant_schedules/1", sources=src, config=config),
+        artifacts.write_table(points, folder / "variants_optimizer.parquet", schema="optimizer_points/1",
+                              sources=src, config=config, meta={"iterations": iterations.to_dict(orient="records")}),
+        artifacts.write_table(curves, folder / "variants_optimizer_curves.parquet", schema="optimizer_curves/1",
+                              sources=src, config=config),
+        artifacts.write_table(readings, folder / "variants_readings.parquet", schema="variant_readings/1",
+                              sources=src, config=config),
+        artifacts.write_table(draw_table, folder / "variants_draws.parquet", schema="variant_draws/1",
+                              sources=src, config=config),
+    ]
+    figures = []
+    for cname in drive_cycles:
+        figures.append(plots.cumulative_fuel({s.variant.label: traces[(n, cname)] for n, s in setups.items()},
+                                             f"{cfg.name}: cumulative fuel over {cname}",
+                                             folder / "variants" / f"cumulative_fuel_{cname}.png"))
+    for n, s in setups.items():
+        if s.optimization is not None:
+            figures.append(plots.optimizer_curves(s.optimization.points, s.optimization.curves,
+                                                  f"{s.variant.label}: last sweep per shift point",
+                                                  folder / "variants" / f"optimizer_{n}.png"))
+    power = V.power_figures(cfg, setups, POWER_SPEEDS_KPH)
+    for n, t in power.items():
+        figures.append(plots.road_load_power(t, f"{setups[n].variant.label}: road load and top-gear wheel power",
+                                             folder / "variants" / f"road_load_power_{n}.png"))
+    for note in notes:
+        warn(note)
+    summary = {"study": cfg.name, "baseline": cfg.baseline, "table": table.to_dict(orient="records"),
+               "readings": readings.to_dict(orient="records"), "notes": notes,
+               "optimizations": {n: s.optimization.summary() for n, s in setups.items() if s.optimization},
+               "artifacts": [str(w) for w in written], "figures": [str(f) for f in figures]}
+    lines = []
+    for cname, t in table.groupby("cycle", sort=False):
+        lines.append(f"{cname}: against {cfg.baseline} ({t[t.variant == cfg.baseline].fuel_g.iloc[0]:.1f} g)")
+        lines.append(f"  {'variant':12s} {'fuel g':>8s} {'Δ g':>8s} {'reduction %':>12s} {'band %':>15s} "
+                     f"{'mi/gal':>7s} {'gain %':>7s} {'study %':>8s}")
+        for r in t.itertuples():
+            band = (f"{r.reduction_lo_pct:6.2f}..{r.reduction_hi_pct:6.2f}" if r.reduction_lo_pct == r.reduction_lo_pct
+                    else "")
+            study_pct = f"{r.study_reduction_pct:8.2f}" if r.study_reduction_pct == r.study_reduction_pct else ""
+            lines.append(f"  {r.variant:12s} {r.fuel_g:8.1f} {r.delta_g:8.1f} {r.reduction_pct:12.2f} {band:>15s} "
+                         f"{r.fuel_economy_mpg:7.2f} {r.mpg_gain_pct:7.2f} {study_pct}")
+    for r in readings.itertuples():
+        lines.append(f"reading {r.reading} {r.schedule} at {r.value}: printed rpm max error "
+                     f"{r.printed_rpm_max_error_pct:.3f} %, fuel {r.fuel_g:.1f} g ({r.reduction_pct:.2f} %, study "
+                     f"{r.study_reduction_pct:.2f} %), distance {r.distance_vs_baseline_pct:+.1f} % of the baseline's")
+    lines.append(f"artifacts: {folder}")
+    emit(summary, lines)
