@@ -19,8 +19,8 @@ Here:
   ``step_kph`` the best point is refined at ``step_kph``. Among speeds within ``tie_tol_g`` of the best the one
   nearest the current value wins, so a flat cost does not make a point wander.
 - Every point is replaced at once after a pass, as in the study. Where the moves interact so that the new
-  schedule saves nothing (or the truck falls behind), half of each move is tried, and else the single best move
-  alone (its fuel is known from the pass): each iteration saves fuel.
+  schedule saves nothing (or the truck falls behind), they are added one at a time, largest gain first, each
+  kept only if it saves fuel on the schedule built so far: each iteration saves fuel.
 - Converged: a pass in which no single point saves more than ``converge_fuel_g``. A flat point (fuel within
   ``flat_tol_g`` of its best over at least half of its range, study Figure 35's 0.5-1.0 g) is flagged.
 - Runs are independent: they go to a thread pool (the compiled solver releases the GIL).
@@ -130,7 +130,7 @@ class OptimizerSettings:
     """Settings of the §7.1 optimizer (module docstring). Speeds [km/h], engine speeds [rpm], fuel [g]."""
 
     step_kph: float = 0.25
-    max_candidates: int = 13
+    max_candidates: int = 21
     min_gap_kph: float = 1.0
     min_downshift_rpm: float = 750.0
     max_engine_rpm: float | None = None  # None: the engine's governed (maximum) speed
@@ -293,12 +293,19 @@ def _grid(lo: float, hi: float, current: float, settings: OptimizerSettings) -> 
     grid = np.linspace(lo, hi, max(n, 2)) if hi > lo else np.array([lo])
     if lo <= current <= hi:
         grid = np.append(grid, current)
-    return np.unique(np.round(grid, 4))
+    # rounded for readable tables, but never outside the range (a bound is rarely a round number)
+    return np.unique(np.clip(np.round(grid, 4), lo, hi))
 
 
-def _choose(speeds: np.ndarray, fuels: np.ndarray, current: float, tie_tol_g: float) -> int:
+def _choose(point: ShiftPoint, speeds: np.ndarray, fuels: np.ndarray, current: float,
+            settings: OptimizerSettings) -> int:
+    """The speed to take: an upshift's best (within ``tie_tol_g``, the one nearest its current value); a
+    downshift's lowest speed within ``flat_tol_g`` of its best, which leaves its upshift the most room (two flat
+    neighbours would otherwise pin each other where they started)."""
     best = np.min(fuels)
-    near = np.flatnonzero(fuels <= best + tie_tol_g)
+    if point.direction == "down":
+        return int(np.flatnonzero(fuels <= best + settings.flat_tol_g)[0])
+    near = np.flatnonzero(fuels <= best + settings.tie_tol_g)
     return int(near[np.argmin(np.abs(speeds[near] - current))])
 
 
@@ -307,6 +314,7 @@ def optimize(evaluator: CycleFuel, start: Schedule, settings: OptimizerSettings 
     """Study §7.1's optimizer from ``start`` (module docstring)."""
     p = evaluator.p
     runs0 = evaluator.runs
+    start = repair(start, p, settings)  # a start below the 750-rpm downshift limit is raised to it first
     current = start
     fuel_cur, distance_start = evaluator.many([current])[0]
     min_distance = distance_start * (1.0 - settings.follow_tol_pct / 100.0)
@@ -336,10 +344,10 @@ def optimize(evaluator: CycleFuel, start: Schedule, settings: OptimizerSettings 
                 continue
             step = float(np.min(np.diff(speeds)))
             if step > settings.step_kph * 1.5:
-                b = speeds[_choose(speeds, fuels, current.speed(pt), settings.tie_tol_g)]
+                b = speeds[_choose(pt, speeds, fuels, current.speed(pt), settings)]
                 lo, hi = bounds[pt]
                 fine = np.arange(b - step, b + step + 1e-9, settings.step_kph)
-                refine[pt] = np.unique(np.round(fine[(fine >= lo) & (fine <= hi)], 4))
+                refine[pt] = np.unique(np.clip(np.round(fine[(fine >= lo) & (fine <= hi)], 4), lo, hi))
         _run_batch(fuels_of, current, refine, evaluated)
         new, gains = {}, {}
         max_gain = 0.0
@@ -360,10 +368,9 @@ def optimize(evaluator: CycleFuel, start: Schedule, settings: OptimizerSettings 
                             "flat_hi_kph": np.nan, "flat": False})
                 pt_rows.append(row)
                 continue
-            k = _choose(np.where(finite, speeds, np.inf), np.where(finite, fuels, np.inf), cur_v, settings.tie_tol_g)
-            f_here = evaluated[pt].get(round(cur_v, 4), fuel_cur)
-            gain = (f_here if math.isfinite(f_here) else fuel_cur) - fuels[k]
-            band = speeds[finite & (fuels <= fuels[k] + settings.flat_tol_g)]
+            k = _choose(pt, np.where(finite, speeds, np.inf), np.where(finite, fuels, np.inf), cur_v, settings)
+            gain = fuel_cur - fuels[k]  # the point at its current value is the current schedule
+            band = speeds[finite & (fuels <= np.min(fuels[finite]) + settings.flat_tol_g)]
             width = hi - lo if hi > lo else 0.0
             row.update({"best_kph": float(speeds[k]), "fuel_best_g": float(fuels[k]), "gain_g": float(gain),
                         "flat_lo_kph": float(band.min()), "flat_hi_kph": float(band.max()),
@@ -389,17 +396,18 @@ def optimize(evaluator: CycleFuel, start: Schedule, settings: OptimizerSettings 
         fuel_new = fuels_of([candidate])[0]
         step = "all"
         if not fuel_new < fuel_cur:
-            # the moves interact (the study's gear independence fails): take half of each, else the best one alone,
-            # whose fuel is known, so every iteration saves fuel and stays drivable
-            half = current.with_speeds({pt: round(0.5 * (current.speed(pt) + candidate.speed(pt)), 4)
-                                        for pt in points})
-            fuel_half = fuels_of([half])[0] if _ordered(half, p, settings) else math.inf
-            if fuel_half < fuel_cur:
-                candidate, fuel_new, step = half, fuel_half, "half"
-            else:
-                top = max(gains, key=gains.get)
-                candidate = current.with_speeds({top: new[top]})
-                fuel_new, step = fuel_cur - gains[top], f"best ({top.label})"
+            # the moves interact (the study's gear independence fails): add them one at a time, largest gain
+            # first, each kept only if the schedule it makes saves fuel and stays drivable (one run per move)
+            candidate, fuel_new, kept = current, fuel_cur, []
+            for pt in sorted((q for q in gains if gains[q] > 0), key=gains.get, reverse=True):
+                trial = candidate.with_speeds({pt: new[pt]})
+                if not _ordered(trial, p, settings):
+                    continue
+                f = fuels_of([trial])[0]
+                if f < fuel_new:
+                    candidate, fuel_new = trial, f
+                    kept.append(pt.label)
+            step = f"one by one ({len(kept)} kept)"
         change = max(abs(candidate.speed(pt) - current.speed(pt)) for pt in points)
         it_rows.append({"iteration": iteration, "fuel_g": fuel_new, "max_gain_g": max_gain, "max_change_kph": change,
                         "runs": evaluator.runs - runs0, "replaced": step})
@@ -425,6 +433,6 @@ def _run_batch(fuels_of, current: Schedule, wanted: dict, evaluated: dict) -> No
 def _ordered(sched: Schedule, p: SimParams, settings: OptimizerSettings) -> bool:
     for pt in sched.points():
         lo, hi = point_bounds(pt, sched, p, settings)
-        if not lo - 1e-9 <= sched.speed(pt) <= hi + 1e-9:
+        if not lo - 1e-6 <= sched.speed(pt) <= hi + 1e-6:
             return False
     return True

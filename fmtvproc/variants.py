@@ -264,6 +264,8 @@ def readings(study: VariantStudy, setups: dict, models: dict, cycle: DriveCycle,
         row["fuel_g"] = fuel
         row["distance_km"] = dist / 1e3
         row["distance_vs_baseline_pct"] = 100.0 * (dist / 1e3 / base_distance_km - 1.0)
+        # per km driven: the printed schedules can leave the truck behind the trace (docs/variants.md)
+        row["reduction_per_km_pct"] = 100.0 * (1.0 - fuel / dist * 1e3 * base_distance_km / baseline_fuel_g)
         row["reduction_pct"] = 100.0 * (baseline_fuel_g - fuel) / baseline_fuel_g
         row["reproduces_rpm"] = bool(row["printed_rpm_max_error_pct"] < 0.1)
     return pd.DataFrame(rows)

@@ -13,15 +13,14 @@ from fmtvproc.cli.output import OPTIONS, emit, progress, warn
 from fmtvproc.config import load_cycle, load_shift_schedule, load_transmission
 from fmtvproc.errors import FmtvprocError, UsageError
 from fmtvproc.optimize import CycleFuel, OptimizerSettings, Schedule, interpolated_schedule, optimize
-from fmtvproc.paths import CampaignPaths, campaign_paths
+from fmtvproc.paths import campaign_paths
 from fmtvproc.sim.fitted import CampaignParams, read_campaign_params, read_measured_schedule
 from fmtvproc.sim.model import load_sim_model
 
 
-def fitted_inputs(paths: CampaignPaths, fitted: bool) -> tuple[CampaignParams | None, dict, list[Path]]:
+def fitted_inputs(params_dir: Path, fitted: bool) -> tuple[CampaignParams | None, dict, list[Path]]:
     """The campaign's fitted road load and fuel map (when ``fitted``) and its measured schedules by
     transmission name, with the files read. A missing measured schedule is a warning, not an error."""
-    params_dir = paths.stage_dir("params")
     campaign = read_campaign_params(params_dir) if fitted else None
     sources = list(campaign.sources) if campaign else []
     measured = {}
@@ -66,6 +65,8 @@ def optimize_shifts(
                                                "(study §7.3 final drive)")] = None,
     fitted: Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load and "
                                          "fuel map (params/) instead of the configs'")] = True,
+    params: Annotated[Path | None, typer.Option("--params", help="the parameter stages' folder (default "
+                                                "build/<campaign>/params)")] = None,
     step: Annotated[float, typer.Option("--step", help="finest speed step [km/h]")] = 0.25,
     min_downshift_rpm: Annotated[float, typer.Option("--min-downshift-rpm", help="lowest engine speed in the gear "
                                                      "a downshift leaves [rpm] (study §7.3: 750)")] = 750.0,
@@ -81,13 +82,13 @@ def optimize_shifts(
     sim_model = load_sim_model(model)
     drive_cycle = load_cycle(cycle)
     settings = OptimizerSettings(step_kph=step, min_downshift_rpm=min_downshift_rpm)
-    campaign, measured, sources = fitted_inputs(paths, fitted)
+    campaign, measured, sources = fitted_inputs(params or paths.stage_dir("params"), fitted)
     p = sim_model.params(axle_ratio_overall=axle)
     p = campaign.apply(p) if campaign else p
     box = sim_model.parts.transmission
     if start == "measured":
         if box.name not in measured:
-            raise UsageError(f"no measured schedule for {box.name} in {paths.stage_dir('params')}",
+            raise UsageError(f"no measured schedule for {box.name} in {params or paths.stage_dir('params')}",
                              hint="run fmtvproc shifts on this campaign, or use --start model")
         start_sched, start_text = measured[box.name], "the measured schedule"
     elif start == "model":

@@ -32,6 +32,8 @@ def variants(
                                               "default the study's)")] = None,
     fitted: Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load and "
                                          "fuel map (params/) instead of the configs'")] = True,
+    params: Annotated[Path | None, typer.Option("--params", help="the parameter stages' folder (default "
+                                                "build/<campaign>/params)")] = None,
     workers: Annotated[int, typer.Option("--workers", help="threads for the independent runs")] = 2,
     out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/sim)")] = None,
 ):
@@ -49,7 +51,7 @@ def variants(
     models = {v.model: load_sim_model(v.model) for v in cfg.variants}
     names = list(dict.fromkeys([cfg.optimize_cycle, *(cycles or cfg.cycles)]))
     drive_cycles = {n: load_cycle(n) for n in names}
-    campaign, measured, sources = fitted_inputs(paths, fitted)
+    campaign, measured, sources = fitted_inputs(params or paths.stage_dir("params"), fitted)
     if campaign is None and cfg.draws > 0:
         warn("no uncertainty band without the fitted parameters (--no-fitted)")
     setups, notes = V.prepare(cfg, models, drive_cycles[cfg.optimize_cycle], campaign=campaign, measured=measured,

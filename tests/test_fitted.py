@@ -1,0 +1,101 @@
+"""The analysis model from fitted parameters: readers of the params/ artifacts and the uncertainty draws."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fmtvproc import artifacts
+from fmtvproc import bsfc as B
+from fmtvproc.config.fuel_map import FuelMap
+from fmtvproc.errors import InputDataError, NoResultError
+from fmtvproc.sim import fitted as F
+from fmtvproc.sim.model import load_sim_model
+
+CORR = {"A,B": -0.9, "A,C": 0.6, "A,a0": -0.2, "B,C": -0.6, "B,a0": 0.1, "C,a0": -0.5}
+
+
+def _roadload(path, **over):
+    row = {"scope": "campaign", "selected": True, "status": "fitted", "reason": "", "f0_n": 730.0,
+           "f1_n_per_kph": 17.0, "f2_n_per_kph2": 0.29, "mech_a_n": 730.0, "mech_a_se_n": 2.0,
+           "mech_b_n_per_kph": 17.0, "mech_b_se_n_per_kph": 0.1, "mech_c_n_per_kph2": 0.04,
+           "mech_c_se_n_per_kph2": 0.001, "a0": 0.92, "a0_se": 0.004, "correlation": json.dumps(CORR)}
+    row.update(over)
+    artifacts.write_table(pd.DataFrame([row]), path, schema="roadload/1")
+    return path
+
+
+def test_road_load_is_read_split_and_applied(tmp_path):
+    rl = F.read_road_load(_roadload(tmp_path / "roadload.parquet"))
+    assert (rl.f0_n, rl.f1_n_per_kph, rl.f2_mech_n_per_kph2) == (730.0, 17.0, 0.04)
+    assert rl.f2_aero_n_per_kph2 == pytest.approx(0.25)  # f2 - mechanical C
+    p = rl.apply(load_sim_model("fmtv_allison_baseline").params())
+    assert p.road_load_f2_mech_n_per_kph2 + p.road_load_f2_aero_n_per_kph2 == pytest.approx(0.29)
+
+
+def test_road_load_draws_recover_the_standard_errors_and_correlations(tmp_path):
+    """4000 draws: means within 4 standard errors of the mean (se/sqrt(4000)), standard deviations within 5 %
+    and correlations within 0.05 (sampling error of r at n = 4000 is about 0.016)."""
+    rl = F.read_road_load(_roadload(tmp_path / "roadload.parquet"))
+    rng = np.random.default_rng(7)
+    d = np.array([[x.f0_n, x.f1_n_per_kph, x.f2_mech_n_per_kph2, x.f2_aero_n_per_kph2 / 0.25 * 0.92]
+                  for x in (rl.drawn(rng) for _ in range(4000))])
+    se = np.array([2.0, 0.1, 0.001, 0.004])
+    np.testing.assert_array_less(np.abs(d.mean(axis=0) - [730.0, 17.0, 0.04, 0.92]), 4 * se / np.sqrt(4000))
+    np.testing.assert_allclose(d.std(axis=0), se, rtol=0.05)
+    r = np.corrcoef(d.T)
+    assert r[0, 1] == pytest.approx(-0.9, abs=0.05) and r[2, 3] == pytest.approx(-0.5, abs=0.05)
+
+
+def test_road_load_refuses_an_unusable_selection(tmp_path):
+    with pytest.raises(NoResultError, match="selected"):
+        F.read_road_load(_roadload(tmp_path / "a.parquet", selected=False))
+    with pytest.raises(NoResultError, match="refused"):
+        F.read_road_load(_roadload(tmp_path / "b.parquet", status="refused", reason="cannot separate C and a0"))
+
+
+def test_fuel_map_draws_follow_the_regression_covariance():
+    """The change at a fitted node has the standard deviation sqrt(x' Σ x) of the polynomial there (within 5 %
+    over 3000 draws), idle and extrapolated nodes take their nearest fitted node's change, overrun none, and every
+    drawn map stays >= 0 and non-decreasing in torque."""
+    speed = np.array([800.0, 1400.0, 2000.0])
+    torque = np.array([0.0, 100.0, 400.0, 800.0])
+    fuel = np.array([[1.0, 3.0, 9.0, 18.0], [1.5, 5.0, 14.0, 27.0], [2.0, 7.0, 20.0, 38.0]])
+    cells = np.array([["overrun", "idle", "fitted", "extrapolated"]] * 3)
+    fmap = FuelMap("m", "", speed, torque, fuel, {}, None)
+    ns, nt = np.meshgrid(speed, torque, indexing="ij")
+    cov = np.diag(np.linspace(0.01, 0.05, 9))
+    fm = F.FittedMap(fuel_map=fmap, coef_scaled=np.zeros(9), cov_scaled=cov, design=B.design_scaled(ns, nt),
+                     carry=F._carry_index(cells))
+    rng = np.random.default_rng(3)
+    draws = np.array([fm.drawn_fuel_kgph(rng) for _ in range(3000)])
+    x = B.design_scaled([1400.0], [400.0])[0]
+    assert draws[:, 1, 2].std() == pytest.approx(np.sqrt(x @ cov @ x), rel=0.05)
+    assert np.all(draws[:, :, 0] == fuel[:, 0])  # overrun edge untouched
+    np.testing.assert_allclose(draws[:, 1, 3] - fuel[1, 3], draws[:, 1, 2] - fuel[1, 2], atol=1e-12)
+    assert np.all(draws >= 0) and np.all(np.diff(draws, axis=2) >= 0)
+
+
+def _schedule_artifact(path, rows, transmission="allison_3700sp"):
+    t = pd.DataFrame(rows, columns=["direction", "from_gear", "to_gear", "speed_kph"])
+    artifacts.write_table(t, path, schema="shift_schedule/1", config={"transmission": transmission})
+    return path
+
+
+def test_measured_schedule_is_order_checked_and_gearbox_checked(tmp_path):
+    good = [("up", 2, 3, 11.0), ("up", 3, 4, 20.0), ("down", 3, 2, 9.0), ("down", 4, 3, 16.0)]
+    sched = F.read_measured_schedule(_schedule_artifact(tmp_path / "a.parquet", good), 7, "allison_3700sp")
+    assert (sched.launch_gear, sched.top_gear, sched.up_kph[2]) == (2, 4, 20.0)
+    bad = [("up", 2, 3, 11.0), ("up", 3, 4, 20.0), ("down", 3, 2, 12.0), ("down", 4, 3, 16.0)]
+    with pytest.raises(InputDataError, match="order check"):
+        F.read_measured_schedule(_schedule_artifact(tmp_path / "b.parquet", bad), 7, "allison_3700sp")
+    with pytest.raises(InputDataError, match="is for allison_3700sp"):
+        F.read_measured_schedule(_schedule_artifact(tmp_path / "c.parquet", good), 12, "zf_astronic_12_implied")
+
+
+def test_campaign_params_name_the_missing_stage(tmp_path):
+    with pytest.raises(InputDataError, match="run fmtvproc coastdown"):
+        F.read_campaign_params(tmp_path)

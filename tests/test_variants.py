@@ -1,0 +1,171 @@
+"""The transmission-variant study (study §7) on the shipped sample campaign's fitted parameters: directions and
+sizes against the study, the paired uncertainty band, the readings of the study's tables, the artifacts and the
+command's errors; the variant-study config's checks."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fmtvproc import artifacts
+from fmtvproc.cli.main import run
+from fmtvproc.config import load_shift_schedule, load_variant_study
+from fmtvproc.errors import ConfigError
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009"
+STUDY = Path(__file__).resolve().parents[1] / "configs" / "variants" / "study_s7.toml"
+
+
+@pytest.fixture(scope="module")
+def params_dir(tmp_path_factory):
+    """The parameter stages on the sample campaign: decode, coastdown, bsfc, shifts."""
+    out = tmp_path_factory.mktemp("campaign")
+    params = out / "params"
+    assert run(["decode", str(SAMPLE / "manifest.toml"), "--out", str(out)]) == 0
+    decoded = sorted(str(f) for f in (out / "decoded").glob("*.parquet"))
+    assert run(["coastdown", *sorted(str(f) for f in (out / "runs").glob("*.parquet")), "--out", str(params),
+                "--no-figures"]) == 0
+    assert run(["bsfc", *decoded, "--out", str(params)]) == 0
+    assert run(["shifts", *decoded, "--out", str(params)]) == 0
+    return params
+
+
+@pytest.fixture(scope="module")
+def study_run(params_dir, tmp_path_factory, capsys_module=None):
+    out = tmp_path_factory.mktemp("variants")
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = run(["--json", "variants", "--params", str(params_dir), "--out", str(out)])
+    assert code == 0
+    return out, json.loads(buf.getvalue())
+
+
+@pytest.fixture(scope="module")
+def table(study_run):
+    return artifacts.read_table(study_run[0] / "variants.parquet", schema="variants").table
+
+
+def _row(table, variant, cycle="ftp72"):
+    return table[(table.variant == variant) & (table.cycle == cycle)].iloc[0]
+
+
+def test_directions_as_in_the_study(table):
+    """Study §7.2-7.3 (Figures 42, 44, 52): the optimized Allison uses less fuel than the measured schedule
+    (study 1.64 %), both AMTs beat the optimized Allison at the base axle ratio (12.2 %, 14.5 %) and gain more at
+    the final drive 4.50 (about 22 %). Sizes: ours are smaller for the AMTs (docs/variants.md explains); the
+    bounds here are the study's directions with a floor of 1 % so a tie does not pass."""
+    assert _row(table, "allison_exp").reduction_pct < -1.0
+    for amt in ("zf", "eaton"):
+        base, fdr = _row(table, f"{amt}_opt"), _row(table, f"{amt}_fdr")
+        assert base.reduction_pct > 1.0, amt
+        assert fdr.reduction_pct > base.reduction_pct + 1.0, amt
+        assert fdr.mpg_gain_pct > base.mpg_gain_pct, amt  # the same on the distance-fair measure
+        assert base.study_reduction_pct == pytest.approx({"zf": 12.16, "eaton": 14.47}[amt], abs=0.01)
+
+
+def test_uncertainty_band_brackets_the_nominal_and_is_paired(table, study_run):
+    """The band (2.5-97.5 % of the draws) contains the nominal reduction; pairing (the same draw for every
+    variant) makes it narrower than the band of the same draws unpaired (draws shuffled between variants)."""
+    draws = artifacts.read_table(study_run[0] / "variants_draws.parquet", schema="variant_draws").table
+    for name in ("zf_opt", "eaton_fdr"):
+        r = _row(table, name)
+        assert r.reduction_lo_pct <= r.reduction_pct <= r.reduction_hi_pct
+        mine = draws[(draws.variant == name) & (draws.cycle == "ftp72")].sort_values("draw").fuel_g.to_numpy()
+        ref = draws[(draws.variant == "allison_opt") & (draws.cycle == "ftp72")].sort_values("draw").fuel_g.to_numpy()
+        paired = 100 * (ref - mine) / ref
+        unpaired = 100 * (np.roll(ref, 7) - mine) / np.roll(ref, 7)
+        width = lambda x: np.percentile(x, 97.5) - np.percentile(x, 2.5)  # noqa: E731
+        assert width(paired) < width(unpaired)
+
+
+def test_other_cycles_are_compared_too(table):
+    assert set(table.cycle) == {"ftp72", "hwfet", "us06"}
+    assert _row(table, "zf_fdr", "hwfet").reduction_pct > 5.0  # the 4.50 final drive pays most at highway speed
+
+
+def test_readings_of_the_studys_tables(study_run):
+    """docs/transmission_ratios.md: the printed rpm of Figures 48/50 follow from the speeds at an overall axle of
+    3.766, not 4.50, and those of Figures 39/48 with the implied ZF ratios, not Figure 6's (tolerance 0.1 %, the
+    printed rounding is below 0.02 %)."""
+    rd = artifacts.read_table(study_run[0] / "variants_readings.parquet", schema="variant_readings").table
+    fd = rd[rd.reading == "revised_final_drive"]
+    assert set(fd[fd.reproduces_rpm].value) == {"3.766"}
+    zf = rd[rd.reading == "zf_ratio_set"]
+    assert set(zf[zf.reproduces_rpm].value) == {"zf_astronic_12_implied"}
+    assert (rd.printed_rpm_rows > 0).all()
+
+
+def test_optimizations_converge_in_a_handful(study_run):
+    opts = study_run[1]["optimizations"]
+    assert set(opts) == {"allison_opt", "zf_opt", "eaton_opt", "zf_fdr", "eaton_fdr"}
+    for name, o in opts.items():
+        assert o["converged"] and o["iterations"] <= 8, name
+        assert o["fuel_g"] < o["fuel_start_g"], name
+    sched = artifacts.read_table(study_run[0] / "variants_schedules.parquet", schema="variant_schedules").table
+    zf = sched[sched.variant == "zf_opt"]
+    assert zf.from_gear.min() == 5  # study §7.1: ZF gears 1-4 skipped at the base axle ratio
+    low = zf[zf.direction == "down"]
+    assert (low.engine_speed_from_rpm >= 750.0 - 1e-6).all()  # downshifts no lower than 750 rpm
+
+
+def test_artifacts_follow_the_contract(study_run, check_artifact):
+    files = sorted(study_run[0].glob("variants*.parquet"))
+    assert len(files) == 6
+    code, text = check_artifact(*files)
+    assert code == 0, text
+    figs = sorted((study_run[0] / "variants").glob("*.png"))
+    assert any("cumulative_fuel_ftp72" in f.name for f in figs) and any("road_load_power" in f.name for f in figs)
+
+
+def test_optimize_shifts_writes_a_schedule_config_that_loads(params_dir, tmp_path, capsys):
+    code = run(["--json", "optimize-shifts", "--model", "fmtv_allison_baseline", "--params", str(params_dir),
+                "--out", str(tmp_path)])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["converged"] and summary["fuel_g"] < summary["fuel_start_g"]
+    sched = load_shift_schedule(tmp_path / "fmtv_allison_baseline_ftp72_optimized.toml")
+    assert sched.up_kph[(2, 3)] == pytest.approx(summary["schedule"][0]["speed_kph"], abs=1e-4)
+
+
+def test_missing_parameter_stage_is_a_clear_error(tmp_path, capsys):
+    code = run(["variants", "--params", str(tmp_path), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "roadload.parquet" in err and "run fmtvproc coastdown first" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def _study_with(tmp_path, old, new):
+    text = STUDY.read_text().replace(old, new, 1)
+    assert text != STUDY.read_text()
+    path = tmp_path / "study.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("old,new,match", [
+    ('baseline = "allison_opt"', 'baseline = "allison_best"', "names no variant 'allison_best'"),
+    ('schedule = "measured"\nstudy_fuel_g', 'schedule = "measured"\nstart = "model"\nstudy_fuel_g',
+     "only an optimized schedule has a start"),
+    ('start_from = "allison_exp"', 'start_from = "allison_x"', "start_from names no variant"),
+    ('transmissions = ["zf_astronic_12_implied", "zf_astronic_12_fig6"]',
+     'transmissions = ["zf_astronic_12_implied"]\naxle_ratio_overall = { value = [4.5, 3.766], source = "x" }',
+     "either the axle ratio or the transmission"),
+])
+def test_variant_study_config_errors_name_the_key(tmp_path, old, new, match):
+    with pytest.raises(ConfigError, match=match) as exc:
+        load_variant_study(_study_with(tmp_path, old, new))
+    assert str(tmp_path / "study.toml") in exc.value.message()
+
+
+def test_shipped_study_loads():
+    s = load_variant_study("study_s7")
+    assert s.baseline == "allison_opt" and [v.name for v in s.variants][:2] == ["allison_exp", "allison_opt"]
+    assert pd.Series([v.study_fuel_g for v in s.variants]).notna().all()
