@@ -168,6 +168,40 @@ def bench_coastdown(n_runs: int = 50) -> dict:
     return {"runs": len(runs), "full_s": median_s(full, 5), "baseline_s": median_s(baseline, 5)}
 
 
+def bench_variants(repeats: int = 3) -> dict:
+    """Issue 10: the whole `fmtvproc variants` study (five optimizations, six variants over three cycles, 40
+    paired draws, readings, figures) on the sample campaign's fitted parameters, with both cores (2 threads)
+    against the same study on one thread; and the kernel runs it makes against one FTP-72 run."""
+    import contextlib
+    import io
+
+    from fmtvproc.cli.main import run
+
+    sample = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009" / "manifest.toml"
+    with tempfile.TemporaryDirectory() as tmp:
+        params = Path(tmp, "params")
+        with contextlib.redirect_stdout(io.StringIO()):
+            assert run(["decode", str(sample), "--out", tmp]) == 0
+            decoded = sorted(str(f) for f in Path(tmp, "decoded").glob("*.parquet"))
+            assert run(["coastdown", *sorted(str(f) for f in Path(tmp, "runs").glob("*.parquet")), "--out",
+                        str(params), "--no-figures"]) == 0
+            assert run(["bsfc", *decoded, "--out", str(params)]) == 0
+            assert run(["shifts", *decoded, "--out", str(params)]) == 0
+
+        def study(workers: int):
+            buf = io.StringIO()
+            with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
+                assert run(["--json", "variants", "--params", str(params), "--out", str(Path(tmp, "sim")),
+                            "--workers", str(workers)]) == 0
+            return json.loads(buf.getvalue())
+
+        summary = study(2)
+        two = median_s(lambda: study(2), repeats)
+        one = median_s(lambda: study(1), repeats)
+    runs = sum(o["runs"] for o in summary["optimizations"].values())
+    return {"two_s": two, "one_s": one, "optimizer_runs": runs}
+
+
 def main() -> None:
     w = bench_artifact_write()
     print(f"artifact write, {w['rows']} rows x 16 cols: {w['write_ms']:.1f} ms median of {REPEATS} "
@@ -186,6 +220,10 @@ def main() -> None:
     print(f"coastdown, {cd['runs']} runs (calibration, filters, fits per run/day/campaign, analytical check): "
           f"{cd['full_s']:.2f} s median of 5 (issue 6: under 2 s) vs one numpy quadratic per run "
           f"{cd['baseline_s'] * 1e3:.1f} ms: ratio {cd['full_s'] / cd['baseline_s']:.0f}x")
+    va = bench_variants()
+    print(f"variants study (5 optimizations, {va['optimizer_runs']} optimizer runs, 6 variants x 3 cycles x 40 "
+          f"draws): {va['two_s']:.1f} s median of 3 on 2 threads (issue 10: under 60 s) vs {va['one_s']:.1f} s on "
+          f"one: ratio {va['one_s'] / va['two_s']:.2f}x")
     bench_decode_end_to_end()
 
 
