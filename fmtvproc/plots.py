@@ -262,3 +262,34 @@ def road_load_power(table, title: str, path: Path) -> Path:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def gap_cumulative_fuel(tests, traces_before, traces_after, windows, title: str, path: Path) -> Path:
+    """Cumulative fuel [g], the tests' mean meter reading against the model before and after the accepted
+    effects, with the significant windows shaded (study Figure 34)."""
+    import numpy as np
+
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
+    n = min(len(m.table) for m in tests)
+    t = tests[0].table["time_s"].to_numpy()[:n]
+    meas = np.mean([np.nancumsum(np.nan_to_num(m.table["fuel_flow_kgph"].to_numpy(float)[:n])) * 0.1 / 3.6
+                    for m in tests], axis=0)
+    before = np.mean([traces_before[m.test]["fuel_cum_g"].to_numpy()[:n] for m in tests], axis=0)
+    after = np.mean([traces_after[m.test]["fuel_cum_g"].to_numpy()[:n] for m in tests], axis=0)
+    ax.plot(t, meas, "k", lw=1.5, label=f"measured (mean of {len(tests)}): {meas[-1]:.0f} g")
+    ax.plot(t, before, "tab:red", lw=1, label=f"model: {before[-1]:.0f} g")
+    ax.plot(t, after, "tab:blue", lw=1, ls="--", label=f"model + accepted effects: {after[-1]:.0f} g")
+    ax2.plot(t, meas - before, "tab:red", lw=1)
+    ax2.plot(t, meas - after, "tab:blue", lw=1, ls="--")
+    ax2.axhline(0, color="k", lw=0.5)
+    for w in windows.itertuples():
+        if w.significant:
+            for a in (ax, ax2):
+                a.axvspan(w.start_s, w.end_s, color="0.9", zorder=0)
+    ax.set_ylabel("cumulative fuel [g]")
+    ax2.set_ylabel("measured - model [g]")
+    ax2.set_xlabel("time [s]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -15,6 +15,7 @@ from fmtvproc.cli import (
     decode_cmd,
     economy_cmd,
     fdr_cmd,
+    gap_cmd,
     optimize_cmd,
     shifts_cmd,
     simulate_cmd,
@@ -33,6 +34,7 @@ app.command("coastdown")(coastdown_cmd.coastdown)
 app.command("decode")(decode_cmd.decode)
 app.command("economy")(economy_cmd.economy)
 app.command("fdr")(fdr_cmd.fdr)
+app.command("gap")(gap_cmd.gap)
 app.command("optimize-shifts")(optimize_cmd.optimize_shifts)
 app.command("shifts")(shifts_cmd.shifts)
 app.command("simulate")(simulate_cmd.simulate)

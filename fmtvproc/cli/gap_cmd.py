@@ -1,0 +1,209 @@
+"""``fmtvproc gap``: where the model and the truck disagree, the missing effect that explains it, and the gap
+before and after adding it (study §6.4)."""
+
+from __future__ import annotations
+
+import glob
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated
+
+import pandas as pd
+import typer
+
+from fmtvproc import artifacts, plots
+from fmtvproc import gap as G
+from fmtvproc.atomic import atomic_write
+from fmtvproc.cli.optimize_cmd import fitted_inputs
+from fmtvproc.cli.output import OPTIONS, emit, progress, warn
+from fmtvproc.config import load_cycle, load_track
+from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
+from fmtvproc.paths import campaign_paths
+from fmtvproc.sim.model import load_sim_model
+
+
+def _manifest_cycles(paths) -> dict:
+    try:
+        data = tomllib.loads(paths.manifest.read_text())
+    except (OSError, tomllib.TOMLDecodeError):
+        return {}
+    return {str(t.get("id")): t.get("cycle") for t in data.get("test", []) if t.get("cycle")}
+
+
+def _effect_toml(a: G.Accepted, track_path: Path | None) -> list[str]:
+    p = a.params
+    lines = ["", f"[effects.{a.name}]", f'source = "fmtvproc gap: accepted in round {a.round}, win rate '
+             f'{a.win_rate:.2f}, its measure shrinks {a.shrink_pct:.0f} %"']
+    if a.name == "grade":
+        lines += [f'track = "{track_path}"', "start_lap_distance_m = 0.0  # gap sets each test's own"]
+    elif a.name == "head_wind":
+        lines.append(f"speed_kph = {p['speed_kph']:.4g}")
+    elif a.name == "accessory":
+        lines.append(f"power_kw = {p['power_kw']:.4g}")
+    elif a.name == "payload":
+        lines.append(f"mass_kg = {p['mass_kg']:.5g}")
+    elif a.name == "rr_warmup":
+        lines += [f"amplitude = {p['amplitude']:.4g}", f"distance_constant_m = {p['distance_constant_m']:.5g}"]
+    elif a.name == "speed_limiter":
+        lines.append(f"limit_kph = {p['limit_kph']:.4g}")
+    elif a.name == "fuel_meter_lag":
+        lines.append(f"time_constant_s = {p['time_constant_s']:.4g}")
+    elif a.name == "overrun_fuel_cutoff":
+        lines.append("enabled = false")
+    elif a.name == "tc_lockup":
+        return lines[:-1] + [f"# tc_lockup: lock-up {p['delay_kph']:.3g} km/h later in the converter gears "
+                             "(per-gear speeds in the gap's accepted.parquet)"]
+    return lines
+
+
+def _write_model(model, accepted: list, track, folder: Path) -> Path:
+    """A new model config: the analysis model's text with the accepted effects added (never an edit of it)."""
+    text = model.path.read_text()
+    name = f"{model.name}_gap"
+    text = text.replace(f'name = "{model.name}"', f'name = "{name}"', 1)
+    track_path = None
+    grade = next((a for a in accepted if a.name == "grade"), None)
+    if grade is not None:
+        track_path = folder / f"{track.name}_gap.toml"
+        ttext = track.path.read_text()
+        run = 1.0 / grade.params["curve_grade"]
+        import re
+
+        ttext = re.sub(r"^curve_slope_run_per_rise\s*=.*$", f"curve_slope_run_per_rise = {run:.1f}", ttext,
+                       count=1, flags=re.M)
+        ttext = ttext.replace(f'name = "{track.name}"', f'name = "{track.name}_gap"', 1)
+        atomic_write(track_path, lambda fh: fh.write(ttext.encode()), make_parents=True)
+    lines = [text.rstrip("\n"), "", "# --- effects accepted by fmtvproc gap (on the campaign's fitted parameters) ---"]
+    for a in accepted:
+        if f"[effects.{a.name}]" in text:
+            continue
+        lines += _effect_toml(a, track_path)
+    path = folder / f"{name}.toml"
+    atomic_write(path, lambda fh: fh.write(("\n".join(lines) + "\n").encode()), make_parents=True)
+    return path
+
+
+def gap(
+    inputs: Annotated[list[str] | None, typer.Argument(help="decoded drive-cycle tables (default "
+                                                       "build/<campaign>/decoded)")] = None,
+    model: Annotated[str, typer.Option("--model", help="the analysis model (configs/models)")]
+    = "fmtv_allison_baseline",
+    cycle: Annotated[str | None, typer.Option("--cycle", help="the cycle of tests whose manifest entry names "
+                                              "none")] = None,
+    fitted: Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load, fuel "
+                                         "map and measured schedule instead of the configs'")] = True,
+    params: Annotated[Path | None, typer.Option("--params", help="the parameter stages' folder (default "
+                                                "build/<campaign>/params)")] = None,
+    track: Annotated[str, typer.Option("--track", help="track config for the grade candidate")] = "apg_oval",
+    out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/gap)")] = None,
+):
+    """Simulate every drive-cycle test at its own conditions, localize where the model and the truck disagree,
+    name the missing effect (screened, confirmed by re-simulation, accepted only if significant under
+    autocorrelation, better on held-out blocks and winning a block bootstrap), add it, repeat."""
+    paths = campaign_paths(OPTIONS.campaign)
+    files = [Path(f) for item in (inputs or [str(paths.stage_dir("decoded") / "*.parquet")])
+             for f in sorted(glob.glob(item))]
+    if not files:
+        raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
+    sim_model = load_sim_model(model)
+    trk = load_track(track)
+    campaign, measured_sched, sources = fitted_inputs(params or paths.stage_dir("params"), fitted)
+    p = sim_model.params()
+    p = campaign.apply(p) if campaign else p
+    box = sim_model.parts.transmission.name
+    if box in measured_sched:
+        p = measured_sched[box].apply(p)
+    else:
+        warn(f"no measured schedule for {box}: the model's own schedule is used")
+    cycles = _manifest_cycles(paths)
+    tests, used, notes = [], [], []
+    for f in files:
+        try:
+            art = artifacts.read_table(f, schema="decoded", required=["time_s", "vehicle_speed_kph"])
+        except FmtvprocError as exc:
+            warn(exc.message())
+            continue
+        if art.config.get("kind", "drive_cycle") != "drive_cycle":
+            continue
+        test_id = art.config.get("test", f.stem)
+        cname = art.config.get("cycle") or cycles.get(test_id) or cycle
+        if cname is None:
+            warn(f"{f}: the manifest names no cycle for test {test_id}; give --cycle")
+            continue
+        m, n = G.from_decoded(art.table, test_id, load_cycle(cname))
+        tests.append(m)
+        notes += n
+        used.append(f)
+    if not tests:
+        raise NoResultError("no usable drive-cycle test", hint="give decoded drive-cycle tables")
+    for n in notes:
+        warn(n)
+    progress(f"{len(tests)} tests; screening {len(G.library(trk))} candidate effects")
+    rep = G.analyse(p, tests, sim_model.driver, sim_model.time_step_s, sim_model.fuel.density_kg_per_l, trk,
+                    progress=progress)
+    folder = out or paths.stage_dir("gap")
+    src = artifacts.source_entries([*used, *sources, sim_model.path])
+    config = {"model": sim_model.name, "fitted": fitted, "primary_cycle": rep.primary_cycle,
+              "settings": G.GapSettings().__dict__}
+    accepted = [a.as_dict() for a in rep.search.accepted]
+    cand = rep.search.candidates.copy()
+    if not cand.empty:
+        cand["params"] = cand["params"].map(lambda d: ", ".join(f"{k}={v:.4g}" for k, v in d.items()))
+    acc_table = pd.DataFrame([{"effect": a["effect"], "measure": a["measure"], "round": a["round"],
+                               "win_rate": a["win_rate"], "shrink_pct": a["shrink_pct"],
+                               "params": ", ".join(f"{k}={v:.4g}" for k, v in a["params"].items()),
+                               "interval": ", ".join(f"{k}=[{lo:.4g}, {hi:.4g}]" for k, (lo, hi)
+                                                     in a["interval"].items())} for a in accepted],
+                             columns=["effect", "measure", "round", "win_rate", "shrink_pct", "params", "interval"])
+    per_test = pd.concat([rep.before.assign(model="before"), rep.after.assign(model="after")], ignore_index=True)
+    regions = pd.concat([rep.regions_before.assign(model="before"), rep.regions_after.assign(model="after")],
+                        ignore_index=True)
+    written = [
+        artifacts.write_table(cand, folder / "candidates.parquet", schema="gap_candidates/1", sources=src,
+                              config=config),
+        artifacts.write_table(acc_table, folder / "accepted.parquet", schema="gap_accepted/1", sources=src,
+                              config=config, meta={"accepted": accepted}),
+        artifacts.write_table(per_test, folder / "gap_per_test.parquet", schema="gap_per_test/1", sources=src,
+                              config=config),
+        artifacts.write_table(regions, folder / "regions.parquet", schema="gap_regions/1", sources=src,
+                              config=config),
+        artifacts.write_table(rep.windows, folder / "windows.parquet", schema="gap_windows/1", sources=src,
+                              config=config),
+    ]
+    model_path = _write_model(sim_model, rep.search.accepted, trk, folder) if rep.search.accepted else None
+    primary = [m for m in tests if m.cycle.name == rep.primary_cycle]
+    figure = plots.gap_cumulative_fuel(primary, rep.traces_before, rep.traces_after,
+                                       rep.windows[rep.windows.cycle == rep.primary_cycle],
+                                       f"{sim_model.name} against {len(primary)} tests over {rep.primary_cycle}",
+                                       folder / "cumulative_fuel.png")
+    before, after = rep.summary(rep.before), rep.summary(rep.after)
+    wins = rep.windows[rep.windows.significant].to_dict(orient="records")
+    summary = {"accepted": accepted, "gap_before": before, "gap_after": after, "windows": wins,
+               "model_config": str(model_path) if model_path else None,
+               "artifacts": [str(w) for w in written], "figure": str(figure)}
+    lines = []
+    for c, b in before.items():
+        a = after[c]
+        lines.append(f"{c} ({b['tests']} tests): measured {b['fuel_measured_g']:.1f} g, model {b['fuel_model_g']:.1f}"
+                     f" g ({b['fuel_gap_pct']:+.2f} %) -> {a['fuel_model_g']:.1f} g ({a['fuel_gap_pct']:+.2f} %); "
+                     f"torque RMSE {b['torque_rmse_nm']:.1f} -> {a['torque_rmse_nm']:.1f} N·m, fuel rate RMSE "
+                     f"{b['fuel_rate_rmse_kgph']:.2f} -> {a['fuel_rate_rmse_kgph']:.2f} kg/h")
+    for w in wins:
+        lines.append(f"  window {w['start_s']:.0f}-{w['end_s']:.0f} s: fuel residual "
+                     f"{w['fuel_residual_kgph']:+.2f} kg/h ({w['fuel_gap_g']:+.1f} g), torque "
+                     f"{w['torque_residual_nm']:+.1f} N·m, mean speed {w['mean_speed_kph']:.0f} km/h, "
+                     f"gear {w['main_gear']}")
+    if accepted:
+        for a in accepted:
+            iv = "; ".join(f"{k} {lo:.4g}..{hi:.4g}" for k, (lo, hi) in a["interval"].items())
+            lines.append(f"accepted {a['effect']} ({', '.join(f'{k}={v:.4g}' for k, v in a['params'].items())}; "
+                         f"95 % {iv}; win rate {a['win_rate']:.2f}; its measure {a['measure']} shrinks "
+                         f"{a['shrink_pct']:.0f} %)")
+        lines.append(f"model with the accepted effects: {model_path}")
+    else:
+        lines.append("no missing effect found")
+    lines.append(f"artifacts: {folder}")
+    if any(math.isnan(v) for c in before.values() for v in c.values() if isinstance(v, float)):
+        warn("some gap figures are missing (a channel the measure needs is absent)")
+    emit(summary, lines)

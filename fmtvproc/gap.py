@@ -1,0 +1,763 @@
+"""Where the model and the truck disagree, and which missing effect explains it (the study's §6.4 open question).
+
+Study §6.4: the baseline model used 114 g more fuel than the truck, mostly between 200 and 300 s near 90 km/h,
+and "despite significant efforts" the cause was not found. Here every measured drive-cycle test is simulated
+with the analysis model at the test's own conditions and compared column by column; candidate effects (the
+simulator's own terms, ``fmtvproc.sim.effects``) are screened on the residual, confirmed by re-simulation and
+accepted only under strict evidence; accepted effects go into a new model and the search repeats until nothing
+passes. "No missing effect found" is a valid answer.
+
+Simulations per test:
+
+- **kinematic** on the measured speed trace (study §5 "solve backward"): the model must deliver what the truck
+  did, so torque, fuel and engine speed are compared at the same speed, free of driver differences;
+- **dynamic** on the drive cycle (the driver PID): only for the speed itself, which is where a speed limiter
+  shows (the kinematic run imposes the limited speed and cannot see it).
+
+The test's conditions: air density and K_m from its mean ambient temperature and pressure (the road load is
+fitted at standard conditions), the start position on the track from its first lap distance.
+
+Measures (residual = measured − model, each on its own samples):
+
+- ``torque`` [N·m], brake torque (DESIGN.md §3) while fuelled, moving, in the model's gear, not shifting:
+  load-type effects (grade, head wind, accessory, payload, rolling-resistance warm-up);
+- ``speed`` [km/h] against the dynamic run, moving: the speed limiter;
+- ``fuel_dynamics`` [kg/h], the meter against the model's meter channel, less their 20 s moving means (the
+  dynamics, not the totals): the fuel-meter lag;
+- ``overrun_fuel`` [kg/h], the ECU fuel rate where the model cuts fuel on overrun: the overrun cut-off;
+- ``engine_speed`` [rpm] in the converter gears at low speed: the converter lock-up schedule.
+
+Screening: each candidate's sensitivity on its measure is the model's change for a reference amplitude (one run
+per test and grid value of its nonlinear parameter); the amplitude is the least-squares slope of the residual
+on it. Acceptance, all of:
+
+1. significance under autocorrelation: |slope / HAC standard error| >= ``z_min`` (Newey-West, ``hac_lags``);
+2. held-out fit: fitted on the even time blocks, it removes at least ``holdout_floor`` of the residual's sum of
+   squares on the odd ones;
+3. a block bootstrap (blocks resampled with replacement): in at least ``win_rate_min`` of the resamples it
+   explains more of its measure than every other candidate on that measure, with the same sign;
+4. the amplitude inside its physical bounds;
+5. confirmed by re-simulation with the fitted parameters: the held-out improvement holds in the full model.
+
+Pure computation: no files, no printing.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pandas as pd
+
+from fmtvproc.config.cycle import DriveCycle
+from fmtvproc.config.track import Track
+from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
+from fmtvproc.sim import effects as E
+from fmtvproc.sim.params import SimParams, air_density_kgpm3
+from fmtvproc.sim.simulate import Driver, meter_lag, simulate_cycle
+
+#: [1/°C] K_m = 1 + 0.0081 (T - 20) (study §4.5): the road load is fitted at 20 °C
+MECH_TEMP_COEFF_PER_C = 0.0081
+#: [s] the moving mean taken out of the fuel-rate residual for the dynamics measure
+DYNAMICS_WINDOW_S = 20.0
+SAMPLE_S = 0.1
+
+
+@dataclass(frozen=True)
+class GapSettings:
+    """Acceptance thresholds (module docstring); tuned on seeds and cycles apart from the acceptance tests."""
+
+    z_min: float = 5.0
+    hac_lags: int = 150  # 15 s of 10 Hz samples
+    block_s: float = 30.0
+    holdout_floor: float = 0.10
+    win_rate_min: float = 0.90
+    bootstrap: int = 200
+    seed: int = 9
+    max_rounds: int = 4
+
+
+@dataclass(frozen=True)
+class Measured:
+    """One decoded drive-cycle test, cleaned for comparison (10 Hz from 0)."""
+
+    test: str
+    cycle: DriveCycle  # the nominal cycle the driver followed
+    table: pd.DataFrame  # time_s, vehicle_speed_kph, engine_speed_rpm, engine_torque_nm, fuel_flow_kgph, ...
+    temp_c: float
+    baro_kpa: float
+    start_lap_m: float
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A missing-effect candidate: a simulator effect with a linear amplitude and a grid of nonlinear values."""
+
+    name: str
+    measure: str
+    amplitude: str  # the parameter the slope scales ("scale" for on/off effects: 1 is the effect as gridded)
+    reference: float
+    bounds: tuple[float, float]
+    make: Callable  # (amplitude, **nonlinear, context) -> effect
+    grid: dict = field(default_factory=dict)
+    description: str = ""
+
+    def grid_points(self) -> list[dict]:
+        if not self.grid:
+            return [{}]
+        (key, values), = self.grid.items()
+        return [{key: v} for v in values]
+
+
+def _lockup(p: SimParams, delay_kph: float):
+    speeds = np.array(p.lockup_kph, float)
+    finite = np.isfinite(speeds) & (speeds > 0)
+    speeds[finite] += delay_kph
+    return E.LockupSchedule(tuple(speeds))
+
+
+def library(track: Track) -> tuple[Candidate, ...]:
+    """The candidate effects, with physical bounds for a medium truck (names as in the model configs)."""
+    return (
+        Candidate("grade", "torque", "curve_grade", 1.0 / 400.0, (0.0, 1.0 / 30.0),
+                  lambda a, ctx: E.Grade(replace(track, curve_grade=a), ctx["start_lap_m"]),
+                  description="the oval's curve climb (rise per run), from the track's layout"),
+        Candidate("head_wind", "torque", "speed_kph", 10.0, (-40.0, 40.0), lambda a, ctx: E.HeadWind(a),
+                  description="a steady wind along the direction of travel"),
+        Candidate("accessory", "torque", "power_kw", 5.0, (0.0, 40.0), lambda a, ctx: E.Accessory(a),
+                  description="a constant accessory power off the engine"),
+        Candidate("payload", "torque", "mass_kg", 1000.0, (-2000.0, 6000.0), lambda a, ctx: E.Payload(a),
+                  description="mass missing from (or extra in) the model"),
+        Candidate("rr_warmup", "torque", "amplitude", 0.2, (0.0, 1.0),
+                  lambda a, ctx, distance_constant_m: E.RollingResistanceWarmup(a, distance_constant_m),
+                  grid={"distance_constant_m": (500.0, 1000.0, 2000.0, 4000.0)},
+                  description="cold tyres: f0, f1 raised, decaying over distance"),
+        Candidate("speed_limiter", "speed", "scale", 1.0, (0.5, 1.5),
+                  lambda a, ctx, limit_kph: E.SpeedLimiter(limit_kph),
+                  grid={"limit_kph": tuple(np.arange(80.0, 95.01, 1.0))},
+                  description="a road-speed limiter"),
+        Candidate("fuel_meter_lag", "fuel_dynamics", "scale", 1.0, (0.5, 1.5),
+                  lambda a, ctx, time_constant_s: E.FuelMeterLag(time_constant_s),
+                  grid={"time_constant_s": tuple(np.arange(0.25, 4.01, 0.25))},
+                  description="a first-order lag of the fuel meter"),
+        Candidate("overrun_fuel_cutoff", "overrun_fuel", "scale", 1.0, (0.5, 1.5),
+                  lambda a, ctx: E.OverrunFuelCutoff(False),
+                  description="no fuel cut-off on overrun: the engine idles fuelled while motored"),
+        Candidate("tc_lockup", "engine_speed", "scale", 1.0, (0.5, 1.5),
+                  lambda a, ctx, delay_kph: _lockup(ctx["params"], delay_kph),
+                  grid={"delay_kph": (2.0, 4.0, 7.0, 10.0, 15.0)},
+                  description="the converter locks up later than the shift sequence says"),
+    )
+
+
+# ---- simulations and measures ---------------------------------------------------------------------------------
+
+def test_params(p: SimParams, m: Measured) -> SimParams:
+    """The analysis model at the test's conditions: mechanical road load / K_m(T), aerodynamic part scaled with
+    the day's air density (both fitted at 20 °C, 98.21 kPa; study §4.5)."""
+    k_m = 1.0 + MECH_TEMP_COEFF_PER_C * (m.temp_c - REFERENCE_TEMP_C)
+    rho = air_density_kgpm3(m.temp_c, m.baro_kpa) / air_density_kgpm3(REFERENCE_TEMP_C, REFERENCE_BARO_KPA)
+    return p.with_(road_load_f0_n=p.road_load_f0_n / k_m, road_load_f1_n_per_kph=p.road_load_f1_n_per_kph / k_m,
+                   road_load_f2_mech_n_per_kph2=p.road_load_f2_mech_n_per_kph2 / k_m,
+                   road_load_f2_aero_n_per_kph2=p.road_load_f2_aero_n_per_kph2 * rho)
+
+
+@dataclass(frozen=True, eq=False)
+class Runs:
+    kinematic: pd.DataFrame
+    dynamic: pd.DataFrame
+
+
+def simulate(p: SimParams, m: Measured, driver: Driver, dt_s: float, *, dynamic: bool = True,
+             kinematic: bool = True) -> Runs:
+    """The test's runs. The kinematic table gains ``meter_on_ecu_kgph``: the model's fuel-meter law applied to
+    the truck's own ECU fuel rate (SPN 183), so the meter's dynamics are compared on the truck's consumption
+    and not on the model's (whose transients differ from the truck's in time by a fraction of a sample)."""
+    kin = None
+    if kinematic:
+        trace = DriveCycle(name=m.test, time_s=m.table["time_s"].to_numpy(),
+                           speed_kph=m.table["vehicle_speed_kph"].to_numpy(), path=None)
+        kin = simulate_cycle(p, trace, driver=driver, dt_s=dt_s, method="kinematic").table
+        kin["meter_on_ecu_kgph"] = ecu_meter(m, p.fuel_density_kg_per_l, p.fuel_meter_lag_s, len(kin))
+    dyn = simulate_cycle(p, m.cycle, driver=driver, dt_s=dt_s).table if dynamic else None
+    return Runs(kinematic=kin, dynamic=dyn)
+
+
+def _runs_for(name: str, p1: SimParams, m: Measured, base: Runs, driver: Driver, dt_s: float) -> Runs:
+    """The runs a measure needs: the dynamic one for speed; for the meter's dynamics none (the meter law on the
+    truck's ECU fuel rate); the kinematic one otherwise."""
+    if name == "speed":
+        return simulate(p1, m, driver, dt_s, dynamic=True, kinematic=False)
+    if name == "fuel_dynamics" and "meter_on_ecu_kgph" in base.kinematic and \
+            np.isfinite(base.kinematic["meter_on_ecu_kgph"]).any():
+        kin = base.kinematic.copy()
+        kin["meter_on_ecu_kgph"] = ecu_meter(m, p1.fuel_density_kg_per_l, p1.fuel_meter_lag_s, len(kin))
+        return Runs(kinematic=kin, dynamic=base.dynamic)
+    return simulate(p1, m, driver, dt_s, dynamic=False)
+
+
+def ecu_meter(m: Measured, density: float, time_constant_s: float, n: int) -> np.ndarray:
+    """The truck's ECU fuel rate [kg/h] through a first-order meter lag; NaN without an ECU channel."""
+    ecu = m.table["fuel_rate_lph"].to_numpy(float)[:n] * density
+    if not np.isfinite(ecu).any():
+        return np.full(n, np.nan)
+    filled = pd.Series(ecu).interpolate(limit_direction="both").to_numpy()
+    out = meter_lag(filled, SAMPLE_S, time_constant_s)
+    out[~np.isfinite(ecu)] = np.nan
+    return np.concatenate([out, np.full(max(0, n - out.size), np.nan)])
+
+
+def _aligned(model: pd.DataFrame, col: str, n: int) -> np.ndarray:
+    v = model[col].to_numpy(float)
+    out = np.full(n, np.nan)
+    out[:min(n, v.size)] = v[:n]
+    return out
+
+
+def _moving_mean(x: np.ndarray, window: int) -> np.ndarray:
+    ok = np.isfinite(x)
+    k = np.ones(window) / window
+    num = np.convolve(np.where(ok, x, 0.0), k, mode="same")
+    den = np.convolve(ok.astype(float), k, mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return num / den
+
+
+def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) -> tuple[np.ndarray, np.ndarray]:
+    """(model value, mask) of a measure on the test's samples; the measured value is ``measured_value``."""
+    t = m.table
+    n = len(t)
+    kin = runs.kinematic
+    moving = t["vehicle_speed_kph"].to_numpy() > 1.0
+    if name == "speed":
+        model = _aligned(runs.dynamic, "vehicle_speed_kph", n)
+        return model, moving & np.isfinite(model)
+    if name == "torque":
+        model = _aligned(kin, "engine_torque_nm", n)
+        gear_ok = _aligned(kin, "gear_selected", n) == t["gear_selected"].to_numpy(float)
+        fuelled = (t["accel_pedal_pct"].to_numpy(float) > 0.5) & (_aligned(kin, "accel_pedal_pct", n) > 0.5)
+        steady = _aligned(kin, "shifting", n) < 0.5
+        return model, moving & gear_ok & fuelled & steady & np.isfinite(model) & np.isfinite(measured_value(name, m))
+    if name == "fuel_dynamics":
+        model = _aligned(kin, "meter_on_ecu_kgph", n)
+        if not np.isfinite(model).any():  # no ECU fuel rate: the model's own meter channel
+            model = _aligned(kin, "fuel_flow_kgph", n)
+        return model, np.isfinite(model) & np.isfinite(t["fuel_flow_kgph"].to_numpy(float))
+    if name == "overrun_fuel":
+        model = _aligned(kin, "fuel_rate_lph", n) * fuel_density_kg_per_l
+        cut = (_aligned(kin, "accel_pedal_pct", n) <= 0.0) & (model <= 1e-9) & moving
+        return model, cut & np.isfinite(measured_value(name, m, fuel_density_kg_per_l))
+    if name == "engine_speed":
+        model = _aligned(kin, "engine_speed_rpm", n)
+        gear_ok = _aligned(kin, "gear_selected", n) == t["gear_selected"].to_numpy(float)
+        low = (t["vehicle_speed_kph"].to_numpy() < 30.0) & (_aligned(kin, "coupling_mode", n) >= 0)
+        return model, moving & gear_ok & low & np.isfinite(model) & np.isfinite(t["engine_speed_rpm"].to_numpy(float))
+    raise ValueError(f"unknown measure {name!r}")
+
+
+def measured_value(name: str, m: Measured, fuel_density_kg_per_l: float = 0.85) -> np.ndarray:
+    t = m.table
+    if name == "speed":
+        return t["vehicle_speed_kph"].to_numpy(float)
+    if name == "torque":
+        return t["engine_torque_nm"].to_numpy(float)
+    if name == "fuel_dynamics":
+        return t["fuel_flow_kgph"].to_numpy(float)
+    if name == "overrun_fuel":
+        if "fuel_rate_lph" in t and np.isfinite(t["fuel_rate_lph"]).any():
+            return t["fuel_rate_lph"].to_numpy(float) * fuel_density_kg_per_l
+        return t["fuel_flow_kgph"].to_numpy(float)
+    if name == "engine_speed":
+        return t["engine_speed_rpm"].to_numpy(float)
+    raise ValueError(f"unknown measure {name!r}")
+
+
+def _residual(name: str, meas: np.ndarray, model: np.ndarray) -> np.ndarray:
+    r = meas - model
+    if name == "fuel_dynamics":
+        w = int(round(DYNAMICS_WINDOW_S / SAMPLE_S))
+        r = r - _moving_mean(r, w)
+    return r
+
+
+# ---- the statistics -------------------------------------------------------------------------------------------
+
+def hac_slope(s: np.ndarray, r: np.ndarray, segments: np.ndarray, lags: int) -> tuple[float, float]:
+    """Least-squares slope of r on s (no intercept) and its Newey-West standard error (Bartlett weights,
+    ``lags`` samples, within each contiguous segment id)."""
+    sxx = float(s @ s)
+    if sxx <= 0:
+        return 0.0, math.inf
+    a = float(s @ r) / sxx
+    u = s * (r - a * s)
+    var = float(u @ u)
+    for lag in range(1, lags + 1):
+        same = segments[lag:] == segments[:-lag]
+        var += 2.0 * (1.0 - lag / (lags + 1.0)) * float(np.sum(u[lag:] * u[:-lag] * same))
+    return a, math.sqrt(max(var, 0.0)) / sxx
+
+
+@dataclass(frozen=True, eq=False)
+class Pooled:
+    """A measure's residual and a sensitivity pooled over tests on the measure's samples."""
+
+    r: np.ndarray
+    s: np.ndarray
+    block: np.ndarray  # block id (test x time block), contiguous segments for the HAC
+    holdout: np.ndarray  # odd blocks
+
+
+def pool(residuals: list[np.ndarray], sens: list[np.ndarray], masks: list[np.ndarray],
+         settings: GapSettings) -> Pooled:
+    rs, ss, bs = [], [], []
+    per = int(round(settings.block_s / SAMPLE_S))
+    offset = 0
+    for r, s, mk in zip(residuals, sens, masks, strict=True):
+        idx = np.flatnonzero(mk & np.isfinite(r) & np.isfinite(s))
+        rs.append(r[idx])
+        ss.append(s[idx])
+        bs.append(offset + idx // per)
+        offset += r.size // per + 1
+    block = np.concatenate(bs) if bs else np.array([], int)
+    return Pooled(r=np.concatenate(rs) if rs else np.array([]), s=np.concatenate(ss) if ss else np.array([]),
+                  block=block, holdout=block % 2 == 1)
+
+
+# ---- the search -----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Screened:
+    candidate: Candidate
+    nonlinear: dict
+    slope: float
+    se: float
+    z: float
+    holdout_gain: float
+    amplitude: float
+    in_bounds: bool
+    pooled: Pooled
+
+
+def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs: list, driver: Driver,
+           dt_s: float, density: float, settings: GapSettings) -> Screened | None:
+    """The candidate on top of the model so far (``model_of(test)`` gives its parameters at the test): the grid
+    value that explains most of its measure, with slope, HAC z and held-out gain."""
+    best = None
+    for nl in cand.grid_points():
+        res, sens, masks = [], [], []
+        for m, base in zip(tests, base_runs, strict=True):
+            p0 = model_of(m)
+            p1 = E.apply_all(p0, [cand.make(cand.reference, {"start_lap_m": m.start_lap_m, "params": p0}, **nl)])
+            runs = _runs_for(cand.measure, p1, m, base, driver, dt_s)
+            y0, mk = measure(cand.measure, m, base, density)
+            y1, _ = measure(cand.measure, m, runs, density)
+            res.append(_residual(cand.measure, measured_value(cand.measure, m, density), y0))
+            sens.append(_residual(cand.measure, y1, y0) if cand.measure == "fuel_dynamics" else y1 - y0)
+            masks.append(mk)
+        pl = pool(res, sens, masks, settings)
+        sxx_all = float(pl.s @ pl.s) if pl.s.size else 0.0
+        if pl.s.size < 100 or sxx_all <= 0:
+            continue
+        a, se = hac_slope(pl.s, pl.r, pl.block, settings.hac_lags)
+        tr, ho = ~pl.holdout, pl.holdout
+        sxx = float(pl.s[tr] @ pl.s[tr])
+        a_tr = float(pl.s[tr] @ pl.r[tr]) / sxx if sxx > 0 else 0.0
+        ss0 = float(pl.r[ho] @ pl.r[ho])
+        e = pl.r[ho] - a_tr * pl.s[ho]
+        gain = 1.0 - float(e @ e) / ss0 if ss0 > 0 else 0.0
+        amp = a * cand.reference
+        explained = float(pl.s @ pl.r) ** 2 / sxx_all
+        sc = Screened(cand, nl, a, se, a / se if se > 0 else 0.0, gain, amp,
+                      cand.bounds[0] <= amp <= cand.bounds[1], pl)
+        if best is None or explained > best[0]:
+            best = (explained, sc)
+    return None if best is None else best[1]
+
+
+def win_rates(screened: list[Screened], settings: GapSettings) -> dict[str, float]:
+    """Block bootstrap: the share of resamples in which each candidate explains more of its measure than every
+    other candidate on that measure, with the sign of its full-sample slope."""
+    rng = np.random.default_rng(settings.seed)
+    out = {}
+    by_measure: dict[str, list[Screened]] = {}
+    for sc in screened:
+        by_measure.setdefault(sc.candidate.measure, []).append(sc)
+    for group in by_measure.values():
+        blocks = np.unique(np.concatenate([g.pooled.block for g in group]))
+        stats = []
+        for g in group:
+            idx = np.searchsorted(blocks, g.pooled.block)
+            sr = np.bincount(idx, g.pooled.s * g.pooled.r, blocks.size)
+            sxx = np.bincount(idx, g.pooled.s ** 2, blocks.size)
+            rr = np.bincount(idx, g.pooled.r ** 2, blocks.size)
+            stats.append((sr, sxx, rr, np.sign(g.slope)))
+        wins = np.zeros(len(group))
+        for _ in range(settings.bootstrap):
+            counts = np.bincount(rng.integers(0, blocks.size, blocks.size), minlength=blocks.size)
+            scores = []
+            for sr, sxx, rr, sign in stats:
+                a, b, c = counts @ sr, counts @ sxx, counts @ rr
+                ok = b > 0 and c > 0 and np.sign(a) == sign
+                scores.append(a * a / (b * c) if ok else -1.0)
+            k = int(np.argmax(scores))
+            if scores[k] > 0:
+                wins[k] += 1
+        for g, w in zip(group, wins, strict=True):
+            out[g.candidate.name] = float(w / settings.bootstrap)
+    return out
+
+
+def _params(sc: Screened) -> dict:
+    out = {k: float(v) for k, v in sc.nonlinear.items()}
+    if sc.candidate.amplitude != "scale":
+        out[sc.candidate.amplitude] = float(sc.amplitude)
+    return out
+
+
+@dataclass(frozen=True)
+class Accepted:
+    """An accepted effect: what it is, its parameters and how it makes the simulator effect at a test."""
+
+    name: str
+    measure: str
+    params: dict
+    interval: dict
+    win_rate: float
+    round: int
+    shrink_pct: float
+    screened: Screened = field(repr=False, compare=False)
+
+    def effect(self, model_p: SimParams, m: Measured):
+        sc = self.screened
+        amp = sc.amplitude if sc.candidate.amplitude != "scale" else sc.candidate.reference
+        return sc.candidate.make(amp, {"start_lap_m": m.start_lap_m, "params": model_p}, **sc.nonlinear)
+
+    def as_dict(self) -> dict:
+        return {"effect": self.name, "measure": self.measure, "params": self.params, "interval": self.interval,
+                "win_rate": self.win_rate, "round": self.round, "shrink_pct": self.shrink_pct}
+
+
+def model_with(base_p: SimParams, accepted: list) -> Callable[[Measured], SimParams]:
+    """The analysis model at a test's conditions with the accepted effects added, in order."""
+    def at(m: Measured) -> SimParams:
+        p = test_params(base_p, m)
+        for a in accepted:
+            p = E.apply_all(p, [a.effect(p, m)])
+        return p
+    return at
+
+
+def own_measure_ss(name: str, model_of: Callable, tests: list[Measured], driver, dt_s, density,
+                   settings: GapSettings, active: list | None = None) -> float:
+    """Sum of squares of a measure's residual on the held-out blocks (and, with ``active``, only where the
+    effect acts: its own measure)."""
+    res, masks = [], []
+    for i, m in enumerate(tests):
+        runs = simulate(model_of(m), m, driver, dt_s, dynamic=name == "speed")
+        y, mk = measure(name, m, runs, density)
+        res.append(_residual(name, measured_value(name, m, density), y))
+        masks.append(mk & active[i] if active is not None else mk)
+    pl = pool(res, [np.zeros_like(r) for r in res], masks, settings)
+    return float(pl.r[pl.holdout] @ pl.r[pl.holdout])
+
+
+def _active(cand: Candidate, sc: Screened, model_of: Callable, tests: list[Measured], driver, dt_s,
+            density) -> list[np.ndarray]:
+    """Where the effect acts on its measure: |sensitivity| at least 10 % of its largest value."""
+    out = []
+    for m in tests:
+        p0 = model_of(m)
+        base = simulate(p0, m, driver, dt_s, dynamic=cand.measure == "speed")
+        amp = sc.amplitude if cand.amplitude != "scale" else cand.reference
+        eff = cand.make(amp, {"start_lap_m": m.start_lap_m, "params": p0}, **sc.nonlinear)
+        runs = simulate(E.apply_all(p0, [eff]), m, driver, dt_s, dynamic=cand.measure == "speed")
+        y0, _ = measure(cand.measure, m, base, density)
+        y1, _ = measure(cand.measure, m, runs, density)
+        s = np.abs(_residual(cand.measure, y1, y0) if cand.measure == "fuel_dynamics" else y1 - y0)
+        top = np.nanmax(s) if np.isfinite(s).any() else 0.0
+        out.append(np.isfinite(s) & (s >= 0.1 * top) & (top > 0))
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class SearchResult:
+    candidates: pd.DataFrame  # one row per round and candidate
+    accepted: list  # Accepted, in the order they were added
+
+
+def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
+           settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None) -> SearchResult:
+    """Screen, confirm, accept, add and repeat until nothing passes (module docstring)."""
+    lib = library(track)
+    accepted: list[Accepted] = []
+    rows = []
+    for rnd in range(1, settings.max_rounds + 1):
+        model_of = model_with(base_p, accepted)
+        base_runs = [simulate(model_of(m), m, driver, dt_s) for m in tests]
+        done = {a.name for a in accepted}
+        screened = [sc for cand in lib if cand.name not in done
+                    for sc in [screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings)]
+                    if sc is not None]
+        wins = win_rates(screened, settings)
+        passing = []
+        for sc in screened:
+            w = wins.get(sc.candidate.name, 0.0)
+            ok = (abs(sc.z) >= settings.z_min and sc.holdout_gain >= settings.holdout_floor
+                  and w >= settings.win_rate_min and sc.in_bounds)
+            rows.append({"round": rnd, "effect": sc.candidate.name, "measure": sc.candidate.measure,
+                         "params": _params(sc), "slope": sc.slope, "slope_se": sc.se, "z": sc.z,
+                         "holdout_gain": sc.holdout_gain, "win_rate": w, "in_bounds": sc.in_bounds,
+                         "screen_pass": ok, "confirmed_gain": math.nan, "accepted": False})
+            if ok:
+                passing.append((sc, len(rows) - 1))
+        if progress:
+            progress(f"round {rnd}: {len(passing)} of {len(screened)} candidates pass the screen")
+        best = None
+        for sc, row in sorted(passing, key=lambda x: -x[0].holdout_gain)[:3]:
+            trial = Accepted(sc.candidate.name, sc.candidate.measure, _params(sc), {}, wins[sc.candidate.name],
+                             rnd, math.nan, sc)
+            name = sc.candidate.measure
+            before = own_measure_ss(name, model_of, tests, driver, dt_s, density, settings)
+            after = own_measure_ss(name, model_with(base_p, [*accepted, trial]), tests, driver, dt_s, density,
+                                   settings)
+            gain = 1.0 - after / before if before > 0 else 0.0
+            rows[row]["confirmed_gain"] = gain
+            if gain >= settings.holdout_floor and (best is None or gain > best[1]):
+                best = (sc, gain, row, trial)
+        if best is None:
+            break
+        sc, gain, row, trial = best
+        rows[row]["accepted"] = True
+        act = _active(sc.candidate, sc, model_of, tests, driver, dt_s, density)
+        own_before = own_measure_ss(sc.candidate.measure, model_of, tests, driver, dt_s, density, settings, act)
+        own_after = own_measure_ss(sc.candidate.measure, model_with(base_p, [*accepted, trial]), tests, driver,
+                                   dt_s, density, settings, act)
+        scale = sc.candidate.reference if sc.candidate.amplitude != "scale" else 1.0
+        half = 1.96 * sc.se * scale
+        centre = sc.amplitude if sc.candidate.amplitude != "scale" else sc.slope
+        accepted.append(replace(trial, interval={sc.candidate.amplitude: [centre - half, centre + half]},
+                                shrink_pct=100.0 * (1.0 - own_after / own_before) if own_before > 0 else 0.0))
+        if progress:
+            progress(f"accepted {sc.candidate.name} {_params(sc)}")
+    return SearchResult(candidates=pd.DataFrame(rows), accepted=accepted)
+
+
+# ---- the gap, before and after, where and in which region ------------------------------------------------------
+
+def from_decoded(table: pd.DataFrame, test: str, cycle: DriveCycle) -> tuple[Measured, list[str]]:
+    """A decoded drive-cycle table as a ``Measured`` test, with notes on what was assumed: speed gaps
+    interpolated (0 before the first sample), pedal 0 where missing, standard air without weather channels,
+    lap distance 0 without LapDAQ."""
+    notes = []
+    t = table.copy()
+    n = int(round(cycle.duration_s / SAMPLE_S)) + 1
+    t = t[(t["time_s"] >= -1e-9) & (t["time_s"] <= cycle.duration_s + 1e-9)].reset_index(drop=True)
+    grid = np.round(np.arange(n) * SAMPLE_S, 6)
+    t = t.set_index(np.round(t["time_s"].to_numpy(), 6)).reindex(grid)
+    t["time_s"] = grid
+    v = t["vehicle_speed_kph"].astype(float)
+    if v.isna().any():
+        notes.append(f"{test}: {int(v.isna().sum())} speed samples missing, interpolated")
+    t["vehicle_speed_kph"] = v.interpolate(limit_direction="both").fillna(0.0).clip(lower=0.0)
+    t["accel_pedal_pct"] = t.get("accel_pedal_pct", pd.Series(0.0, index=t.index)).astype(float).fillna(0.0)
+    for col in ("engine_speed_rpm", "engine_torque_nm", "fuel_flow_kgph", "fuel_rate_lph", "gear_selected"):
+        if col not in t:
+            t[col] = np.nan
+            notes.append(f"{test}: no {col}; its measure is left out")
+    temp = float(np.nanmean(t["ambient_temp_c"])) if "ambient_temp_c" in t and t["ambient_temp_c"].notna().any() \
+        else None
+    baro = float(np.nanmean(t["baro_kpa"])) if "baro_kpa" in t and t["baro_kpa"].notna().any() else None
+    if temp is None or baro is None:
+        notes.append(f"{test}: no weather channels; standard air (20 °C, 98.21 kPa) assumed")
+    lap = t["lap_distance_m"].dropna() if "lap_distance_m" in t else pd.Series(dtype=float)
+    if lap.empty:
+        notes.append(f"{test}: no lap distance; the test is taken to start at point A")
+    m = Measured(test=test, cycle=cycle, table=t.reset_index(drop=True),
+                 temp_c=temp if temp is not None else REFERENCE_TEMP_C,
+                 baro_kpa=baro if baro is not None else REFERENCE_BARO_KPA,
+                 start_lap_m=float(lap.iloc[0]) if not lap.empty else 0.0)
+    return m, notes
+
+
+def _fuel_rate_measured(m: Measured, density: float) -> np.ndarray:
+    t = m.table
+    if np.isfinite(t["fuel_rate_lph"].to_numpy(float)).any():
+        return t["fuel_rate_lph"].to_numpy(float) * density
+    return t["fuel_flow_kgph"].to_numpy(float)
+
+
+def _phase(m: Measured) -> np.ndarray:
+    v = m.table["vehicle_speed_kph"].to_numpy(float)
+    acc = np.gradient(v / 3.6, SAMPLE_S)
+    pedal = m.table["accel_pedal_pct"].to_numpy(float)
+    out = np.full(v.size, "cruising", dtype=object)
+    out[acc > 0.1] = "accelerating"
+    out[(acc < -0.1) & (pedal > 0.5)] = "decelerating"
+    out[(pedal <= 0.5) & (v > 1.0)] = "overrun/braking"
+    out[v <= 1.0] = "idle"
+    return out
+
+
+SPEED_BANDS_KPH = (0.0, 20.0, 40.0, 60.0, 80.0, 200.0)
+
+
+def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, density: float,
+               settings: GapSettings) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """Per test: fuel measured (meter) and modelled [g], the gap [g, %], torque and fuel-rate RMSE overall and on
+    the held-out blocks; per region (speed band, gear, phase): RMSE and the fuel gap [g per test]; and the
+    kinematic traces."""
+    rows, reg, traces = [], [], {}
+    per = int(round(settings.block_s / SAMPLE_S))
+    for m in tests:
+        runs = simulate(model_of(m), m, driver, dt_s, dynamic=False)
+        kin = runs.kinematic
+        traces[m.test] = kin
+        n = len(m.table)
+        meas_fuel = _fuel_rate_measured(m, density)
+        model_fuel = _aligned(kin, "fuel_rate_lph", n) * density
+        meter = m.table["fuel_flow_kgph"].to_numpy(float)
+        measured_g = float(np.nansum(meter) * SAMPLE_S / 3.6)
+        model_g = float(_aligned(kin, "fuel_cum_g", n)[-1])
+        tq_model, tq_mask = measure("torque", m, runs, density)
+        dtq = m.table["engine_torque_nm"].to_numpy(float) - tq_model
+        dfu = meas_fuel - model_fuel
+        fu_mask = np.isfinite(dfu) & (m.table["vehicle_speed_kph"].to_numpy() > 1.0)
+        odd = (np.arange(n) // per) % 2 == 1
+        rms = lambda x, k: float(np.sqrt(np.mean(x[k] ** 2))) if k.any() else math.nan  # noqa: E731
+        rows.append({"test": m.test, "cycle": m.cycle.name, "fuel_measured_g": measured_g, "fuel_model_g": model_g,
+                     "fuel_gap_g": measured_g - model_g, "fuel_gap_pct": 100.0 * (model_g / measured_g - 1.0),
+                     "torque_rmse_nm": rms(dtq, tq_mask), "fuel_rate_rmse_kgph": rms(dfu, fu_mask),
+                     "torque_rmse_holdout_nm": rms(dtq, tq_mask & odd),
+                     "fuel_rate_rmse_holdout_kgph": rms(dfu, fu_mask & odd)})
+        v = m.table["vehicle_speed_kph"].to_numpy(float)
+        band = np.digitize(v, SPEED_BANDS_KPH[1:-1])
+        labels = {"speed_band": np.array([f"{SPEED_BANDS_KPH[b]:.0f}-{SPEED_BANDS_KPH[b + 1]:.0f} km/h"
+                                          for b in band]),
+                  "gear": np.array([f"gear {g:.0f}" if np.isfinite(g) else "gear ?" for g in
+                                    m.table["gear_selected"].to_numpy(float)]),
+                  "phase": _phase(m)}
+        for kind, lab in labels.items():
+            for value in np.unique(lab):
+                k = lab == value
+                reg.append({"test": m.test, "cycle": m.cycle.name, "kind": kind, "region": value,
+                            "samples": int(k.sum()), "sq_torque": float(np.sum(dtq[k & tq_mask] ** 2)),
+                            "n_torque": int((k & tq_mask).sum()), "sq_fuel": float(np.sum(dfu[k & fu_mask] ** 2)),
+                            "n_fuel": int((k & fu_mask).sum()),
+                            "fuel_gap_g": float(np.nansum(np.where(k, dfu, 0.0)) * SAMPLE_S / 3.6)})
+    r = pd.DataFrame(reg)
+    regions = r.groupby(["cycle", "kind", "region"], sort=True).agg(
+        samples=("samples", "sum"), sq_torque=("sq_torque", "sum"), n_torque=("n_torque", "sum"),
+        sq_fuel=("sq_fuel", "sum"), n_fuel=("n_fuel", "sum"), fuel_gap_g=("fuel_gap_g", "mean")).reset_index()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        regions["torque_rmse_nm"] = np.sqrt(regions.sq_torque / regions.n_torque)
+        regions["fuel_rate_rmse_kgph"] = np.sqrt(regions.sq_fuel / regions.n_fuel)
+    regions = regions.drop(columns=["sq_torque", "n_torque", "sq_fuel", "n_fuel"])
+    return pd.DataFrame(rows), regions, traces
+
+
+def _long_run_sd(x: np.ndarray, lags: int) -> float:
+    x = x - x.mean()
+    var = float(x @ x) / x.size
+    for lag in range(1, min(lags, x.size - 1) + 1):
+        var += 2.0 * (1.0 - lag / (lags + 1.0)) * float(x[lag:] @ x[:-lag]) / x.size
+    return math.sqrt(max(var, 1e-12))
+
+
+def windows(tests: list[Measured], traces: dict, density: float, settings: GapSettings, *,
+            min_length_s: float = 20.0, threshold: float = 4.0, max_windows: int = 12) -> pd.DataFrame:
+    """Time windows where the fuel-rate residual (measured − model, averaged over the tests of a cycle) departs
+    from its overall level: binary segmentation on its mean, a split kept when the CUSUM statistic exceeds
+    ``threshold`` long-run (HAC) standard deviations; each window with its mean residuals, fuel gap, speed and
+    gear (study Figure 34's 200-300 s)."""
+    out = []
+    by_cycle: dict[str, list[Measured]] = {}
+    for m in tests:
+        by_cycle.setdefault(m.cycle.name, []).append(m)
+    per = int(round(min_length_s / SAMPLE_S))
+    for cname, group in by_cycle.items():
+        n = min(len(m.table) for m in group)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # samples no test has (the logs' first instants)
+            dfu = np.nanmean([_fuel_rate_measured(m, density)[:n] - _aligned(traces[m.test], "fuel_rate_lph", n)
+                              * density for m in group], axis=0)
+            dtq = np.nanmean([m.table["engine_torque_nm"].to_numpy(float)[:n] - _aligned(traces[m.test],
+                              "engine_torque_nm", n) for m in group], axis=0)
+        speed = np.nanmean([m.table["vehicle_speed_kph"].to_numpy(float)[:n] for m in group], axis=0)
+        x = np.nan_to_num(dfu)
+        sd = _long_run_sd(x, settings.hac_lags)
+        cuts = [0, n]
+        stack = [(0, n)]
+        while stack and len(cuts) < max_windows + 1:
+            a, b = stack.pop()
+            if b - a < 2 * per:
+                continue
+            seg = x[a:b]
+            k = np.arange(1, seg.size)
+            s = np.cumsum(seg)[:-1] - k / seg.size * seg.sum()
+            stat = np.abs(s) / np.sqrt(k * (seg.size - k) / seg.size)
+            stat[:per] = 0.0
+            stat[-per:] = 0.0
+            j = int(np.argmax(stat))
+            if stat[j] > threshold * sd:
+                cut = a + j + 1
+                cuts.append(cut)
+                stack += [(a, cut), (cut, b)]
+        cuts = sorted(set(cuts))
+        overall = float(np.mean(x))
+        for a, b in zip(cuts, cuts[1:], strict=False):
+            seg = x[a:b]
+            z = (seg.mean() - overall) / (sd / math.sqrt(seg.size))
+            gears = group[0].table["gear_selected"].to_numpy(float)[a:b]
+            gears = gears[np.isfinite(gears)]
+            out.append({"cycle": cname, "start_s": a * SAMPLE_S, "end_s": b * SAMPLE_S,
+                        "fuel_residual_kgph": float(seg.mean()), "torque_residual_nm": float(np.nanmean(dtq[a:b])),
+                        "fuel_gap_g": float(seg.sum() * SAMPLE_S / 3.6), "z": float(z),
+                        "significant": bool(abs(z) >= threshold),
+                        "mean_speed_kph": float(np.mean(speed[a:b])),
+                        "max_speed_kph": float(np.max(speed[a:b])),
+                        "main_gear": int(np.bincount(gears.astype(int)).argmax()) if gears.size else -1})
+    return pd.DataFrame(out)
+
+
+@dataclass(frozen=True, eq=False)
+class GapReport:
+    """Everything ``fmtvproc gap`` reports."""
+
+    search: SearchResult
+    primary_cycle: str
+    before: pd.DataFrame  # per test
+    after: pd.DataFrame
+    regions_before: pd.DataFrame
+    regions_after: pd.DataFrame
+    windows: pd.DataFrame  # before the accepted effects
+    windows_after: pd.DataFrame
+    traces_before: dict
+    traces_after: dict
+
+    def summary(self, table: pd.DataFrame) -> dict:
+        """Mean over tests per cycle: fuel gap [g, %], torque and fuel-rate RMSE (overall and held-out)."""
+        out = {}
+        for cycle, t in table.groupby("cycle", sort=True):
+            out[cycle] = {k: float(t[k].mean()) for k in ("fuel_measured_g", "fuel_model_g", "fuel_gap_g",
+                                                           "fuel_gap_pct", "torque_rmse_nm", "fuel_rate_rmse_kgph",
+                                                           "torque_rmse_holdout_nm", "fuel_rate_rmse_holdout_kgph")}
+            out[cycle]["tests"] = int(len(t))
+        return out
+
+
+def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
+            settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None) -> GapReport:
+    """Search on the tests of the most common cycle; the gap before and after on every test (tests of other
+    cycles are the second-cycle check: the effects are never fitted on them)."""
+    counts = pd.Series([m.cycle.name for m in tests]).value_counts()
+    primary = str(sorted(counts[counts == counts.max()].index)[0])
+    fit_tests = [m for m in tests if m.cycle.name == primary]
+    result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress)
+    before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, density, settings)
+    after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, density, settings)
+    return GapReport(search=result, primary_cycle=primary, before=before, after=after, regions_before=reg_b,
+                     regions_after=reg_a, windows=windows(tests, tr_b, density, settings),
+                     windows_after=windows(tests, tr_a, density, settings), traces_before=tr_b, traces_after=tr_a)
