@@ -64,6 +64,8 @@ MECH_TEMP_COEFF_PER_C = 0.0081
 #: [s] the moving mean taken out of the fuel-rate residual for the dynamics measure
 DYNAMICS_WINDOW_S = 20.0
 SAMPLE_S = 0.1
+#: [s] the moving mean that takes the effect's own measure to its systematic part (own_measure_ss)
+OWN_MEASURE_WINDOW_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -341,40 +343,61 @@ class Screened:
     pooled: Pooled
 
 
+def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measured], base_runs: list,
+               driver: Driver, dt_s: float, density: float, settings: GapSettings) -> tuple[float, Screened] | None:
+    res, sens, masks = [], [], []
+    for m, base in zip(tests, base_runs, strict=True):
+        p0 = model_of(m)
+        p1 = E.apply_all(p0, [cand.make(cand.reference, {"start_lap_m": m.start_lap_m, "params": p0}, **nl)])
+        runs = _runs_for(cand.measure, p1, m, base, driver, dt_s)
+        y0, mk = measure(cand.measure, m, base, density)
+        y1, _ = measure(cand.measure, m, runs, density)
+        res.append(_residual(cand.measure, measured_value(cand.measure, m, density), y0))
+        sens.append(_residual(cand.measure, y1, y0) if cand.measure == "fuel_dynamics" else y1 - y0)
+        masks.append(mk)
+    pl = pool(res, sens, masks, settings)
+    sxx_all = float(pl.s @ pl.s) if pl.s.size else 0.0
+    if pl.s.size < 100 or sxx_all <= 0:
+        return None
+    a, se = hac_slope(pl.s, pl.r, pl.block, settings.hac_lags)
+    tr, ho = ~pl.holdout, pl.holdout
+    sxx = float(pl.s[tr] @ pl.s[tr])
+    a_tr = float(pl.s[tr] @ pl.r[tr]) / sxx if sxx > 0 else 0.0
+    ss0 = float(pl.r[ho] @ pl.r[ho])
+    e = pl.r[ho] - a_tr * pl.s[ho]
+    gain = 1.0 - float(e @ e) / ss0 if ss0 > 0 else 0.0
+    amp = a * cand.reference
+    sc = Screened(cand, nl, a, se, a / se if se > 0 else 0.0, gain, amp, cand.bounds[0] <= amp <= cand.bounds[1], pl)
+    return float(pl.s @ pl.r) ** 2 / sxx_all, sc
+
+
 def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs: list, driver: Driver,
            dt_s: float, density: float, settings: GapSettings) -> Screened | None:
     """The candidate on top of the model so far (``model_of(test)`` gives its parameters at the test): the grid
-    value that explains most of its measure, with slope, HAC z and held-out gain."""
-    best = None
+    value that explains most of its measure (the grid refined twice around the best, to a quarter of its step),
+    with slope, HAC z and held-out gain."""
+    scored = {}
     for nl in cand.grid_points():
-        res, sens, masks = [], [], []
-        for m, base in zip(tests, base_runs, strict=True):
-            p0 = model_of(m)
-            p1 = E.apply_all(p0, [cand.make(cand.reference, {"start_lap_m": m.start_lap_m, "params": p0}, **nl)])
-            runs = _runs_for(cand.measure, p1, m, base, driver, dt_s)
-            y0, mk = measure(cand.measure, m, base, density)
-            y1, _ = measure(cand.measure, m, runs, density)
-            res.append(_residual(cand.measure, measured_value(cand.measure, m, density), y0))
-            sens.append(_residual(cand.measure, y1, y0) if cand.measure == "fuel_dynamics" else y1 - y0)
-            masks.append(mk)
-        pl = pool(res, sens, masks, settings)
-        sxx_all = float(pl.s @ pl.s) if pl.s.size else 0.0
-        if pl.s.size < 100 or sxx_all <= 0:
-            continue
-        a, se = hac_slope(pl.s, pl.r, pl.block, settings.hac_lags)
-        tr, ho = ~pl.holdout, pl.holdout
-        sxx = float(pl.s[tr] @ pl.s[tr])
-        a_tr = float(pl.s[tr] @ pl.r[tr]) / sxx if sxx > 0 else 0.0
-        ss0 = float(pl.r[ho] @ pl.r[ho])
-        e = pl.r[ho] - a_tr * pl.s[ho]
-        gain = 1.0 - float(e @ e) / ss0 if ss0 > 0 else 0.0
-        amp = a * cand.reference
-        explained = float(pl.s @ pl.r) ** 2 / sxx_all
-        sc = Screened(cand, nl, a, se, a / se if se > 0 else 0.0, gain, amp,
-                      cand.bounds[0] <= amp <= cand.bounds[1], pl)
-        if best is None or explained > best[0]:
-            best = (explained, sc)
-    return None if best is None else best[1]
+        got = _screen_at(cand, nl, model_of, tests, base_runs, driver, dt_s, density, settings)
+        if got is not None:
+            scored[tuple(nl.items())] = got
+    if not scored:
+        return None
+    if cand.grid:
+        (key, _values), = cand.grid.items()
+        for _ in range(2):  # refine: halfway to each neighbour of the best, twice
+            best = max(scored.values(), key=lambda x: x[0])[1].nonlinear[key]
+            known = sorted({float(v) for ((_, v),) in scored})
+            i = known.index(float(best))
+            for j in (i - 1, i + 1):
+                if 0 <= j < len(known):
+                    v = 0.5 * (known[i] + known[j])
+                    if ((key, v),) not in scored:
+                        got = _screen_at(cand, {key: v}, model_of, tests, base_runs, driver, dt_s, density,
+                                         settings)
+                        if got is not None:
+                            scored[((key, v),)] = got
+    return max(scored.values(), key=lambda x: x[0])[1]
 
 
 def win_rates(screened: list[Screened], settings: GapSettings) -> dict[str, float]:
@@ -452,13 +475,18 @@ def model_with(base_p: SimParams, accepted: list) -> Callable[[Measured], SimPar
 
 def own_measure_ss(name: str, model_of: Callable, tests: list[Measured], driver, dt_s, density,
                    settings: GapSettings, active: list | None = None) -> float:
-    """Sum of squares of a measure's residual on the held-out blocks (and, with ``active``, only where the
-    effect acts: its own measure)."""
+    """Sum of squares of a measure's residual on the held-out blocks. With ``active``, the effect's own measure:
+    the residual's systematic part (its ``OWN_MEASURE_WINDOW_S`` moving mean over the measure's samples: sensor
+    quantization and the driver's sub-second differences are not the effect's) where the effect acts."""
     res, masks = [], []
+    w = int(round(OWN_MEASURE_WINDOW_S / SAMPLE_S))
     for i, m in enumerate(tests):
         runs = simulate(model_of(m), m, driver, dt_s, dynamic=name == "speed")
         y, mk = measure(name, m, runs, density)
-        res.append(_residual(name, measured_value(name, m, density), y))
+        r = _residual(name, measured_value(name, m, density), y)
+        if active is not None:
+            r = _moving_mean(np.where(mk, r, np.nan), w)
+        res.append(r)
         masks.append(mk & active[i] if active is not None else mk)
     pl = pool(res, [np.zeros_like(r) for r in res], masks, settings)
     return float(pl.r[pl.holdout] @ pl.r[pl.holdout])
@@ -606,16 +634,28 @@ SPEED_BANDS_KPH = (0.0, 20.0, 40.0, 60.0, 80.0, 200.0)
 
 def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, density: float,
                settings: GapSettings) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-    """Per test: fuel measured (meter) and modelled [g], the gap [g, %], torque and fuel-rate RMSE overall and on
-    the held-out blocks; per region (speed band, gear, phase): RMSE and the fuel gap [g per test]; and the
-    kinematic traces."""
+    """Per test: fuel measured (meter) and modelled [g], the gap [g, %], torque, fuel-rate and engine-speed RMSE
+    overall and on the held-out blocks, gear agreement, and the study's comparison (the model driven over the
+    cycle: its fuel and speed error); per region (speed band, gear, phase): RMSE and the fuel gap [g per test];
+    and the traces (test -> kinematic, (test, "dynamic") -> dynamic)."""
     rows, reg, traces = [], [], {}
     per = int(round(settings.block_s / SAMPLE_S))
     for m in tests:
-        runs = simulate(model_of(m), m, driver, dt_s, dynamic=False)
+        runs = simulate(model_of(m), m, driver, dt_s, dynamic=True)
         kin = runs.kinematic
         traces[m.test] = kin
+        traces[(m.test, "dynamic")] = runs.dynamic
         n = len(m.table)
+        dyn_g = float(runs.dynamic["fuel_cum_g"].iloc[-1])
+        dv, dv_mask = measure("speed", m, runs, density)
+        dv = m.table["vehicle_speed_kph"].to_numpy(float) - dv
+        rpm_model, rpm_mask = _aligned(kin, "engine_speed_rpm", n), m.table["vehicle_speed_kph"].to_numpy() > 1.0
+        drpm = m.table["engine_speed_rpm"].to_numpy(float) - rpm_model
+        rpm_mask = rpm_mask & np.isfinite(drpm)
+        gear_meas = m.table["gear_selected"].to_numpy(float)
+        gear_known = rpm_mask & np.isfinite(gear_meas)
+        gear_agree = float(np.mean(_aligned(kin, "gear_selected", n)[gear_known] == gear_meas[gear_known])) \
+            if gear_known.any() else math.nan
         meas_fuel = _fuel_rate_measured(m, density)
         model_fuel = _aligned(kin, "fuel_rate_lph", n) * density
         meter = m.table["fuel_flow_kgph"].to_numpy(float)
@@ -631,7 +671,11 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
                      "fuel_gap_g": measured_g - model_g, "fuel_gap_pct": 100.0 * (model_g / measured_g - 1.0),
                      "torque_rmse_nm": rms(dtq, tq_mask), "fuel_rate_rmse_kgph": rms(dfu, fu_mask),
                      "torque_rmse_holdout_nm": rms(dtq, tq_mask & odd),
-                     "fuel_rate_rmse_holdout_kgph": rms(dfu, fu_mask & odd)})
+                     "fuel_rate_rmse_holdout_kgph": rms(dfu, fu_mask & odd),
+                     "engine_speed_rmse_rpm": rms(drpm, rpm_mask), "gear_agreement_pct": 100.0 * gear_agree,
+                     # the study's comparison (Figure 34): the model driven over the cycle by its driver
+                     "fuel_model_dynamic_g": dyn_g, "fuel_gap_dynamic_pct": 100.0 * (dyn_g / measured_g - 1.0),
+                     "speed_rmse_dynamic_kph": rms(dv, dv_mask)})
         v = m.table["vehicle_speed_kph"].to_numpy(float)
         band = np.digitize(v, SPEED_BANDS_KPH[1:-1])
         labels = {"speed_band": np.array([f"{SPEED_BANDS_KPH[b]:.0f}-{SPEED_BANDS_KPH[b + 1]:.0f} km/h"
@@ -741,9 +785,7 @@ class GapReport:
         """Mean over tests per cycle: fuel gap [g, %], torque and fuel-rate RMSE (overall and held-out)."""
         out = {}
         for cycle, t in table.groupby("cycle", sort=True):
-            out[cycle] = {k: float(t[k].mean()) for k in ("fuel_measured_g", "fuel_model_g", "fuel_gap_g",
-                                                           "fuel_gap_pct", "torque_rmse_nm", "fuel_rate_rmse_kgph",
-                                                           "torque_rmse_holdout_nm", "fuel_rate_rmse_holdout_kgph")}
+            out[cycle] = {k: float(t[k].mean()) for k in t.columns if k not in ("test", "cycle")}
             out[cycle]["tests"] = int(len(t))
         return out
 

@@ -6,9 +6,9 @@ CAMPAIGN ?= fmtv_m1078_2009
 SIM := build/$(CAMPAIGN)/sim
 MODELS := fmtv_allison_baseline fmtv_eaton_base_fd fmtv_zf_base_fd
 
-.PHONY: all configs decode coastdown bsfc shifts economy fdr simulate variants
+.PHONY: all configs decode coastdown bsfc shifts economy fdr simulate gap variants
 
-all: configs decode coastdown bsfc shifts economy fdr simulate variants
+all: configs decode coastdown bsfc shifts economy fdr simulate gap variants
 
 # every config under configs/ loads and passes its checks (sources, ranges, schedule order, WOT power)
 configs:
@@ -41,6 +41,11 @@ fdr:
 # the study's models over FTP-72 (study §6.4, §7.2), with the configs' road load and the default fuel map
 simulate:
 	@for m in $(MODELS); do $(FMTVPROC) --campaign $(CAMPAIGN) simulate --model $$m --cycle ftp72 || exit $$?; done
+
+# study §6.4's open question: where the model and the truck disagree, and the missing effect that explains it,
+# on the campaign's fitted parameters (docs/gap.md)
+gap: coastdown bsfc shifts
+	$(FMTVPROC) --campaign $(CAMPAIGN) gap
 
 # study §7 (Figures 42-52): the §7.1 optimizer for the Allison, ZF and Eaton, the fuel comparison at the base axle
 # and at final drive 4.50 on FTP-72, HWFET and US06 with the campaign's fitted road load and fuel map, paired

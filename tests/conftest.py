@@ -46,3 +46,21 @@ from hypothesis import settings  # noqa: E402
 settings.register_profile("ci", derandomize=True, deadline=None)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+
+@pytest.fixture(scope="session")
+def sample_params(tmp_path_factory):
+    """The shipped sample campaign decoded and through the parameter stages (coastdown, bsfc, shifts) once per
+    session: (build folder with decoded/ and runs/, params folder)."""
+    from fmtvproc.cli.main import run
+
+    sample = REPO / "sample_logs" / "fmtv_m1078_2009"
+    out = tmp_path_factory.mktemp("sample_campaign")
+    params = out / "params"
+    assert run(["decode", str(sample / "manifest.toml"), "--out", str(out)]) == 0
+    decoded = sorted(str(f) for f in (out / "decoded").glob("*.parquet"))
+    assert run(["coastdown", *sorted(str(f) for f in (out / "runs").glob("*.parquet")), "--out", str(params),
+                "--no-figures"]) == 0
+    assert run(["bsfc", *decoded, "--out", str(params)]) == 0
+    assert run(["shifts", *decoded, "--out", str(params)]) == 0
+    return out, params

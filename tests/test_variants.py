@@ -21,21 +21,13 @@ STUDY = Path(__file__).resolve().parents[1] / "configs" / "variants" / "study_s7
 
 
 @pytest.fixture(scope="module")
-def params_dir(tmp_path_factory):
-    """The parameter stages on the sample campaign: decode, coastdown, bsfc, shifts."""
-    out = tmp_path_factory.mktemp("campaign")
-    params = out / "params"
-    assert run(["decode", str(SAMPLE / "manifest.toml"), "--out", str(out)]) == 0
-    decoded = sorted(str(f) for f in (out / "decoded").glob("*.parquet"))
-    assert run(["coastdown", *sorted(str(f) for f in (out / "runs").glob("*.parquet")), "--out", str(params),
-                "--no-figures"]) == 0
-    assert run(["bsfc", *decoded, "--out", str(params)]) == 0
-    assert run(["shifts", *decoded, "--out", str(params)]) == 0
-    return params
+def params_dir(sample_params):
+    """The parameter stages on the sample campaign (tests/conftest.py)."""
+    return sample_params[1]
 
 
 @pytest.fixture(scope="module")
-def study_run(params_dir, tmp_path_factory, capsys_module=None):
+def study_run(params_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("variants")
     import contextlib
     import io

@@ -1,0 +1,172 @@
+"""The gap stage: its statistics, its localization, the shipped campaign end to end (CAN logs -> decode ->
+fitted parameters -> gap), and the acceptance over seeded hidden-effect campaigns (issue 9)."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fmtvproc import gap as G
+from fmtvproc.cli.main import run
+from fmtvproc.config import load_cycle, load_track
+from fmtvproc.sim.model import load_sim_model
+from fmtvproc.synth.hidden import STRENGTHS, hidden_campaign
+
+#: seeds of the acceptance campaigns; the thresholds (GapSettings) were set on seeds 1-5 of the same generator
+#: and on the shipped campaign, never on these
+ACCEPTANCE_SEEDS = range(100, 130)
+EFFECTS = list(STRENGTHS)
+#: the acceptance runs (300 campaigns, about 16 min on 2 cores) run with FMTVPROC_SLOW=1; docs/gap.md has their
+#: last result
+SLOW = pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="gap acceptance over 300 seeded campaigns "
+                          "(about 16 min): set FMTVPROC_SLOW=1 to run it")
+
+
+def test_hac_standard_error_holds_its_size_on_autocorrelated_noise():
+    """AR(1) noise (phi 0.95, like 10 Hz residuals) against a smooth regressor: the OLS z of a zero slope is far
+    too often beyond 3; the HAC z is not (the reason for the HAC; issue 9). 200 replications: HAC rejects at
+    |z| > 3 at most 5 % (nominal 0.3 %, short lag window), OLS at least 30 %."""
+    rng = np.random.default_rng(0)
+    n = 3000
+    s = np.sin(np.arange(n) / 200.0)
+    seg = np.zeros(n, int)
+    hac_rej = ols_rej = 0
+    for _ in range(200):
+        e = np.zeros(n)
+        w = rng.normal(0, 1, n)
+        for i in range(1, n):
+            e[i] = 0.95 * e[i - 1] + w[i]
+        a, se = G.hac_slope(s, e, seg, 150)
+        ols_se = np.sqrt(np.sum((e - a * s) ** 2) / (n - 1) / (s @ s))
+        hac_rej += abs(a / se) > 3
+        ols_rej += abs(a / ols_se) > 3
+    assert hac_rej <= 10 and ols_rej >= 60, (hac_rej, ols_rej)
+
+
+def test_windows_find_a_step_in_the_residual():
+    """A fuel-rate excess of 2 kg/h from 200 to 300 s (the study's Figure 34 window) on noise: one significant
+    window, its edges within 3 s."""
+    cycle = load_cycle("ftp72")
+    n = int(round(cycle.duration_s / 0.1)) + 1
+    rng = np.random.default_rng(1)
+    t = np.arange(n) * 0.1
+    fuel = 5.0 + rng.normal(0, 0.3, n) + np.where((t >= 200) & (t < 300), 2.0, 0.0)
+    table = pd.DataFrame({"time_s": t, "vehicle_speed_kph": np.full(n, 50.0), "fuel_rate_lph": fuel / 0.85,
+                          "engine_torque_nm": np.zeros(n), "gear_selected": np.full(n, 6.0)})
+    m = G.Measured("x", cycle, table, 20.0, 98.21, 0.0)
+    trace = pd.DataFrame({"fuel_rate_lph": np.full(n, 5.0 / 0.85), "engine_torque_nm": np.zeros(n)})
+    w = G.windows([m], {"x": trace}, 0.85, G.GapSettings())
+    sig = w[w.significant]
+    assert len(sig) == 1
+    assert sig.start_s.iloc[0] == pytest.approx(200.0, abs=3.0) and sig.end_s.iloc[0] == pytest.approx(300.0, abs=3.0)
+    assert sig.fuel_gap_g.iloc[0] == pytest.approx(2.0 * 100.0 / 3.6, rel=0.1)
+
+
+@pytest.fixture(scope="module")
+def sample_gap(sample_params, tmp_path_factory):
+    build, params = sample_params
+    out = tmp_path_factory.mktemp("gap")
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = run(["--json", "gap", *sorted(str(f) for f in (build / "decoded").glob("*.parquet")),
+                    "--params", str(params), "--out", str(out)])
+    assert code == 0
+    return out, json.loads(buf.getvalue())
+
+
+def test_shipped_campaign_end_to_end(sample_gap):
+    """CAN logs -> decode -> fitted road load, map and schedule -> gap. The emulator's truth carries what the
+    default model leaves out (sample_logs/.../truth.toml): a fuel-meter lag of 1.649 s, an accessory load of
+    3.46 kW (6.98 kW more on test 021709_0005, so 4.46 kW on the mean of the 7 tests) and curves that climb
+    1:415. Tolerances: the lag within one grid step (0.25 s); the accessory within 10 % (the fitted map's own
+    error of ~1.8 % of fuel, docs/bsfc.md, lands partly on the torque measure); the climb within 30 % (a 0.24 %
+    grade is worth ~200 N at the wheels, the size of the road-load and map errors the torque residual also
+    carries)."""
+    _, summary = sample_gap
+    got = {a["effect"]: a["params"] for a in summary["accepted"]}
+    assert {"fuel_meter_lag", "accessory", "grade"} <= set(got)
+    assert got["fuel_meter_lag"]["time_constant_s"] == pytest.approx(1.649, abs=0.25)
+    assert got["accessory"]["power_kw"] == pytest.approx(3.4607 + 6.9779 / 7, rel=0.10)
+    assert got["grade"]["curve_grade"] == pytest.approx(1 / 414.9, rel=0.30)
+    before, after = summary["gap_before"]["ftp72"], summary["gap_after"]["ftp72"]
+    assert abs(after["fuel_gap_pct"]) < abs(before["fuel_gap_pct"]) / 3
+    assert after["torque_rmse_nm"] < before["torque_rmse_nm"]
+    assert set(summary) >= {"accepted", "gap_before", "gap_after", "windows"}
+    for a in summary["accepted"]:
+        assert a["win_rate"] >= 0.9 and set(a["interval"])
+
+
+def test_gap_artifacts_and_the_new_model_config(sample_gap, check_artifact):
+    out, summary = sample_gap
+    files = sorted(out.glob("*.parquet"))
+    assert {f.name for f in files} == {"candidates.parquet", "accepted.parquet", "gap_per_test.parquet",
+                                       "regions.parquet", "windows.parquet"}
+    code, text = check_artifact(*files)
+    assert code == 0, text
+    model = load_sim_model(summary["model_config"])  # the accepted effects as a model config that loads
+    assert {"fuel_meter_lag", "accessory", "grade"} <= set(model.params().effects)
+    assert (out / "cumulative_fuel.png").is_file()
+
+
+def test_gap_refuses_what_it_cannot_use(tmp_path, capsys):
+    assert run(["gap", str(tmp_path / "none*.parquet"), "--no-fitted", "--out", str(tmp_path)]) == 2
+    assert "no decoded table found" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def acceptance():
+    """Every effect hidden in each acceptance seed, and controls with nothing hidden (2 threads)."""
+    sm = load_sim_model("fmtv_allison_baseline")
+    p = sm.params()
+    cycle, track = load_cycle("ftp72"), load_track("apg_oval")
+
+    def one(job):
+        effect, seed = job
+        c = hidden_campaign(p, cycle, track, effect, seed)
+        r = G.search(p, c.tests, sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, track)
+        return effect, seed, r.accepted
+
+    jobs = [(e, s) for e in [None, *EFFECTS] for s in ACCEPTANCE_SEEDS]
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(one, jobs))
+    names = ["none", *EFFECTS]
+    matrix = pd.DataFrame(0, index=names, columns=[*names, "more"])
+    for effect, _, acc in results:
+        first = acc[0].name if acc else "none"
+        matrix.loc[effect or "none", first] += 1
+        if len(acc) > 1:
+            matrix.loc[effect or "none", "more"] += 1
+    sys.__stdout__.write("\ngap confusion matrix (rows hidden, columns named first; 'more': a second effect "
+                         f"also named), {len(ACCEPTANCE_SEEDS)} seeds each:\n{matrix.to_string()}\n")
+    return results, matrix
+
+
+@SLOW
+@pytest.mark.slow
+@pytest.mark.parametrize("effect", EFFECTS)
+def test_hidden_effect_is_named_and_its_measure_shrinks(acceptance, effect):
+    """Issue 9: named in at least 27 of 30 campaigns, and its own measure (where it acts, on held-out blocks)
+    shrinks by at least 70 % in those."""
+    results, _ = acceptance
+    mine = [acc for e, _, acc in results if e == effect]
+    named = [acc[0] for acc in mine if acc and acc[0].name == effect]
+    assert len(named) >= 27, f"{effect}: named in {len(named)} of {len(mine)}"
+    assert all(a.shrink_pct >= 70.0 for a in named), [round(a.shrink_pct) for a in named]
+
+
+@SLOW
+@pytest.mark.slow
+def test_nothing_hidden_nothing_named(acceptance):
+    """Issue 9: with nothing hidden, nothing is named in at least 28 of 30 campaigns."""
+    results, _ = acceptance
+    clean = [acc for e, _, acc in results if e is None]
+    assert sum(1 for acc in clean if not acc) >= 28
