@@ -66,20 +66,6 @@ class Setup:
         return self.model.parts.transmission.name
 
 
-@dataclass(frozen=True, eq=False)
-class StudyResult:
-    setups: dict
-    table: pd.DataFrame  # Figure 52 per cycle, with bands and the study's figures
-    schedules: pd.DataFrame  # every variant's schedule with engine speeds
-    optimizer_points: pd.DataFrame
-    optimizer_iterations: pd.DataFrame
-    optimizer_curves: pd.DataFrame
-    readings: pd.DataFrame
-    draws: pd.DataFrame  # fuel and distance per draw, variant and cycle
-    traces: dict  # (variant, cycle) -> simulated 10 Hz table
-    notes: list
-
-
 def _base_params(model: SimModel, variant: Variant, campaign: CampaignParams | None,
                  transmission: TransmissionConfig | None = None, axle: float | None = None) -> SimParams:
     p = model.params(transmission=transmission, axle_ratio_overall=axle or variant.axle_ratio_overall)

@@ -33,7 +33,7 @@ STRENGTHS = {
     "head_wind": ("speed_kph", 10.0, 20.0),  # sign drawn too
     "accessory": ("power_kw", 4.0, 8.0),
     "payload": ("mass_kg", 1000.0, 2500.0),
-    "speed_limiter": ("limit_kph", 82.0, 87.0),
+    "speed_limiter": ("limit_kph", 80.0, 85.0),  # acting on the FTP-72 for tens of seconds, not at its peak only
     "fuel_meter_lag": ("time_constant_s", 1.0, 2.5),
     "overrun_fuel_cutoff": ("enabled", 0.0, 0.0),
     "rr_warmup": ("amplitude", 0.3, 0.5),
