@@ -114,7 +114,8 @@ class Candidate:
         return [{key: v} for v in values]
 
 
-def _lockup(p: SimParams, delay_kph: float):
+def lockup_later(p: SimParams, delay_kph: float):
+    """The converter lock-up schedule with every gear that locks at a speed locking ``delay_kph`` [km/h] later."""
     speeds = np.array(p.lockup_kph, float)
     finite = np.isfinite(speeds) & (speeds > 0)
     speeds[finite] += delay_kph
@@ -149,7 +150,7 @@ def library(track: Track) -> tuple[Candidate, ...]:
                   lambda a, ctx: E.OverrunFuelCutoff(False),
                   description="no fuel cut-off on overrun: the engine idles fuelled while motored"),
         Candidate("tc_lockup", "engine_speed", "scale", 1.0, (0.5, 1.5),
-                  lambda a, ctx, delay_kph: _lockup(ctx["params"], delay_kph),
+                  lambda a, ctx, delay_kph: lockup_later(ctx["params"], delay_kph),
                   grid={"delay_kph": (2.0, 4.0, 7.0, 10.0, 15.0)},
                   description="the converter locks up later than the shift sequence says"),
     )
@@ -242,7 +243,8 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
         gear_ok = _aligned(kin, "gear_selected", n) == t["gear_selected"].to_numpy(float)
         fuelled = (t["accel_pedal_pct"].to_numpy(float) > 0.5) & (_aligned(kin, "accel_pedal_pct", n) > 0.5)
         steady = _aligned(kin, "shifting", n) < 0.5
-        return model, moving & gear_ok & fuelled & steady & np.isfinite(model) & np.isfinite(measured_value(name, m))
+        measured = np.isfinite(t["engine_torque_nm"].to_numpy(float))
+        return model, moving & gear_ok & fuelled & steady & np.isfinite(model) & measured
     if name == "fuel_dynamics":
         model = _aligned(kin, "meter_on_ecu_kgph", n)
         if not np.isfinite(model).any():  # no ECU fuel rate: the model's own meter channel
@@ -260,7 +262,7 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
     raise ValueError(f"unknown measure {name!r}")
 
 
-def measured_value(name: str, m: Measured, fuel_density_kg_per_l: float = 0.85) -> np.ndarray:
+def measured_value(name: str, m: Measured, fuel_density_kg_per_l: float) -> np.ndarray:
     t = m.table
     if name == "speed":
         return t["vehicle_speed_kph"].to_numpy(float)
@@ -440,6 +442,12 @@ def _params(sc: Screened) -> dict:
     return out
 
 
+def fitted_effect(sc: Screened, model_p: SimParams, m: Measured):
+    """The simulator effect of a screened candidate at its fitted parameters, on a model at a test."""
+    amp = sc.amplitude if sc.candidate.amplitude != "scale" else sc.candidate.reference
+    return sc.candidate.make(amp, {"start_lap_m": m.start_lap_m, "params": model_p}, **sc.nonlinear)
+
+
 @dataclass(frozen=True)
 class Accepted:
     """An accepted effect: what it is, its parameters and how it makes the simulator effect at a test."""
@@ -454,9 +462,7 @@ class Accepted:
     screened: Screened = field(repr=False, compare=False)
 
     def effect(self, model_p: SimParams, m: Measured):
-        sc = self.screened
-        amp = sc.amplitude if sc.candidate.amplitude != "scale" else sc.candidate.reference
-        return sc.candidate.make(amp, {"start_lap_m": m.start_lap_m, "params": model_p}, **sc.nonlinear)
+        return fitted_effect(self.screened, model_p, m)
 
     def as_dict(self) -> dict:
         return {"effect": self.name, "measure": self.measure, "params": self.params, "interval": self.interval,
@@ -473,16 +479,16 @@ def model_with(base_p: SimParams, accepted: list) -> Callable[[Measured], SimPar
     return at
 
 
-def own_measure_ss(name: str, model_of: Callable, tests: list[Measured], driver, dt_s, density,
-                   settings: GapSettings, active: list | None = None) -> float:
-    """Sum of squares of a measure's residual on the held-out blocks. With ``active``, the effect's own measure:
-    the residual's systematic part (its ``OWN_MEASURE_WINDOW_S`` moving mean over the measure's samples: sensor
-    quantization and the driver's sub-second differences are not the effect's) where the effect acts."""
+def own_measure_ss(name: str, tests: list[Measured], runs: list, density: float, settings: GapSettings,
+                   active: list | None = None) -> float:
+    """Sum of squares of a measure's residual on the held-out blocks, from each test's runs. With ``active``, the
+    effect's own measure: the residual's systematic part (its ``OWN_MEASURE_WINDOW_S`` moving mean over the
+    measure's samples: sensor quantization and the driver's sub-second differences are not the effect's) where
+    the effect acts."""
     res, masks = [], []
     w = int(round(OWN_MEASURE_WINDOW_S / SAMPLE_S))
-    for i, m in enumerate(tests):
-        runs = simulate(model_of(m), m, driver, dt_s, dynamic=name == "speed")
-        y, mk = measure(name, m, runs, density)
+    for i, (m, rn) in enumerate(zip(tests, runs, strict=True)):
+        y, mk = measure(name, m, rn, density)
         r = _residual(name, measured_value(name, m, density), y)
         if active is not None:
             r = _moving_mean(np.where(mk, r, np.nan), w)
@@ -492,19 +498,14 @@ def own_measure_ss(name: str, model_of: Callable, tests: list[Measured], driver,
     return float(pl.r[pl.holdout] @ pl.r[pl.holdout])
 
 
-def _active(cand: Candidate, sc: Screened, model_of: Callable, tests: list[Measured], driver, dt_s,
-            density) -> list[np.ndarray]:
-    """Where the effect acts on its measure: |sensitivity| at least 10 % of its largest value."""
+def _active(name: str, tests: list[Measured], base_runs: list, runs: list, density: float) -> list[np.ndarray]:
+    """Where an effect acts on its measure (``runs`` with it, ``base_runs`` without): |change| at least 10 % of
+    its largest value."""
     out = []
-    for m in tests:
-        p0 = model_of(m)
-        base = simulate(p0, m, driver, dt_s, dynamic=cand.measure == "speed")
-        amp = sc.amplitude if cand.amplitude != "scale" else cand.reference
-        eff = cand.make(amp, {"start_lap_m": m.start_lap_m, "params": p0}, **sc.nonlinear)
-        runs = simulate(E.apply_all(p0, [eff]), m, driver, dt_s, dynamic=cand.measure == "speed")
-        y0, _ = measure(cand.measure, m, base, density)
-        y1, _ = measure(cand.measure, m, runs, density)
-        s = np.abs(_residual(cand.measure, y1, y0) if cand.measure == "fuel_dynamics" else y1 - y0)
+    for m, base, rn in zip(tests, base_runs, runs, strict=True):
+        y0, _ = measure(name, m, base, density)
+        y1, _ = measure(name, m, rn, density)
+        s = np.abs(_residual(name, y1, y0) if name == "fuel_dynamics" else y1 - y0)
         top = np.nanmax(s) if np.isfinite(s).any() else 0.0
         out.append(np.isfinite(s) & (s >= 0.1 * top) & (top > 0))
     return out
@@ -523,7 +524,11 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
     accepted: list[Accepted] = []
     rows = []
     for rnd in range(1, settings.max_rounds + 1):
-        model_of = model_with(base_p, accepted)
+        at_test = {m.test: model_with(base_p, accepted)(m) for m in tests}  # this round's model, once per test
+
+        def model_of(m, at_test=at_test):
+            return at_test[m.test]
+
         base_runs = [simulate(model_of(m), m, driver, dt_s) for m in tests]
         done = {a.name for a in accepted}
         screened = [sc for cand in lib if cand.name not in done
@@ -548,21 +553,22 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
             trial = Accepted(sc.candidate.name, sc.candidate.measure, _params(sc), {}, wins[sc.candidate.name],
                              rnd, math.nan, sc)
             name = sc.candidate.measure
-            before = own_measure_ss(name, model_of, tests, driver, dt_s, density, settings)
-            after = own_measure_ss(name, model_with(base_p, [*accepted, trial]), tests, driver, dt_s, density,
-                                   settings)
+            trial_of = model_with(base_p, [*accepted, trial])
+            runs = [simulate(trial_of(m), m, driver, dt_s, dynamic=name == "speed") for m in tests]
+            before = own_measure_ss(name, tests, base_runs, density, settings)
+            after = own_measure_ss(name, tests, runs, density, settings)
             gain = 1.0 - after / before if before > 0 else 0.0
             rows[row]["confirmed_gain"] = gain
             if gain >= settings.holdout_floor and (best is None or gain > best[1]):
-                best = (sc, gain, row, trial)
+                best = (sc, gain, row, trial, runs)
         if best is None:
             break
-        sc, gain, row, trial = best
+        sc, gain, row, trial, runs = best
         rows[row]["accepted"] = True
-        act = _active(sc.candidate, sc, model_of, tests, driver, dt_s, density)
-        own_before = own_measure_ss(sc.candidate.measure, model_of, tests, driver, dt_s, density, settings, act)
-        own_after = own_measure_ss(sc.candidate.measure, model_with(base_p, [*accepted, trial]), tests, driver,
-                                   dt_s, density, settings, act)
+        name = sc.candidate.measure
+        act = _active(name, tests, base_runs, runs, density)
+        own_before = own_measure_ss(name, tests, base_runs, density, settings, act)
+        own_after = own_measure_ss(name, tests, runs, density, settings, act)
         scale = sc.candidate.reference if sc.candidate.amplitude != "scale" else 1.0
         half = 1.96 * sc.se * scale
         centre = sc.amplitude if sc.candidate.amplitude != "scale" else sc.slope

@@ -20,6 +20,15 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def _finish(fig, ax, title: str, path: Path) -> Path:
+    """Title, legend and grid of a one-axis line figure, then save it."""
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def shift_histograms(analysis, path: Path) -> Path:
     """One histogram of vehicle speed per gear pair with its mean (study Figures 13/14)."""
     groups = list(analysis.events.groupby(["direction", "from_gear", "to_gear"], sort=True))
@@ -240,11 +249,7 @@ def cumulative_fuel(traces: dict, title: str, path: Path) -> Path:
         ax.plot(t["time_s"], t["fuel_cum_g"], lw=1, label=f"{label}: {t['fuel_cum_g'].iloc[-1]:.0f} g")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("cumulative fuel [g]")
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish(fig, ax, title, path)
 
 
 def road_load_power(table, title: str, path: Path) -> Path:
@@ -257,11 +262,7 @@ def road_load_power(table, title: str, path: Path) -> Path:
             ax.plot(v, table[col], lw=1, label=col.removeprefix("wheel_power_").removesuffix("_kw") + ", top gear WOT")
     ax.set_xlabel("vehicle speed [km/h]")
     ax.set_ylabel("power at the wheels [kW]")
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _finish(fig, ax, title, path)
 
 
 def gap_cumulative_fuel(tests, traces_before, traces_after, windows, title: str, path: Path) -> Path:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import glob
 from pathlib import Path
 from typing import Annotated
 
@@ -10,8 +9,9 @@ import typer
 
 from fmtvproc import artifacts, plots
 from fmtvproc import bsfc as B
+from fmtvproc.cli.inputs import decoded_files
 from fmtvproc.cli.output import OPTIONS, emit, warn
-from fmtvproc.errors import FmtvprocError, UsageError
+from fmtvproc.errors import FmtvprocError
 from fmtvproc.paths import campaign_paths
 
 
@@ -34,10 +34,7 @@ def bsfc(
     speed and brake torque, the fuel/BSFC grid with extrapolation, idle and overrun rules, residual and contour
     figures (study §4.4, Appendix 1; docs/bsfc.md)."""
     paths = campaign_paths(OPTIONS.campaign)
-    files = [Path(f) for item in (inputs or [str(paths.stage_dir("decoded") / "*.parquet")])
-             for f in sorted(glob.glob(item))]
-    if not files:
-        raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
+    files = decoded_files(inputs, paths)
     tables, used = [], []
     for f in files:
         try:

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import glob
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from fmtvproc import artifacts
+from fmtvproc.cli.inputs import decoded_files
 from fmtvproc.cli.output import OPTIONS, emit, warn
 from fmtvproc.config import load_fuel
 from fmtvproc.economy import campaign_economy, economy_of_test
-from fmtvproc.errors import FmtvprocError, UsageError
+from fmtvproc.errors import FmtvprocError
 from fmtvproc.paths import campaign_paths
 
 
@@ -26,10 +26,7 @@ def economy(
     """Fuel [g] from the meter and the ECU, distance and mi/gal per drive-cycle test; mean, std (n - 1), COV,
     Grubbs' outlier test and the statistics without the most extreme test (study §4.4)."""
     paths = campaign_paths(OPTIONS.campaign)
-    files = [Path(f) for item in (inputs or [str(paths.stage_dir("decoded") / "*.parquet")])
-             for f in sorted(glob.glob(item))]
-    if not files:
-        raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
+    files = decoded_files(inputs, paths)
     fuel_cfg = load_fuel(fuel)
     rows, used = [], []
     for f in files:

@@ -3,8 +3,8 @@ before and after adding it (study §6.4)."""
 
 from __future__ import annotations
 
-import glob
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated
@@ -15,10 +15,10 @@ import typer
 from fmtvproc import artifacts, plots
 from fmtvproc import gap as G
 from fmtvproc.atomic import atomic_write
-from fmtvproc.cli.optimize_cmd import fitted_inputs
+from fmtvproc.cli.inputs import FittedOption, ParamsOption, decoded_files, fitted_inputs
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
 from fmtvproc.config import load_cycle, load_track
-from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
+from fmtvproc.errors import FmtvprocError, NoResultError
 from fmtvproc.paths import campaign_paths
 from fmtvproc.sim.model import load_sim_model
 
@@ -68,8 +68,6 @@ def _write_model(model, accepted: list, track, folder: Path) -> Path:
         track_path = folder / f"{track.name}_gap.toml"
         ttext = track.path.read_text()
         run = 1.0 / grade.params["curve_grade"]
-        import re
-
         ttext = re.sub(r"^curve_slope_run_per_rise\s*=.*$", f"curve_slope_run_per_rise = {run:.1f}", ttext,
                        count=1, flags=re.M)
         ttext = ttext.replace(f'name = "{track.name}"', f'name = "{track.name}_gap"', 1)
@@ -91,10 +89,8 @@ def gap(
     = "fmtv_allison_baseline",
     cycle: Annotated[str | None, typer.Option("--cycle", help="the cycle of tests whose manifest entry names "
                                               "none")] = None,
-    fitted: Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load, fuel "
-                                         "map and measured schedule instead of the configs'")] = True,
-    params: Annotated[Path | None, typer.Option("--params", help="the parameter stages' folder (default "
-                                                "build/<campaign>/params)")] = None,
+    fitted: FittedOption = True,
+    params: ParamsOption = None,
     track: Annotated[str, typer.Option("--track", help="track config for the grade candidate")] = "apg_oval",
     out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/gap)")] = None,
 ):
@@ -102,10 +98,7 @@ def gap(
     name the missing effect (screened, confirmed by re-simulation, accepted only if significant under
     autocorrelation, better on held-out blocks and winning a block bootstrap), add it, repeat."""
     paths = campaign_paths(OPTIONS.campaign)
-    files = [Path(f) for item in (inputs or [str(paths.stage_dir("decoded") / "*.parquet")])
-             for f in sorted(glob.glob(item))]
-    if not files:
-        raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
+    files = decoded_files(inputs, paths)
     sim_model = load_sim_model(model)
     trk = load_track(track)
     campaign, measured_sched, sources = fitted_inputs(params or paths.stage_dir("params"), fitted)

@@ -9,31 +9,13 @@ import typer
 
 from fmtvproc import artifacts, plots
 from fmtvproc.atomic import atomic_write
-from fmtvproc.cli.output import OPTIONS, emit, progress, warn
-from fmtvproc.config import load_cycle, load_shift_schedule, load_transmission
+from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption, fitted_inputs
+from fmtvproc.cli.output import OPTIONS, emit, progress
+from fmtvproc.config import load_cycle, load_shift_schedule
 from fmtvproc.errors import FmtvprocError, UsageError
 from fmtvproc.optimize import CycleFuel, OptimizerSettings, Schedule, interpolated_schedule, optimize
 from fmtvproc.paths import campaign_paths
-from fmtvproc.sim.fitted import CampaignParams, read_campaign_params, read_measured_schedule
 from fmtvproc.sim.model import load_sim_model
-
-
-def fitted_inputs(params_dir: Path, fitted: bool) -> tuple[CampaignParams | None, dict, list[Path]]:
-    """The campaign's fitted road load and fuel map (when ``fitted``) and its measured schedules by
-    transmission name, with the files read. A missing measured schedule is a warning, not an error."""
-    campaign = read_campaign_params(params_dir) if fitted else None
-    sources = list(campaign.sources) if campaign else []
-    measured = {}
-    path = params_dir / "shift_schedule.parquet"
-    if path.is_file():
-        art = artifacts.read_table(path, schema="shift_schedule")
-        name = art.config.get("transmission")
-        if name:
-            measured[name] = read_measured_schedule(path, load_transmission(name).n_gears, name)
-            sources.append(path)
-    else:
-        warn(f"{path}: no measured shift schedule (run fmtvproc shifts); models keep their own schedules")
-    return campaign, measured, sources
 
 
 def schedule_toml(name: str, transmission: str, axle_ratio_overall: float, table, source: str) -> str:
@@ -63,14 +45,12 @@ def optimize_shifts(
                                             "gearbox the measured schedule belongs to")] = "fmtv_allison_baseline",
     axle: Annotated[float | None, typer.Option("--axle", help="overall axle ratio replacing the model's "
                                                "(study §7.3 final drive)")] = None,
-    fitted: Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load and "
-                                         "fuel map (params/) instead of the configs'")] = True,
-    params: Annotated[Path | None, typer.Option("--params", help="the parameter stages' folder (default "
-                                                "build/<campaign>/params)")] = None,
+    fitted: FittedOption = True,
+    params: ParamsOption = None,
     step: Annotated[float, typer.Option("--step", help="finest speed step [km/h]")] = 0.25,
     min_downshift_rpm: Annotated[float, typer.Option("--min-downshift-rpm", help="lowest engine speed in the gear "
                                                      "a downshift leaves [rpm] (study §7.3: 750)")] = 750.0,
-    workers: Annotated[int, typer.Option("--workers", help="threads for the independent runs")] = 2,
+    workers: WorkersOption = 2,
     out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/sim)")] = None,
 ):
     """Find the fuel-optimal speed-based shift schedule (study §7.1): each shift point swept over the speeds its

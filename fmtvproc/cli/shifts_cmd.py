@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import glob
 from pathlib import Path
 from typing import Annotated
 
@@ -10,9 +9,10 @@ import pandas as pd
 import typer
 
 from fmtvproc import artifacts, plots
+from fmtvproc.cli.inputs import decoded_files
 from fmtvproc.cli.output import OPTIONS, emit, warn
 from fmtvproc.config import load_transmission, load_vehicle
-from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
+from fmtvproc.errors import FmtvprocError, NoResultError
 from fmtvproc.paths import campaign_paths
 from fmtvproc.shifts import analyse, gear_agreement, request_events, schedule_arrays
 from fmtvproc.sim.model import load_sim_model
@@ -34,10 +34,7 @@ def shifts(
     """Extract the shift schedule (study §4.4): requested shifts per gear pair, the mean speed after removing the
     request latency, skipped pairs, the order check, and whether the schedule depends on load."""
     paths = campaign_paths(OPTIONS.campaign)
-    files = [Path(f) for item in (inputs or [str(paths.stage_dir("decoded") / "*.parquet")])
-             for f in sorted(glob.glob(item))]
-    if not files:
-        raise UsageError("no decoded table found", hint="run fmtvproc decode first, or give the tables")
+    files = decoded_files(inputs, paths)
     events, used, tables, vehicle_name = [], [], [], None
     for f in files:
         try:

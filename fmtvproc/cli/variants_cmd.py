@@ -11,7 +11,7 @@ import typer
 
 from fmtvproc import artifacts, plots
 from fmtvproc import variants as V
-from fmtvproc.cli.optimize_cmd import fitted_inputs
+from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption, fitted_inputs
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
 from fmtvproc.config import load_cycle, load_shift_schedule, load_transmission, load_variant_study
 from fmtvproc.errors import UsageError
@@ -30,11 +30,9 @@ def variants(
                                                      "the study's)")] = None,
     draws: Annotated[int | None, typer.Option("--draws", help="parameter draws for the uncertainty band (0: none; "
                                               "default the study's)")] = None,
-    fitted: Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load and "
-                                         "fuel map (params/) instead of the configs'")] = True,
-    params: Annotated[Path | None, typer.Option("--params", help="the parameter stages' folder (default "
-                                                "build/<campaign>/params)")] = None,
-    workers: Annotated[int, typer.Option("--workers", help="threads for the independent runs")] = 2,
+    fitted: FittedOption = True,
+    params: ParamsOption = None,
+    workers: WorkersOption = 2,
     out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/sim)")] = None,
 ):
     """Run the study's transmission variants (study §7): optimize the schedules the study optimizes, then compare

@@ -147,7 +147,12 @@ def _load_toml(path: Path) -> FuelMap:
 
 
 def _load_artifact(path: Path) -> FuelMap:
-    art = read_table(path, schema="bsfc_map", required=ARTIFACT_COLUMNS)
+    return fuel_map_from_artifact(read_table(path, schema="bsfc_map", required=ARTIFACT_COLUMNS))
+
+
+def fuel_map_from_artifact(art) -> FuelMap:
+    """A fuel map from a ``bsfc_map`` artifact already read (``fmtvproc.artifacts.read_table``), checked."""
+    path = art.path
     table = art.table.loc[:, list(ARTIFACT_COLUMNS)]
     try:
         values = table.to_numpy(dtype=np.float64)

@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from fmtvproc import bsfc as B
-from fmtvproc.artifacts import read_table
-from fmtvproc.config.fuel_map import FuelMap, load_fuel_map
+from fmtvproc.artifacts import Artifact, read_table
+from fmtvproc.config.fuel_map import ARTIFACT_COLUMNS as FUEL_MAP_COLUMNS
+from fmtvproc.config.fuel_map import FuelMap, fuel_map_from_artifact
 from fmtvproc.config.shift_schedule import order_problems
 from fmtvproc.errors import InputDataError, NoResultError
 from fmtvproc.optimize import Schedule
@@ -183,8 +184,8 @@ def read_road_load(path: Path) -> RoadLoad:
 
 def read_fitted_map(map_path: Path, fit_path: Path) -> FittedMap:
     """The bsfc stage's map and, from its fit, the scaled coefficients and their Newey-West covariance."""
-    fuel_map = load_fuel_map(map_path)
-    cells_art = read_table(map_path, schema="bsfc_map", required=("engine_speed_rpm", "engine_torque_nm", "cell"))
+    cells_art = read_table(map_path, schema="bsfc_map", required=(*FUEL_MAP_COLUMNS, "cell"))
+    fuel_map = fuel_map_from_artifact(cells_art)
     fit = read_table(fit_path, schema="bsfc_fit", required=("term", "coef_scaled"))
     cov = fit.meta.get("covariance_scaled_hac")
     coef = fit.table["coef_scaled"].to_numpy(float)
@@ -215,6 +216,12 @@ def read_campaign_params(params_dir: Path) -> CampaignParams:
 def read_measured_schedule(path: Path, n_gears: int, transmission: str) -> Schedule:
     """The shifts stage's schedule (``shift_schedule.parquet``) for a gearbox, order-checked (study §4.4)."""
     art = read_table(path, schema="shift_schedule", required=("direction", "from_gear", "to_gear", "speed_kph"))
+    return schedule_from_artifact(art, n_gears, transmission)
+
+
+def schedule_from_artifact(art: Artifact, n_gears: int, transmission: str) -> Schedule:
+    """``read_measured_schedule`` on an artifact already read."""
+    path = art.path
     made_for = art.config.get("transmission")
     if made_for and made_for != transmission:
         raise InputDataError(f"the measured schedule is for {made_for}, the model has {transmission}", path=path,

@@ -22,7 +22,7 @@ import numpy as np
 
 from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.config.track import Track
-from fmtvproc.gap import Measured, _lockup, test_params
+from fmtvproc.gap import Measured, lockup_later, test_params
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.params import SimParams
 from fmtvproc.sim.simulate import Driver, simulate_cycle
@@ -39,7 +39,6 @@ STRENGTHS = {
     "rr_warmup": ("amplitude", 0.3, 0.5),
     "tc_lockup": ("delay_kph", 6.0, 12.0),
 }
-REFERENCE_TORQUE_NM = 1169.0
 
 
 @dataclass(frozen=True)
@@ -75,7 +74,7 @@ def _hidden(effect: str, rng, track: Track, base: SimParams):
         truth["distance_constant_m"] = d
         return truth, lambda lap: E.RollingResistanceWarmup(value, d)
     if effect == "tc_lockup":
-        return truth, lambda lap: _lockup(base, value)
+        return truth, lambda lap: lockup_later(base, value)
     raise KeyError(effect)
 
 
@@ -101,7 +100,7 @@ def hidden_campaign(base: SimParams, cycle: DriveCycle, track: Track, effect: st
         driver = Driver(kp=float(rng.uniform(45, 60)), ki=float(rng.uniform(0.4, 0.6)),
                         lookahead_s=float(rng.uniform(-0.3, -0.1)))
         t = simulate_cycle(p, cycle, driver=driver, dt_s=dt_s).table.copy()
-        step = REFERENCE_TORQUE_NM / 100.0
+        step = base.reference_torque_nm / 100.0  # SPN 513 resolution: 1 % of the reference torque
         t["engine_torque_nm"] = np.round(t["engine_torque_nm"] / step) * step
         t["fuel_rate_lph"] = np.round(t["fuel_rate_lph"] / 0.05) * 0.05
         t["fuel_flow_kgph"] = np.maximum(t["fuel_flow_kgph"] + rng.normal(0.0, 0.05, len(t)), 0.0)
