@@ -1,5 +1,6 @@
 # fmtvproc — set-up, whole-campaign pipeline, tests, benchmarks.
-#   make all   [CAMPAIGN=<name or folder>]   create .venv, install, run the pipeline on the campaign
+#   make all   [CAMPAIGN=<name or folder>] [JOBS=2]   create .venv, install, run the pipeline on the campaign
+#                                             (only the steps whose inputs changed)
 #   make test                                 same set-up, then pytest and ruff
 #   make bench                                benchmarks (medians and ratios against simple baselines)
 #   make sample                               regenerate the shipped sample campaign (fmtvproc synth, seed 2009)
@@ -11,11 +12,13 @@ CAMPAIGN ?= fmtv_m1078_2009
 STAMP := $(VENV)/.installed
 
 SAMPLE_SEED := 2009
+# independent pipeline steps run side by side (make -j)
+JOBS ?= 2
 
 .PHONY: all setup test lint bench sample clean distclean
 
 all: setup
-	$(MAKE) --no-print-directory -f pipelines/campaign.mk CAMPAIGN=$(CAMPAIGN) FMTVPROC=$(abspath $(BIN))/fmtvproc
+	$(MAKE) --no-print-directory -j$(JOBS) -f pipelines/campaign.mk CAMPAIGN=$(CAMPAIGN) FMTVPROC=$(abspath $(BIN))/fmtvproc
 
 setup: $(STAMP)
 

@@ -4,7 +4,15 @@ CAN logs, data-logger channels and weather in; road load, engine fuel map and sh
 simulation correlated to the measurements. See README.md and DESIGN.md (shared) for the outside contract.
 """
 
+import os
 from importlib.metadata import PackageNotFoundError, version
+
+# One BLAS thread, set before numpy loads: a multi-threaded BLAS sums in an order that depends on the number of
+# threads, so a regression's last digits would differ between a laptop, a CI runner and a dask worker (dask sets
+# one thread), and the artifacts must be the same bytes everywhere (DESIGN.md §1). The matrices here are small;
+# independent runs are parallel at a higher level (fmtvproc variants --workers, make -j, fmtvproc batch).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 try:
     __version__ = version("fmtvproc")

@@ -84,7 +84,7 @@ def units_for(columns: Iterable[str], overrides: Mapping[str, str] | None = None
 
 def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: Iterable[Mapping] = (),
                 units: Mapping[str, str] | None = None, config: Mapping | None = None,
-                meta: Mapping | None = None) -> Path:
+                meta: Mapping | None = None, keys: Mapping[str, str] | None = None) -> Path:
     """Write ``table`` to ``path`` as a Parquet artifact, atomically and deterministically.
 
     Parameters
@@ -96,8 +96,14 @@ def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: 
     units : unit overrides; all other units follow from the column names.
     config : the config used (JSON-serialisable mapping), stored as ``fmtvproc.config``.
     meta : further key-value metadata of the stage (JSON-serialisable), stored as ``fmtvproc.meta``.
+    keys : constant string columns added where the table lacks them, e.g. ``{"campaign": ..., "test": ...}``,
+        so that artifacts of many campaigns can be queried together through one path glob (README).
     """
     path = Path(path)
+    missing_keys = {k: v for k, v in (keys or {}).items() if k not in table.columns}
+    if missing_keys:
+        table = table.assign(**{k: pd.Series([str(v)] * len(table), index=table.index, dtype="str")
+                                for k, v in missing_keys.items()})
     if "/" not in schema:
         raise ArtifactError(f"schema '{schema}' is not '<name>/<version>'", path=path)
     column_units = units_for(table.columns, units)

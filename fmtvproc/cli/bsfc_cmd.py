@@ -62,7 +62,8 @@ def bsfc(
                                      sources=sources, config=config,
                                      meta={**fit.summary(), "steps": steps, "meter_lag": lag.summary(),
                                            "covariance_scaled_hac": fit.covariance_scaled_hac.tolist(),
-                                           "hac_maxlags": B.HAC_MAXLAGS})
+                                           "hac_maxlags": B.HAC_MAXLAGS},
+                                     keys={"campaign": paths.name})
     map_path = artifacts.write_table(
         table, folder / "bsfc_map.parquet", schema="bsfc_map/1", sources=sources, config=config,
         meta={"steps": steps, "cells": B.CELL_FLAGS, "meter_lag": lag.summary(),
@@ -70,7 +71,7 @@ def bsfc(
                                   f"< {B.CUTOFF_INDICATED_PCT:g} % (cut off), else the T = 0 value; at and below "
                                   "idle + band the T = 0 value (fmtvproc.bsfc.trace_fuel_kgph)",
                           "idle_speed_rpm": B.IDLE_SPEED_RPM, "band_rpm": B.OVERRUN_BAND_RPM,
-                          "cutoff_indicated_pct": B.CUTOFF_INDICATED_PCT}})
+                          "cutoff_indicated_pct": B.CUTOFF_INDICATED_PCT}}, keys={"campaign": paths.name})
     residuals = plots.bsfc_residuals(fit, folder / "bsfc_residuals.png")
     contour = plots.bsfc_map(table, folder / "bsfc_map.png", points=filt.filtered)
     lines = [f"fuel meter lag: tau = {lag.time_constant_s:.3f} s ({lag.source})"]

@@ -99,7 +99,8 @@ def coastdown(
     written = {}
     for name, (table, schema) in tables.items():
         written[name] = artifacts.write_table(table, target_dir / f"{name}.parquet", schema=schema, sources=sources,
-                                              config=config, meta={"notes": res.notes})
+                                              config=config, meta={"notes": res.notes},
+                                              keys={"campaign": paths.name})
     if figures:
         from fmtvproc import plots
 

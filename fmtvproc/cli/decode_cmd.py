@@ -104,18 +104,24 @@ def decode(
             sources = artifacts.source_entries(inputs_used)
             config = {"vehicle": vehicle.name, "dbc": Path(db.path).stem if db.path else None, "track": track.name,
                       "test": test.id, "kind": test.kind}
+            keys = {"campaign": build.name, "test": test.id}
             target = build / "decoded" / f"{test.id}.parquet"
-            artifacts.write_table(res.table, target, schema="decoded/1", sources=sources, config=config,
-                                  meta=res.meta)
+            # the runs first and the decoded table last, so that a decoded table newer than its recordings
+            # (what make looks at) means its runs are complete; runs of an earlier decode of the test go first
+            for stale in sorted((build / "runs").glob(f"{test.id}_run*")):
+                stale.unlink()
             n_runs = 0
             if test.kind == "coastdown":
                 for k, run in enumerate(split_runs(res.table), start=1):
                     run_path = build / "runs" / f"{test.id}_run{k:02d}.parquet"
                     artifacts.write_table(run, run_path, schema="decoded_run/1", sources=sources,
-                                          config={**config, "run": k}, meta={"start_utc": res.meta["start_utc"]})
+                                          config={**config, "run": k}, meta={"start_utc": res.meta["start_utc"]},
+                                          keys=keys)
                     if csv:
-                        _write_csv(run, run_path.with_suffix(".csv"))
+                        _write_csv(run.assign(**keys), run_path.with_suffix(".csv"))
                     n_runs = k
+            artifacts.write_table(res.table, target, schema="decoded/1", sources=sources, config=config,
+                                  meta=res.meta, keys=keys)
             for w in res.warnings:
                 warn(f"{test.can_log.name}: {w}")
             _report_reading(test.can_log, report)

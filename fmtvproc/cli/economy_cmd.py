@@ -42,7 +42,7 @@ def economy(
     target = artifacts.write_table(table, (out or paths.stage_dir("params")) / "fuel_economy.parquet",
                                    schema="fuel_economy/1", sources=artifacts.source_entries(used),
                                    config={"fuel": fuel_cfg.name, "density_kg_per_l": fuel_cfg.density_kg_per_l},
-                                   meta=summary)
+                                   meta=summary, keys={"campaign": paths.name})
     lines = ["test           fuel [g] (meter / ECU)   distance [km]   mi/gal"]
     for r in table.itertuples():
         meter, ecu = getattr(r, "fuel_meter_g", float("nan")), getattr(r, "fuel_ecu_g", float("nan"))

@@ -36,7 +36,8 @@ def _effect_toml(a: G.Accepted, track_path: Path | None) -> list[str]:
     lines = ["", f"[effects.{a.name}]", f'source = "fmtvproc gap: accepted in round {a.round}, win rate '
              f'{a.win_rate:.2f}, its measure shrinks {a.shrink_pct:.0f} %"']
     if a.name == "grade":
-        lines += [f'track = "{track_path}"', "start_lap_distance_m = 0.0  # gap sets each test's own"]
+        lines += [f'track = "{track_path.name}"  # beside this file',
+                  "start_lap_distance_m = 0.0  # gap sets each test's own"]
     elif a.name == "head_wind":
         lines.append(f"speed_kph = {p['speed_kph']:.4g}")
     elif a.name == "accessory":

@@ -67,11 +67,13 @@ def shifts(
         sources=artifacts.source_entries(used), config={"transmission": box.name, "tests": sorted(set(
             e.test.iloc[0] for e in events))},
         meta={"latency_s": result.latency_s, "skipped": list(result.skipped),
-              "order_problems": list(result.order_problems), "speed_based": result.speed_based})
+              "order_problems": list(result.order_problems), "speed_based": result.speed_based},
+        keys={"campaign": paths.name})
     # the events themselves, for a load-dependent schedule table should the load test ask for one
     artifacts.write_table(result.events, folder / "shift_events.parquet", schema="shift_events/1",
                           units={"accel_kph_per_s": "km/h/s"}, sources=artifacts.source_entries(used),
-                          config={"transmission": box.name}, meta={"latency_s": result.latency_s})
+                          config={"transmission": box.name}, meta={"latency_s": result.latency_s},
+                          keys={"campaign": paths.name})
     plots.shift_histograms(result, folder / "figures" / "shift_histograms.png")
     plots.shift_schedule(result.table, folder / "figures" / "shift_schedule.png")
     # study Figure 29: measured vs simulated gear over the correlation test (021909_0003 in the study)

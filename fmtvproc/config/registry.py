@@ -29,12 +29,18 @@ def available(kind: str) -> list[str]:
 
 
 def resolve(kind: str, ref: str | Path, *, referenced_from: Path | None = None) -> Path:
-    """The file of a config reference: a path to an existing file, or a name under ``configs/<kind>/``."""
+    """The file of a config reference: a path to an existing file, or a name under ``configs/<kind>/``.
+
+    A relative path is taken from the working folder, or else from the folder of the config that names it
+    (``referenced_from``), so that configs written side by side (fmtvproc gap's) can name each other."""
     suffix = ".csv" if kind == "cycles" else ".toml"
     candidate = Path(ref)
     if candidate.suffix.lower() == suffix or candidate.parent != Path("."):
         if candidate.is_file():
             return candidate
+        beside = referenced_from.parent / candidate if referenced_from is not None else None
+        if beside is not None and not candidate.is_absolute() and beside.is_file():
+            return beside
         raise ConfigError(f"{kind[:-1].replace('_', ' ')} file not found", path=candidate,
                           hint="check the path")
     path = configs_root() / kind / f"{ref}{suffix}"

@@ -82,8 +82,8 @@ class Track:
         return 100.0 * slopes[segment]
 
 
-def load_track(ref: str | Path) -> Track:
-    path = resolve("tracks", ref)
+def load_track(ref: str | Path, *, referenced_from: Path | None = None) -> Track:
+    path = resolve("tracks", ref, referenced_from=referenced_from)
     root = Node.from_file(path)
     name = root.string("name")
     description = root.string("description")

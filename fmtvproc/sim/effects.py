@@ -147,7 +147,7 @@ def parse_effect(name: str, node) -> object:
     from fmtvproc.config.track import load_track
 
     if name == "grade":
-        track = load_track(node.string("track"))
+        track = load_track(node.string("track"), referenced_from=node.path)
         return Grade(track=track, start_lap_distance_m=node.number("start_lap_distance_m", min=0.0))
     if name == "head_wind":
         return HeadWind(speed_kph=node.number("speed_kph", min=-150.0, max=150.0))
