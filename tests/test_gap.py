@@ -170,3 +170,26 @@ def test_nothing_hidden_nothing_named(acceptance):
     results, _ = acceptance
     clean = [acc for e, _, acc in results if e is None]
     assert sum(1 for acc in clean if not acc) >= 28
+
+
+def test_the_second_cycle_check_uses_a_cycle_the_search_never_saw():
+    """Issue 9's second-cycle check: the search runs on the tests of the most common cycle (three FTP-72 tests of
+    a truck with a hidden accessory load) and never on the HWFET test of the same truck; the accepted effect must
+    still close that test's fuel gap. The HWFET test's truth is the FTP-72 tests' own (the same seed draws the same
+    parameter errors and the same accessory power, asserted). Tolerances: the hidden 4-8 kW (STRENGTHS) is worth
+    more than 2 % of HWFET fuel (seed 3: 2.8 %); a right effect removes most of it, and a third of it left is what
+    a wrong size or an FTP-72-only artefact would leave; the power within 15 % as on the shipped campaign."""
+    sm = load_sim_model("fmtv_allison_baseline")
+    p = sm.params()
+    track = load_track("apg_oval")
+    ftp = hidden_campaign(p, load_cycle("ftp72"), track, "accessory", seed=3)
+    hwy = hidden_campaign(p, load_cycle("hwfet"), track, "accessory", seed=3, n_tests=1)
+    assert hwy.truth == ftp.truth
+    rep = G.analyse(p, [*ftp.tests, *hwy.tests], sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, track)
+    assert rep.primary_cycle == "ftp72"
+    assert [a.name for a in rep.search.accepted] == ["accessory"]
+    assert rep.search.accepted[0].params["power_kw"] == pytest.approx(ftp.truth["power_kw"], rel=0.15)
+    before = rep.before.set_index("cycle").loc["hwfet", "fuel_gap_pct"]
+    after = rep.after.set_index("cycle").loc["hwfet", "fuel_gap_pct"]
+    assert abs(before) > 2.0  # the hidden load is visible on the unseen cycle
+    assert abs(after) < abs(before) / 3, (before, after)
