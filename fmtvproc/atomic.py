@@ -11,6 +11,10 @@ from pathlib import Path
 
 from fmtvproc.errors import ArtifactError
 
+#: permissions of a written file: read-write for its owner, readable by everyone (what open() gives under the
+#: usual umask 022), not mkstemp's private 0600
+FILE_MODE = 0o644
+
 
 def atomic_write(path: str | Path, write: Callable, *, gzip_level: int | None = None,
                  make_parents: bool = False) -> Path:
@@ -35,6 +39,7 @@ def atomic_write(path: str | Path, write: Callable, *, gzip_level: int | None = 
                 write(raw)
             raw.flush()
             os.fsync(raw.fileno())
+        os.chmod(tmp_name, FILE_MODE)  # mkstemp's file is private (0600); an artifact is for everyone to read
         os.replace(tmp_name, path)
     except BaseException as exc:
         Path(tmp_name).unlink(missing_ok=True)

@@ -271,3 +271,129 @@ def fdr_text() -> dict:
     return {"nv": float(nv), "k": float(k), "last_gear": float(last), "transfer_case": float(tc),
             "rear_tc": float(rear), "rr_mm": int(rr), "fd": float(fd), "combined": float(comb),
             "fd_revised": float(revised), "nv_first": {"Allison": int(nv_a), "Eaton": int(nv_e), "ZF": int(nv_z)}}
+
+
+_WORDS = {"one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7, "eight": 8, "nine": 9,
+          "ten": 10}
+
+
+def _count(word: str, what: str) -> int:
+    if word.lower() not in _WORDS:
+        raise ValueError(f"study text: {what}: expected a number word, got {word!r}")
+    return _WORDS[word.lower()]
+
+
+def _flat(text: str) -> str:
+    """Text with line breaks and page-break blank lines folded into single spaces (sentences run across them)."""
+    return re.sub(r"\s+", " ", text)
+
+
+def coastdown_average(figure: int) -> tuple[str, float]:
+    """Figures 24/25: the printed average row (label, analytical [s])."""
+    if figure not in (24, 25):
+        raise ValueError(f"coastdown_average: figure must be 24 or 25, not {figure}")
+    what = f"Figure {figure} coast down comparison"
+    rows = _region(rf"^Figure {figure}: \S+ coast down comparison", r"^Runs, \d+-\d+-\d{4}\tExperimental", what)
+    avg = [r for r in rows if re.fullmatch(r"[Aa]vg_\S+", r[0])]
+    if len(avg) != 1 or len(avg[0]) < 3 or avg[0][1]:
+        raise ValueError(f"study text: {what}: expected one average row with an empty experimental cell: {avg!r}")
+    return avg[0][0], _float(avg[0][2], what)
+
+
+def coastdown_text() -> dict:
+    """§6.1 timed window [kph] and §4.5 minimum runs per day."""
+    hi, lo = _grab(r"coast-down time comparisons from (\d+) kph to (\d+) kph", _flat(_section("6.1", "6.2")),
+                   "§6.1 timed window")
+    (runs,) = _grab(r"with a minimum of (\d+) consecutive runs performed each day", _flat(_section("4.5", "5")),
+                    "§4.5 minimum runs per day")
+    return {"window_hi_kph": float(hi), "window_lo_kph": float(lo), "min_runs_per_day": int(runs)}
+
+
+def fuel_economy_text() -> dict:
+    """§4.4 fuel-economy statistics: tests, outlier, and the statistics without it [mi/gal, %]."""
+    sec = _flat(_section("4.4", "4.5"))
+    (n,) = _grab(r"average fuel economy for the (\w+) tests was", sec, "§4.4 number of tests")
+    (outlier,) = _grab(r"One of the data sets, (\d{6}_\d{4}), was somewhat of an outlier", sec, "§4.4 outlier")
+    n6, mean6, std6, cov6 = _grab(r"average fuel economy for just the (\w+) tests was ([\d.]+) mi/gal with a standard "
+                                  r"deviation of ([\d.]+) mi/gal and coefficient of variation \(COV\) of ([\d.]+)%",
+                                  sec, "§4.4 statistics without the outlier")
+    return {"tests": _count(n, "§4.4 tests"), "outlier_test": outlier, "without_outlier_tests": _count(n6, "§4.4"),
+            "without_outlier_mean_mpg": float(mean6), "without_outlier_std_mpg": float(std6),
+            "without_outlier_cov_pct": float(cov6)}
+
+
+def bsfc_filter_text() -> dict:
+    """§4.4 BSFC steps 1-6: rows after each filter, kept %, thresholds, rounding order, terms, R-sq [%]."""
+    sec = _flat(_section("4.4", "4.5"))
+    g = functools.partial(_grab, text=sec)
+    (combined,) = g(r"one large database containing ([\d,]+) lines of data", what="step 1 rows")
+    (order,) = g(r"Rounding functions were applied, (\d)rd order was final choice", what="step 2 rounding")
+    cutoff, rate = g(r"%TQ was the most appropriate filtering term with a cut-off derivative of ([\d.]+)\. This "
+                     r"reduced the data set size to ([\d,]+) lines", what="step 3")
+    min_tq, rows_tq = g(r"Torque values less than (\d+)% were removed .*? This further reduced the data set size to "
+                        r"([\d,]+) lines", what="step 4")
+    max_v, rows_v, kept = g(r"all speeds of (\d+) kph and above were removed from the data set\. This finally reduced "
+                            r"the data set size to ([\d,]+) lines ~ (\d+) % of original", what="step 5")
+    terms, rsq = g(r"resulting in a (\w+) term polynomial with an Rsq of ([\d.]+)%", what="step 6")
+
+    def num(s):
+        return int(s.replace(",", ""))
+
+    return {"rows_combined": num(combined), "rows_after_torque_rate": num(rate), "rows_after_min_torque": num(rows_tq),
+            "rows_after_max_speed": num(rows_v), "kept_pct": float(kept), "derivative_decimals": int(order),
+            "torque_rate_cutoff_as_printed": float(cutoff), "min_torque_pct": float(min_tq),
+            "max_speed_kph": float(max_v), "terms": _count(terms, "step 6 terms"), "r_squared_pct": float(rsq)}
+
+
+def shift_text() -> dict:
+    """§4.4 shift schedule: the test it was mined from, and the table's 'skip' events (copy 1)."""
+    (test,) = _grab(r"Data from experimental test (\d{6}_\d{4}) was selected", _flat(_section("4.4", "4.5")),
+                    "§4.4 shift schedule test")
+    rows = _region(r"^Figure 13: Example 2nd to 3rd gear up-shift", r"^Allison 3700SP Shift Scheduling$",
+                   "Allison shift scheduling table")
+    skipped = [event for events, speeds in zip(rows[::2], rows[1::2], strict=True)
+               for event, speed in zip(events[1:], speeds[1:], strict=True) if speed == "skip"]
+    return {"source_test": test, "skipped": skipped}
+
+
+def correlation_text() -> dict:
+    """§6.4: end-of-cycle difference [g], the 200-300 s window [s], and whether the torque difference was resolved."""
+    sec = _flat(_section("6.4", "7"))
+    (diff,) = _grab(r"The end of cycle difference between experimental and baseline analytical model is (\d+) grams",
+                    sec, "§6.4 end-of-cycle difference")
+    lo, hi = _grab(r"significantly different slopes in the (\d+) to (\d+) second range", sec, "§6.4 window")
+    _grab(r"(Despite significant efforts this torque difference was not resolved)", sec, "§6.4 not resolved")
+    return {"end_of_cycle_difference_g": float(diff), "unresolved_window_s": (float(lo), float(hi)), "resolved": False}
+
+
+def amt_text() -> dict:
+    """Abstract and §7.2/§7.3 AMT gains: average reductions [%] and mi/gal improvements."""
+    (abstract,) = _grab(r"(?s)ABSTRACT(.*?)^1\. INTRODUCTION", _text(), "abstract")
+    abstract = _flat(abstract)
+    avg_base, _ = _grab(r"demonstrated an average ([\d.]+)% or ~ ([\d.]+) mi/gal improvement", abstract,
+                        "abstract base-axle average")
+    avg_fdr, mpg_fdr = _grab(r"produced similar results of approximately (\d+)% or ([\d.]+) mi/gal improvement",
+                             abstract, "abstract revised-FDR average")
+    zf, eaton = _grab(r"This translates to ([\d.]+) mi/gal improvement with the ZF and ([\d.]+) mi/gal improvement "
+                      r"with the Eaton", _flat(_section("7.2", "7.3")), "§7.2 mi/gal")
+    s73 = _flat(_section("7.3", "8"))
+    both, rough = _grab(r"the ZF and Eaton both produced a (\d+)% improvement in fuel consumption\. This translates "
+                        r"to roughly ([\d.]+) mi/gal", s73, "§7.3 revised-FDR gain")
+    if float(both) != float(avg_fdr) or float(rough) != float(mpg_fdr):
+        raise ValueError(f"study text: §7.3 ({both} %, {rough} mi/gal) and the abstract ({avg_fdr} %, {mpg_fdr}) "
+                         "disagree")
+    return {"average_reduction_base_axle_pct": float(avg_base), "average_reduction_revised_fd_pct": float(avg_fdr),
+            "mpg_gain_mpg": {"zf_opt": float(zf), "eaton_opt": float(eaton), "zf_fdr": float(rough),
+                             "eaton_fdr": float(rough)}}
+
+
+def figure52_rows() -> dict:
+    """Figure 52 as printed: {name: (fuel [g], Δ fuel [g] or None, % difference or None)}."""
+    rows = _region(r"^Figure 52: Fuel consumption comparison \W revised FDR \W tabular",
+                   r"^Shft Schd\tFuel Used \[g\]\t", "Figure 52")
+    out = {}
+    for r in rows:
+        delta = None if r[2] == "-" else _float(r[2], "Figure 52 delta")
+        pct = None if r[3] == "-" else _float(r[3].rstrip("%"), "Figure 52 %")
+        out[r[0]] = (_float(r[1], "Figure 52 fuel"), delta, pct)
+    return out

@@ -175,8 +175,9 @@ def _files(folder: Path) -> dict[str, bytes]:
 def test_make_and_batch_give_the_same_bytes(tmp_path):
     """The whole pipeline on the shipped campaign by make and by fmtvproc batch on a 2-worker LocalCluster, in two
     working folders: every file under build/<campaign>/ (tables, figures, report, configs written by gap) is
-    the same bytes. Then a second make does nothing, and after touching one recording make would run exactly
-    that test's chain."""
+    the same bytes. Then a second make (and a second batch) does nothing, and after touching one recording make
+    runs exactly that test's chain and gives the same bytes again. (The chain is read from what make runs, not
+    from make -n: make 4.3 does not carry a dry run through grouped targets.)"""
     pytest.importorskip("dask.distributed")
     by_make, by_batch = tmp_path / "make", tmp_path / "batch"
     by_make.mkdir()
@@ -193,15 +194,17 @@ def test_make_and_batch_give_the_same_bytes(tmp_path):
     assert sorted(a) == sorted(b)
     assert [f for f in a if a[f] != b[f]] == []
     assert subprocess.run([*cmd, "-q"], cwd=by_make).returncode == 0  # a second make all does nothing
-    time.sleep(0.02)
-    (folder / "021709_0003.blf").touch()
-    dry = subprocess.run([*cmd, "-n"], cwd=by_make, capture_output=True, text=True).stdout
-    ran = sorted(re.findall(r"--campaign \S+ (\S+)(?: --csv --tests (\S+))?", dry))
-    assert ran == [("bsfc", ""), ("decode", "021709_0003"), ("economy", ""), ("gap", ""), ("report", ""),
-                   ("shifts", ""), ("variants", "")]
     again = subprocess.run([str(FMTVPROC), "--json", "batch", str(folder)], cwd=by_batch, capture_output=True,
                            text=True)
     assert again.returncode == 0 and '"up to date"' in again.stdout and '"done"' not in again.stdout
+    time.sleep(0.02)
+    (folder / "021709_0003.blf").touch()
+    proc = subprocess.run(cmd, cwd=by_make, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    ran = sorted(re.findall(r"--campaign \S+ (\S+)(?: --csv --tests (\S+))?", proc.stdout))
+    assert ran == [("bsfc", ""), ("decode", "021709_0003"), ("economy", ""), ("gap", ""), ("report", ""),
+                   ("shifts", ""), ("variants", "")]
+    assert _files(by_make / "build" / "camp") == b  # rebuilt, the same bytes again
 
 
 def test_the_readme_query_runs_across_campaigns(tmp_path):

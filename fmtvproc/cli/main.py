@@ -9,6 +9,7 @@ import typer
 
 from fmtvproc import __version__
 from fmtvproc.cli import (
+    batch_cmd,
     bsfc_cmd,
     coastdown_cmd,
     config_cmd,
@@ -17,6 +18,7 @@ from fmtvproc.cli import (
     fdr_cmd,
     gap_cmd,
     optimize_cmd,
+    report_cmd,
     shifts_cmd,
     simulate_cmd,
     synth_cmd,
@@ -29,6 +31,7 @@ app = typer.Typer(name="fmtvproc", no_args_is_help=True, add_completion=False, p
                   help="Proving-ground campaign processing: decode logs, fit road load, fuel map and shift "
                        "schedule, simulate and correlate. Errors: exit 2 bad input, 1 no result.")
 app.add_typer(config_cmd.app, name="config")
+app.command("batch")(batch_cmd.batch)
 app.command("bsfc")(bsfc_cmd.bsfc)
 app.command("coastdown")(coastdown_cmd.coastdown)
 app.command("decode")(decode_cmd.decode)
@@ -36,6 +39,7 @@ app.command("economy")(economy_cmd.economy)
 app.command("fdr")(fdr_cmd.fdr)
 app.command("gap")(gap_cmd.gap)
 app.command("optimize-shifts")(optimize_cmd.optimize_shifts)
+app.command("report")(report_cmd.report)
 app.command("shifts")(shifts_cmd.shifts)
 app.command("simulate")(simulate_cmd.simulate)
 app.command("synth")(synth_cmd.synth)

@@ -7,6 +7,7 @@ from fmtvproc.config.fuel import Fuel, load_fuel
 from fmtvproc.config.fuel_map import FuelMap, load_fuel_map
 from fmtvproc.config.model import VehicleModel, check_schedule_fits, load_model
 from fmtvproc.config.registry import KINDS, available, configs_root, resolve
+from fmtvproc.config.report import StudyTables, load_study_tables
 from fmtvproc.config.shift_schedule import ShiftSchedule, load_shift_schedule, order_problems
 from fmtvproc.config.track import Track, load_track
 from fmtvproc.config.transmission import TransmissionConfig, load_transmission
@@ -23,6 +24,7 @@ LOADERS = {
     "fuel_maps": load_fuel_map,
     "coastdown": load_coastdown_settings,
     "variants": load_variant_study,
+    "report": load_study_tables,
     "cycles": load_cycle,
 }
 
@@ -38,8 +40,8 @@ def load(kind: str, ref):
 
 __all__ = [
     "KINDS", "LOADERS", "CoastdownSettings", "DriveCycle", "EngineConfig", "Fuel", "FuelMap", "ShiftSchedule",
-    "Track", "TransmissionConfig", "VariantStudy", "VehicleConfig", "VehicleModel", "available", "check_schedule_fits",
-    "configs_root", "load", "load_coastdown_settings", "load_cycle", "load_engine", "load_fuel", "load_fuel_map",
-    "load_model", "load_shift_schedule", "load_track", "load_transmission", "load_variant_study", "load_vehicle",
-    "order_problems", "resolve",
+    "StudyTables", "Track", "TransmissionConfig", "VariantStudy", "VehicleConfig", "VehicleModel", "available",
+    "check_schedule_fits", "configs_root", "load", "load_coastdown_settings", "load_cycle", "load_engine",
+    "load_fuel", "load_fuel_map", "load_model", "load_shift_schedule", "load_study_tables", "load_track",
+    "load_transmission", "load_variant_study", "load_vehicle", "order_problems", "resolve",
 ]

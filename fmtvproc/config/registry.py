@@ -12,7 +12,7 @@ from pathlib import Path
 from fmtvproc.errors import ConfigError
 
 KINDS = ("vehicles", "engines", "transmissions", "shift_schedules", "tracks", "fuels", "fuel_maps", "coastdown",
-         "models", "variants", "cycles")
+         "models", "variants", "report", "cycles")
 
 
 def configs_root() -> Path:
