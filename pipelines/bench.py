@@ -202,6 +202,36 @@ def bench_variants(repeats: int = 3) -> dict:
     return {"two_s": two, "one_s": one, "optimizer_runs": runs}
 
 
+def bench_pipeline(repeats: int = 3) -> dict:
+    """Issue 11: the sample campaign's nine decodes as one `fmtvproc decode` process (the simple baseline), as
+    make -j2 (a process per test), and as `fmtvproc batch` on a 2-worker LocalCluster (cluster start included);
+    and a make that finds everything up to date (reading the generated rules and the files' times)."""
+    import shutil
+
+    repo = Path(__file__).resolve().parents[1]
+    exe = str(Path(sys.executable).parent / "fmtvproc")
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        folder = root / "camp"
+        shutil.copytree(repo / "sample_logs" / "fmtv_m1078_2009", folder)
+        make = ["make", "-s", "-j2", "-f", str(repo / "pipelines" / "campaign.mk"), f"CAMPAIGN={folder}",
+                f"FMTVPROC={exe}"]
+
+        def fresh(cmd):
+            def go():
+                shutil.rmtree(root / "build" / "camp" / "decoded", ignore_errors=True)
+                shutil.rmtree(root / "build" / "camp" / "runs", ignore_errors=True)
+                subprocess.run(cmd, cwd=root, check=True, capture_output=True)
+            return go
+
+        one = median_s(fresh([exe, "--campaign", str(folder), "decode", "--csv"]), repeats)
+        by_make = median_s(fresh([*make, "decode"]), repeats)
+        by_batch = median_s(fresh([exe, "batch", str(folder), "--stage", "decode", "--force"]), repeats)
+        current = median_s(lambda: subprocess.run([*make, "decode"], cwd=root, check=True, capture_output=True),
+                           repeats)
+    return {"one_s": one, "make_s": by_make, "batch_s": by_batch, "current_s": current}
+
+
 def main() -> None:
     w = bench_artifact_write()
     print(f"artifact write, {w['rows']} rows x 16 cols: {w['write_ms']:.1f} ms median of {REPEATS} "
@@ -224,6 +254,11 @@ def main() -> None:
     print(f"variants study (5 optimizations, {va['optimizer_runs']} optimizer runs, 6 variants x 3 cycles x 40 "
           f"draws): {va['two_s']:.1f} s median of 3 on 2 threads (issue 10: under 60 s) vs {va['one_s']:.1f} s on "
           f"one: ratio {va['one_s'] / va['two_s']:.2f}x")
+    pl = bench_pipeline()
+    print(f"decode the sample campaign (9 tests): one fmtvproc decode {pl['one_s']:.1f} s vs make -j2 "
+          f"{pl['make_s']:.1f} s (ratio {pl['one_s'] / pl['make_s']:.2f}x) vs fmtvproc batch, 2 workers, "
+          f"{pl['batch_s']:.1f} s (ratio {pl['one_s'] / pl['batch_s']:.2f}x), medians of 3; make with nothing to "
+          f"do {pl['current_s']:.2f} s")
     bench_decode_end_to_end()
 
 

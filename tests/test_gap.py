@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 import os
 import sys
+import tomllib
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -17,6 +19,8 @@ from fmtvproc.cli.main import run
 from fmtvproc.config import load_cycle, load_track
 from fmtvproc.sim.model import load_sim_model
 from fmtvproc.synth.hidden import STRENGTHS, hidden_campaign
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009"
 
 #: seeds of the acceptance campaigns; the thresholds (GapSettings) were set on seeds 1-5 of the same generator
 #: and on the shipped campaign, never on these
@@ -86,14 +90,18 @@ def sample_gap(sample_params, tmp_path_factory):
 def test_shipped_campaign_end_to_end(sample_gap):
     """CAN logs -> decode -> fitted road load, map and schedule -> gap. The emulator's truth carries what the
     default model leaves out (sample_logs/.../truth.toml): a fuel-meter lag of 1.649 s, an accessory load of
-    3.46 kW (6.98 kW more on test 021709_0005, so 4.46 kW on the mean of the 7 tests) and curves that climb
-    1:415. Tolerances: the lag within one grid step (0.25 s); the accessory within 10 % (the fitted map's own
-    error of ~1.8 % of fuel, docs/bsfc.md, lands partly on the torque measure); the climb within 30 % (a 0.24 %
-    grade is worth ~200 N at the wheels, the size of the road-load and map errors the torque residual also
-    carries)."""
+    3.46 kW (6.98 kW more on test 021709_0005, so 4.46 kW on the mean of the 7 tests), curves that climb
+    1:415, and the hidden high-speed effect, a road-speed limiter at 86 km/h on the drive-cycle days (the
+    truck falls behind the FTP-72 between 200 and 300 s, where the study's model disagreed with its truck).
+    Tolerances: the lag within one grid step (0.25 s); the accessory within 10 % (the fitted map's own error of
+    ~1.8 % of fuel, docs/bsfc.md, lands partly on the torque measure); the climb within 30 % (a 0.24 % grade is
+    worth ~200 N at the wheels, the size of the road-load and map errors the torque residual also carries); the
+    limit within one step of its 1 km/h grid."""
     _, summary = sample_gap
+    truth = tomllib.loads((SAMPLE / "truth.toml").read_text())["truth"]
     got = {a["effect"]: a["params"] for a in summary["accepted"]}
-    assert {"fuel_meter_lag", "accessory", "grade"} <= set(got)
+    assert {"fuel_meter_lag", "accessory", "grade", "speed_limiter"} <= set(got)
+    assert got["speed_limiter"]["limit_kph"] == pytest.approx(truth["speed_limiter_kph"], abs=1.0)
     assert got["fuel_meter_lag"]["time_constant_s"] == pytest.approx(1.649, abs=0.25)
     assert got["accessory"]["power_kw"] == pytest.approx(3.4607 + 6.9779 / 7, rel=0.10)
     assert got["grade"]["curve_grade"] == pytest.approx(1 / 414.9, rel=0.30)

@@ -96,14 +96,22 @@ def test_build_is_deterministic():
 
 
 def test_truth_driver_stays_inside_the_drivers_aid_tolerance(built):
-    """The emulated driver lags the trace (reaction delay 0.1-0.3 s) but stays within ±2 mph / ±1 s, and the
-    drive-day speed limiter shows at the FTP-72's 91.2 km/h peak (study §4.4: a limit strategy above 90 km/h)."""
+    """The emulated driver lags the trace (reaction delay 0.1-0.3 s) but stays within ±2 mph / ±1 s wherever the
+    drive-day speed limiter lets it: on the trace capped at where the limiter's 2 km/h band starts (SpeedLimiter's
+    default, fmtvproc/synth/campaign.py). The limiter is the sample's hidden high-speed effect: the truck falls
+    outside the tolerance on the uncapped FTP-72 (above about 85 km/h, between 200 and 300 s) and never
+    reaches the limit."""
+    from fmtvproc.sim.effects import SpeedLimiter
     from fmtvproc.sim.summary import following
 
     truth, recordings = built
     assert -0.3 <= truth.driver_lookahead_s <= -0.1
+    band_start_kph = truth.speed_limiter_kph - SpeedLimiter(truth.speed_limiter_kph).band_kph
     for rec in recordings:
         if rec.kind != "drive_cycle":
             continue
-        assert following(rec.truth_trace)["outside_tolerance"] == 0, rec.test_id
-        assert rec.truth_trace.vehicle_speed_kph.max() < truth.speed_limiter_kph
+        trace = rec.truth_trace
+        capped = trace.assign(target_speed_kph=np.minimum(trace.target_speed_kph, band_start_kph))
+        assert following(capped)["outside_tolerance"] == 0, rec.test_id
+        assert following(trace)["outside_tolerance"] > 0, rec.test_id
+        assert trace.vehicle_speed_kph.max() < truth.speed_limiter_kph

@@ -67,7 +67,10 @@ class Truth:
     anemometer_angle_offset_deg: float = 0.0
     vane_offset_deg: float = 180.0  # vane angle = wind direction + 180 (dead band aft), DESIGN.md §2
     fuel_meter_lag_s: float = 1.5
-    speed_limiter_kph: float = 90.5  # drive-cycle days only (study §4.4: a limit strategy above 90 km/h)
+    # drive-cycle days only. Study §4.4 saw "a limit strategy" above 90 km/h; the truth's limit is lower, so that
+    # the truck falls behind the FTP-72 between 200 and 300 s near 90 km/h, where the study's model used 114 g more
+    # fuel than its truck (§6.4): the sample's hidden high-speed effect for fmtvproc gap (issue 9)
+    speed_limiter_kph: float = 86.0
     driver_kp: float = 30.0
     driver_ki: float = 0.3
     driver_lookahead_s: float = -0.3  # negative: a human reaction delay behind the trace [s]
@@ -149,7 +152,7 @@ def sample_truth(seed: int, overrides: dict | None = None) -> Truth:
         eta_peak=u(0.425, 0.435), eta_speed_curvature=u(0.03, 0.05), eta_part_load=u(0.05, 0.07),
         accessory_kw=u(2.5, 3.5), converter_k_factor=u(58.0, 66.0), up_kph=up, down_kph=down,
         anemometer_speed_factor=u(1.04, 1.10), anemometer_angle_factor=u(0.85, 0.95),
-        anemometer_angle_offset_deg=u(-2.0, 2.0), fuel_meter_lag_s=u(1.0, 2.0), speed_limiter_kph=90.5,
+        anemometer_angle_offset_deg=u(-2.0, 2.0), fuel_meter_lag_s=u(1.0, 2.0), speed_limiter_kph=86.0,
         driver_kp=u(45, 60), driver_ki=u(0.4, 0.6), driver_lookahead_s=u(-0.3, -0.1), days=days,
         outlier_test="021709_0005", outlier_accessory_kw=u(6.0, 7.0), track_curve_run_per_rise=u(380.0, 460.0),
         shift_load_gain_kph=0.0,
