@@ -58,10 +58,10 @@ from itertools import product
 
 import numpy as np
 import pandas as pd
-import statsmodels.api as sm
 from scipy.optimize import minimize_scalar
 from scipy.signal import lfilter
 from scipy.spatial import Delaunay
+from statsmodels.regression.linear_model import OLS
 
 from fmtvproc.errors import InputDataError, NoResultError
 
@@ -346,7 +346,7 @@ def fit_fuel_rate(filtered: pd.DataFrame) -> FitResult:
     torque = filtered["engine_torque_nm"].to_numpy(float)
     y = _response(filtered)
     x = _design(*_scaled(speed, torque))
-    res = sm.OLS(y, x).fit()
+    res = OLS(y, x).fit()
     # the rows are 10 Hz samples, strongly autocorrelated: the OLS covariance is optimistic; the Newey-West one
     # is what an uncertainty band on the map must use (variants stage)
     hac = np.asarray(res.get_robustcov_results(cov_type="HAC", maxlags=HAC_MAXLAGS).cov_params())

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-import statsmodels.api as sm
+from statsmodels.regression.linear_model import OLS
+from statsmodels.tools.tools import add_constant
 
 from fmtvproc.config.shift_schedule import order_problems
 from fmtvproc.errors import InputDataError, NoResultError
@@ -96,7 +97,7 @@ def _load_regression(group: pd.DataFrame) -> dict:
         x = group[col].to_numpy(dtype=float)
         if len(group) < 5 or not np.isfinite(x).all() or np.std(x) == 0:
             continue
-        fit = sm.OLS(group["speed_kph"].to_numpy(), sm.add_constant(x)).fit()
+        fit = OLS(group["speed_kph"].to_numpy(), add_constant(x)).fit()
         name = LOAD_NAMES[col]
         out[f"slope_{name}_kph_per_pct"] = float(fit.params[1])
         out[f"p_value_{name}"] = float(fit.pvalues[1])

@@ -205,7 +205,8 @@ def bench_variants(repeats: int = 3) -> dict:
 def bench_pipeline(repeats: int = 3) -> dict:
     """Issue 11: the sample campaign's nine decodes as one `fmtvproc decode` process (the simple baseline), as
     make -j2 (a process per test), and as `fmtvproc batch` on a 2-worker LocalCluster (cluster start included);
-    and a make that finds everything up to date (reading the generated rules and the files' times)."""
+    and a make that finds everything up to date (reading the generated rules and the files' times), and one that
+    re-decodes the one test whose file was touched."""
     import shutil
 
     repo = Path(__file__).resolve().parents[1]
@@ -229,7 +230,13 @@ def bench_pipeline(repeats: int = 3) -> dict:
         by_batch = median_s(fresh([exe, "batch", str(folder), "--stage", "decode", "--force"]), repeats)
         current = median_s(lambda: subprocess.run([*make, "decode"], cwd=root, check=True, capture_output=True),
                            repeats)
-    return {"one_s": one, "make_s": by_make, "batch_s": by_batch, "current_s": current}
+
+        def touched():
+            (folder / "021709_0005_lapdaq.csv.gz").touch()
+            subprocess.run([*make, "decode"], cwd=root, check=True, capture_output=True)
+
+        one_test = median_s(touched, repeats)
+    return {"one_s": one, "make_s": by_make, "batch_s": by_batch, "current_s": current, "touched_s": one_test}
 
 
 def main() -> None:
@@ -258,7 +265,8 @@ def main() -> None:
     print(f"decode the sample campaign (9 tests): one fmtvproc decode {pl['one_s']:.1f} s vs make -j2 "
           f"{pl['make_s']:.1f} s (ratio {pl['one_s'] / pl['make_s']:.2f}x) vs fmtvproc batch, 2 workers, "
           f"{pl['batch_s']:.1f} s (ratio {pl['one_s'] / pl['batch_s']:.2f}x), medians of 3; make with nothing to "
-          f"do {pl['current_s']:.2f} s")
+          f"do {pl['current_s']:.2f} s, after touching one test's file {pl['touched_s']:.1f} s (a process per "
+          f"step pays ~2 s of imports: the gain is in what is not rerun)")
     bench_decode_end_to_end()
 
 
