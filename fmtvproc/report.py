@@ -268,6 +268,12 @@ def _not_run(inp: ReportInputs, key: str) -> str:
     return f"not run (no {inp.build_label}/{rel}; run `fmtvproc {stage}`)"
 
 
+def _present(inp: ReportInputs, keys: tuple[str, ...]) -> tuple[dict, tuple[str, ...]]:
+    """The section's tables that exist, and a "not run" line for each that does not."""
+    got = {k: inp.tables[k] for k in keys if k in inp.tables}
+    return got, tuple(_not_run(inp, k) for k in keys if k not in got)
+
+
 def _status(present: int, needed: int) -> str:
     return MISSING if present == 0 else (PRESENT if present == needed else PARTIAL)
 
@@ -318,8 +324,7 @@ def _overview(inp: ReportInputs, study: StudyTables) -> Section:
 
 def _road_load(inp: ReportInputs, study: StudyTables) -> Section:
     keys = ("roadload", "roadload_runs", "anemometer")
-    got = {k: inp.tables[k] for k in keys if k in inp.tables}
-    missing = tuple(_not_run(inp, k) for k in keys if k not in got)
+    got, missing = _present(inp, keys)
     sv = study.values
     a_s, b_s, c_s = sv["road_load.f0_n"], sv["road_load.f1_n_per_kph"], sv["road_load.f2_n_per_kph2"]
     tables = []
@@ -527,8 +532,7 @@ def _fuel_economy(inp: ReportInputs, study: StudyTables) -> Section:
 def _bsfc(inp: ReportInputs, study: StudyTables) -> Section:
     title = "Fuel map (BSFC regression, study §4.4 and Appendix 1)"
     keys = ("bsfc_fit", "bsfc_map")
-    got = {k: inp.tables[k] for k in keys if k in inp.tables}
-    missing = tuple(_not_run(inp, k) for k in keys if k not in got)
+    got, missing = _present(inp, keys)
     sv = study.values
     tables, paragraphs = [], []
     if "bsfc_fit" in got:
@@ -666,8 +670,7 @@ def _simulations(inp: ReportInputs, study: StudyTables) -> Section:
 def _gap(inp: ReportInputs, study: StudyTables) -> Section:
     title = "Correlation gap, model against truck (study §6.4)"
     keys = ("gap_per_test", "gap_accepted", "gap_windows")
-    got = {k: inp.tables[k] for k in keys if k in inp.tables}
-    missing = tuple(_not_run(inp, k) for k in keys if k not in got)
+    got, missing = _present(inp, keys)
     sv = study.values
     tables = []
     study_cycle = study.correlation_cycle
@@ -775,8 +778,7 @@ def _gap(inp: ReportInputs, study: StudyTables) -> Section:
 def _amt(inp: ReportInputs, study: StudyTables) -> Section:
     title = "AMT comparison (transmission variants, study §7, Figure 52)"
     keys = ("variants", "variant_schedules")
-    got = {k: inp.tables[k] for k in keys if k in inp.tables}
-    missing = tuple(_not_run(inp, k) for k in keys if k not in got)
+    got, missing = _present(inp, keys)
     sv = study.values
     tables, paragraphs = [], []
     if "variants" in got:
