@@ -9,6 +9,7 @@ shipped sample campaign, and compares every artifact byte for byte (DESIGN.md §
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -228,3 +229,29 @@ def test_the_readme_query_runs_across_campaigns(tmp_path):
     economy = con.execute(queries[1]).df()
     assert set(economy.campaign) == {"season_a", "season_b"} and len(economy) == 4
     assert economy.fuel_economy_mpg.between(3, 15).all()
+
+
+def test_batch_without_dask_says_how_to_install(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "dask", None)  # import dask.distributed now raises ImportError
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
+    os.chdir(tmp_path)
+    assert run(["batch", str(SAMPLE), "--stage", "economy"]) == 2
+    assert "pip install 'fmtvproc[dask]'" in capsys.readouterr().err
+
+
+def test_batch_reports_a_failed_step_and_skips_what_needs_it(tmp_path):
+    """A garbled recording: its decode fails with the decoder's own message, the stages that need it are not run,
+    the other test's decode is done, and batch exits with the failed step's status (2, bad input)."""
+    pytest.importorskip("dask.distributed")
+    folder = _copy_campaign(tmp_path, tests=["021709_0005", "021709_0009"])
+    (folder / "021709_0009.log.gz").write_bytes(b"not a gzip file at all")
+    proc = subprocess.run([str(FMTVPROC), "--json", "batch", str(folder), "--stage", "economy"], cwd=tmp_path,
+                          capture_output=True, text=True)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    steps = {s["step"]: s for s in json.loads(proc.stdout)["steps"]}
+    assert steps["decode/021709_0005"]["status"] == "done"
+    assert steps["decode/021709_0009"]["status"] == "failed"
+    assert "021709_0009.log.gz" in steps["decode/021709_0009"]["message"]
+    assert steps["economy"]["status"] == "not run"
+    assert "error: 1 step(s) failed, first camp decode/021709_0009" in proc.stderr
+    assert not (tmp_path / "build" / "camp" / "params" / "fuel_economy.parquet").exists()
