@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fmtvproc.config import load_vehicle
-from fmtvproc.config.registry import configs_root, resolve
+from fmtvproc.config.registry import available, configs_root, resolve
 from fmtvproc.decode.manifest import Manifest
 from fmtvproc.errors import UsageError
 from fmtvproc.j1939 import resolve_dbc
@@ -121,8 +121,8 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
         return tuple(_rel(build / stage / f"{n}{suffix}", root) for n in names)
 
     steps: list[Step] = []
+    made_by: dict[str, str] = {}  # artifact -> the step that writes it
     decoded: dict[str, list[str]] = {"coastdown": [], "drive_cycle": []}
-    decode_of: dict[str, str] = {}
     raw_files: list[str] = [manifest_path]
     for test in manifest.tests:
         own = tuple(_rel(p, root) for p in (test.can_log, test.lapdaq, test.weather) if p is not None)
@@ -131,17 +131,15 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
         steps.append(Step(name=f"decode/{test.id}", stage="decode",
                           args=(*glob_args, "decode", "--csv", "--tests", test.id),
                           inputs=(*own, manifest_path, *decode_configs), outputs=target, after=()))
+        made_by[target[0]] = steps[-1].name
         decoded.setdefault(test.kind, []).append(target[0])
-        decode_of[target[0]] = f"decode/{test.id}"
-
-    def after(files: Iterable[str]) -> tuple[str, ...]:
-        made = {o: s.name for s in steps for o in s.outputs}
-        return tuple(dict.fromkeys(made[f] for f in files if f in made))
 
     def add(name: str, stage: str, args: tuple[str, ...], inputs: Sequence[str], outputs: tuple[str, ...]) -> None:
         inputs = tuple(dict.fromkeys(inputs))
+        after = tuple(dict.fromkeys(made_by[f] for f in inputs if f in made_by))
         steps.append(Step(name=name, stage=stage, args=(*glob_args, *args), inputs=inputs, outputs=outputs,
-                          after=after(inputs)))
+                          after=after))
+        made_by.update(dict.fromkeys(outputs, name))
 
     runs, cycles = decoded["coastdown"], decoded["drive_cycle"]
     roadload = out("params", COASTDOWN_TABLES)
@@ -152,21 +150,15 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
         add("bsfc", "bsfc", ("bsfc",), [*cycles, *configs], fuel_map)
         add("shifts", "shifts", ("shifts",), [*cycles, *configs], schedule)
         add("economy", "economy", ("economy",), [*cycles, *configs], out("params", ["fuel_economy"]))
-    for model in (models if models is not None else _models()):
+    for model in (models if models is not None else available("models")):
         add(f"simulate/{model}", "simulate", ("simulate", "--model", model, "--cycle", SIMULATE_CYCLE), configs,
             out("sim", [f"{model}_{SIMULATE_CYCLE}"]))
     if runs and cycles:
         fitted = [*roadload, *fuel_map, *schedule]
         add("gap", "gap", ("gap",), [*cycles, *fitted, manifest_path, *configs], out("gap", GAP_TABLES))
         add("variants", "variants", ("variants",), [*fitted, *configs], out("sim", VARIANTS_TABLES))
-    made = [o for s in steps for o in s.outputs]
-    add("report", "report", ("report",), [*raw_files, *made, *configs], out("report", REPORT_FILES, suffix=""))
+    add("report", "report", ("report",), [*raw_files, *made_by, *configs], out("report", REPORT_FILES, suffix=""))
     return Plan(campaign=paths.name, ref=ref, manifest=manifest_path, configs=configs, steps=tuple(steps))
-
-
-def _models() -> list[str]:
-    folder = configs_root() / "models"
-    return sorted(p.stem for p in folder.glob("*.toml"))
 
 
 def _make_name(path: str, plan_: Plan) -> str:

@@ -26,6 +26,7 @@ from fmtvproc.cli.output import OPTIONS, emit
 from fmtvproc.config.registry import configs_root, resolve
 from fmtvproc.config.report import load_study_tables
 from fmtvproc.errors import ConfigError, InputDataError, UsageError
+from fmtvproc.j1939 import resolve_dbc
 from fmtvproc.paths import campaign_paths
 
 #: top-level keys of a config that name another config, and its kind (followed for the provenance list)
@@ -119,10 +120,7 @@ def _manifest(path: Path | None) -> tuple[tuple[dict, ...], tuple[R.FileHash, ..
 
 def _config_path(kind: str, name: str) -> Path | None:
     try:
-        if kind == "dbc":
-            path = configs_root() / "dbc" / f"{name}.dbc"
-            return path if path.is_file() else (Path(name) if Path(name).is_file() else None)
-        return resolve(kind, name)
+        return resolve_dbc(name) if kind == "dbc" else resolve(kind, name)
     except ConfigError:
         return None
 
