@@ -19,13 +19,14 @@ fitted at standard conditions), the start position on the track from its first l
 
 Measures (residual = measured − model, each on its own samples):
 
-- ``torque`` [N·m], brake torque (DESIGN.md §3) while fuelled, moving, in the model's gear, not shifting:
+- ``torque`` [N·m], brake torque (DESIGN.md §3) while fuelled, moving, in the model's gear, not shifting, the
+  driveline closed (the kinematic solver's converter is quasi-static):
   load-type effects (grade, head wind, accessory, payload, rolling-resistance warm-up);
 - ``speed`` [km/h] against the dynamic run, moving: the speed limiter;
 - ``fuel_dynamics`` [kg/h], the meter against the model's meter channel, less their 20 s moving means (the
   dynamics, not the totals): the fuel-meter lag;
 - ``overrun_fuel`` [kg/h], the ECU fuel rate where the model cuts fuel on overrun: the overrun cut-off;
-- ``engine_speed`` [rpm] in the converter gears at low speed: the converter lock-up schedule.
+- ``engine_speed`` [rpm] in the converter gears at low speed, not shifting: the converter lock-up schedule.
 
 Screening: each candidate's sensitivity on its measure is the model's change for a reference amplitude (one run
 per test and grid value of its nonlinear parameter); the amplitude is the least-squares slope of the residual
@@ -56,6 +57,7 @@ from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.config.track import Track
 from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
 from fmtvproc.sim import effects as E
+from fmtvproc.sim.kernel import LOCKED
 from fmtvproc.sim.params import SimParams, air_density_kgpm3
 from fmtvproc.sim.simulate import Driver, meter_lag, simulate_cycle
 
@@ -243,8 +245,10 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
         gear_ok = _aligned(kin, "gear_selected", n) == t["gear_selected"].to_numpy(float)
         fuelled = (t["accel_pedal_pct"].to_numpy(float) > 0.5) & (_aligned(kin, "accel_pedal_pct", n) > 0.5)
         steady = _aligned(kin, "shifting", n) < 0.5
+        # driveline closed: the kinematic solver's converter is quasi-static, the truck's is not (launches)
+        closed = _aligned(kin, "coupling_mode", n) == LOCKED
         measured = np.isfinite(t["engine_torque_nm"].to_numpy(float))
-        return model, moving & gear_ok & fuelled & steady & np.isfinite(model) & measured
+        return model, moving & gear_ok & fuelled & steady & closed & np.isfinite(model) & measured
     if name == "fuel_dynamics":
         model = _aligned(kin, "meter_on_ecu_kgph", n)
         if not np.isfinite(model).any():  # no ECU fuel rate: the model's own meter channel
@@ -258,7 +262,11 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
         model = _aligned(kin, "engine_speed_rpm", n)
         gear_ok = _aligned(kin, "gear_selected", n) == t["gear_selected"].to_numpy(float)
         low = (t["vehicle_speed_kph"].to_numpy() < 30.0) & (_aligned(kin, "coupling_mode", n) >= 0)
-        return model, moving & gear_ok & low & np.isfinite(model) & np.isfinite(t["engine_speed_rpm"].to_numpy(float))
+        # not shifting: the kinematic solver puts the engine on the new gear at once, the truck slips its lock-up
+        # clutch through the shift; those samples are the solver's, not the lock-up schedule's
+        steady = _aligned(kin, "shifting", n) < 0.5
+        return model, (moving & gear_ok & low & steady & np.isfinite(model)
+                       & np.isfinite(t["engine_speed_rpm"].to_numpy(float)))
     raise ValueError(f"unknown measure {name!r}")
 
 

@@ -138,7 +138,8 @@ def bench_decode_end_to_end(n_frames: int = 1_000_000, repeats: int = 3) -> None
 
 
 def bench_coastdown(n_runs: int = 50) -> dict:
-    """Issue 6: 50 coast-down runs (the sample's 20, repeated) through the whole stage — calibration, filters,
+    """Issue 6: 50 coast-down runs (the sample's 20, repeated) through the whole stage — calibration on the
+    runs' whole tests (5 of them), filters,
     per-run / per-day / campaign fits with HAC errors, analytical check — against the simplest road-load fit
     (one numpy quadratic of M_e dV/dt on V per run, no wind, no filter) on the same runs."""
     from fmtvproc.cli.coastdown_cmd import read_run
@@ -151,21 +152,27 @@ def bench_coastdown(n_runs: int = 50) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         assert run(["decode", str(sample), "--out", tmp, "--tests", "021709_0020", "--tests", "021809_0001"]) == 0
         base = [read_run(f)[0] for f in sorted(Path(tmp, "runs").glob("*.parquet"))]
+        tests = [read_run(f)[0] for f in sorted(Path(tmp, "decoded").glob("*.parquet"))]
     runs = [RunInput(name=f"{k:02d}_{r.name}", test=r.test, run=r.run, day=r.day, table=r.table)
             for k, r in zip(range(n_runs), (base * (n_runs // len(base) + 1)), strict=False)]
+    # the whole tests the runs came from, as many as the runs fill (10 runs a test): the calibration's data
+    n_tests = -(-n_runs // (len(base) // len(tests)))
+    sessions = [RunInput(name=f"{k:02d}_{t.name}", test=t.test, run=0, day=t.day, table=t.table)
+                for k, t in zip(range(n_tests), tests * n_tests, strict=False)]
     v = config.load_vehicle("fmtv_m1078_a1r")
     mass = VehicleMass(v.test_mass_kg, v.effective_mass_kg, v.frontal_area_m2)
     track, settings = config.load_track("apg_oval"), config.load_coastdown_settings()
 
     def full():
-        S.analyse(runs, vehicle=mass, track=track, settings=settings)
+        S.analyse(runs, vehicle=mass, track=track, settings=settings, sessions=sessions)
 
     def baseline():
         for r in runs:
             t, speed = r.table["time_s"].to_numpy(), r.table["vehicle_speed_kph"].to_numpy() / 3.6
             np.polyfit(speed, -mass.effective_mass_kg * np.gradient(speed, t), 2)
 
-    return {"runs": len(runs), "full_s": median_s(full, 5), "baseline_s": median_s(baseline, 5)}
+    return {"runs": len(runs), "tests": len(sessions), "full_s": median_s(full, 5),
+            "baseline_s": median_s(baseline, 5)}
 
 
 def bench_variants(repeats: int = 3) -> dict:
@@ -254,7 +261,8 @@ def main() -> None:
           f"{fast['median_s'] * 1e3:.2f} ms median of 21 (numba, warm) vs plain-Python step loop of the same "
           f"code {slow['median_s'] * 1e3:.0f} ms median of 3: ratio {slow['median_s'] / fast['median_s']:.0f}x")
     cd = bench_coastdown()
-    print(f"coastdown, {cd['runs']} runs (calibration, filters, fits per run/day/campaign, analytical check): "
+    print(f"coastdown, {cd['runs']} runs (calibration on {cd['tests']} whole tests, filters, fits per "
+          "run/day/campaign, analytical check): "
           f"{cd['full_s']:.2f} s median of 5 (issue 6: under 2 s) vs one numpy quadratic per run "
           f"{cd['baseline_s'] * 1e3:.1f} ms: ratio {cd['full_s'] / cd['baseline_s']:.0f}x")
     va = bench_variants()

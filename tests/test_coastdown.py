@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import tempfile
 import tomllib
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +56,14 @@ def runs(runs_dir):
 
 
 @pytest.fixture(scope="module")
+def sessions(runs_dir):
+    """The whole decoded coast-down tests: the anemometer calibration's data (coasts, return legs, curves)."""
+    from fmtvproc.cli.coastdown_cmd import read_run
+
+    return [read_run(f)[0] for f in sorted((runs_dir.parent / "decoded").glob("*.parquet"))]
+
+
+@pytest.fixture(scope="module")
 def vehicle():
     v = load_vehicle("fmtv_m1078_a1r")
     return F.VehicleMass(v.test_mass_kg, v.effective_mass_kg, v.frontal_area_m2)
@@ -69,8 +80,8 @@ def settings():
 
 
 @pytest.fixture(scope="module")
-def result(runs, vehicle, track, settings):
-    return S.analyse(runs, vehicle=vehicle, track=track, settings=settings)
+def result(runs, sessions, vehicle, track, settings):
+    return S.analyse(runs, vehicle=vehicle, track=track, settings=settings, sessions=sessions)
 
 
 def _force(rl, v=SPEEDS_KPH):
@@ -86,7 +97,7 @@ def _road_load_error(res, truth, scope) -> float:
 
 def test_still_air_road_load_recovered(result, truth):
     """Issue 6: within 1 % of truth at every speed 20-90 km/h from the calm day, 2 % from the windy day.
-    Measured: 0.15 % (calm), 0.19 % (windy), 0.13 % (campaign)."""
+    Measured: 0.15 % (calm), 0.09 % (windy), 0.08 % (campaign)."""
     assert _road_load_error(result, truth, CALM) <= 0.01
     assert _road_load_error(result, truth, WINDY) <= 0.02
     assert _road_load_error(result, truth, S.CAMPAIGN) <= 0.01
@@ -94,7 +105,7 @@ def test_still_air_road_load_recovered(result, truth):
 
 def test_mechanical_and_aero_split(result, truth):
     """Runs in both directions with some along-track wind separate C from a0: the pooled fit recovers the truth's
-    mechanical C within 10 % and cd0 within 1 % (measured 2 % and 0.5 %); the per-day SE are honest (HAC)."""
+    mechanical C within 10 % and cd0 within 1 % (measured 0.4 % and 0.2 %); the per-day SE are honest (HAC)."""
     f = result.scope_fits[S.CAMPAIGN]
     assert f.params["C"] / 3.6**2 == pytest.approx(truth["mech_c_n_per_kph2"], rel=0.10)
     assert f.params["a0"] == pytest.approx(truth["cd_zero_yaw"], rel=0.01)
@@ -102,11 +113,12 @@ def test_mechanical_and_aero_split(result, truth):
 
 
 def test_anemometer_calibration(result, truth):
-    """Issue 6 asks the factors within 1 %. The speed factor is (measured 0.25 %), and the offset within 0.5 deg.
-    The angle factor is not identifiable to 1 % from coasts in gusting wind: at small yaw only the product
-    angle factor x cross wind enters, so the cross wind comes from the station, whose mean differs from the
-    wind the runs meet by the gusts' average (here about 5 % of the cross wind). Measured 5 % off, with a
-    reported standard error of 4 %; the test asks the truth inside 2.5 standard errors and 10 %."""
+    """Issue 6 asks the factors within 1 %. The speed factor is (measured 0.05 %), and the offset within 0.5 deg.
+    The angle factor is not identifiable to 1 % from a session in gusting wind (docs/coastdown.md): the
+    calibration uses the whole decoded tests (curves included, where the speed channel reads the cross wind), and
+    its reported cluster-robust SE is about 4 %. Measured 0.837 ± 0.040 against 0.859 (-2.5 %); the test asks the
+    truth inside 2.5 standard errors and 10 %. Its honesty over seeds is test_calibration_error_is_what_it_says."""
+    assert result.calibration.data == "sessions"
     cal = result.calibration
     assert cal.calibration.speed_factor == pytest.approx(truth["anemometer_speed_factor"], rel=0.01)
     assert cal.calibration.angle_offset_deg == pytest.approx(truth["anemometer_angle_offset_deg"], abs=0.5)
@@ -114,9 +126,53 @@ def test_anemometer_calibration(result, truth):
     assert err <= 2.5 * cal.angle_factor_se and err <= 0.10 * truth["anemometer_angle_factor"]
 
 
+def _calibration_on_seed(seed: int) -> dict:
+    """Synthesise the two coast-down days of emulator seed ``seed``, decode them and calibrate on the whole
+    tests: the factors' errors against that seed's truth, in % (offset in deg), with the reported SE."""
+    from fmtvproc.cli.coastdown_cmd import read_run
+    from fmtvproc.cli.main import run
+    from fmtvproc.coastdown.anemometer import calibrate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        camp, out = Path(tmp) / "camp", Path(tmp) / "build"
+        tests = ["--tests", "021709_0020", "--tests", "021809_0001"]
+        assert run(["synth", str(camp), "--seed", str(seed), *tests]) == 0
+        assert run(["decode", str(camp / "manifest.toml"), "--out", str(out)]) == 0
+        tr = tomllib.loads((camp / "truth.toml").read_text())["truth"]
+        runs = [read_run(f)[0] for f in sorted((out / "runs").glob("*.parquet"))]
+        sessions = [read_run(f)[0] for f in sorted((out / "decoded").glob("*.parquet"))]
+        cal = calibrate(runs, load_track("apg_oval"), load_coastdown_settings(), sessions)
+    ka = tr["anemometer_angle_factor"]
+    return {"seed": seed, "angle_pct": 100 * (cal.calibration.angle_factor / ka - 1),
+            "angle_se_pct": 100 * cal.angle_factor_se / ka,
+            "speed_pct": 100 * (cal.calibration.speed_factor / tr["anemometer_speed_factor"] - 1),
+            "offset_deg": cal.calibration.angle_offset_deg - tr["anemometer_angle_offset_deg"]}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="20 synthesised coast-down campaigns (about 4 min):"
+                    " set FMTVPROC_SLOW=1 to run it")
+def test_calibration_error_is_what_it_says():
+    """Over 20 emulator seeds (other trucks' anemometer factors, other days' weather, never the sample's seed):
+    the speed factor within 1 % and the offset within 0.5 deg in every one; the angle factor's errors scaled by
+    their reported SE have an RMS between 0.6 and 1.5 (an honest SE gives 1; for 20 seeds the 95 % range is
+    0.69-1.30), and its RMS error stays under 6 %. Measured on seeds 1-30: RMS 4.3 %, z RMS 1.11, speed factor
+    within 0.41 %, offset within 0.26 deg. The coasts alone with the station's cross wind (the earlier method)
+    gave an RMS of 22 % on the same seeds."""
+    with ProcessPoolExecutor(2) as pool:
+        rows = list(pool.map(_calibration_on_seed, range(1, 21)))
+    table = pd.DataFrame(rows)
+    print("\n" + table.round(2).to_string(index=False))
+    assert (table.speed_pct.abs() <= 1.0).all()
+    assert (table.offset_deg.abs() <= 0.5).all()
+    z = table.angle_pct / table.angle_se_pct
+    assert 0.6 <= float(np.sqrt(np.mean(z**2))) <= 1.5
+    assert float(np.sqrt(np.mean(table.angle_pct**2))) <= 6.0
+
+
 def test_yaw_dependence_of_drag(result, truth):
     """Cd(Y) of the pooled fit within 5 % of the truth's cd0 (1 + g sin²Y) over the yaw range the valid points
-    cover (up to their 95th percentile of |yaw|, 16 deg). Measured: 0.9 % at most."""
+    cover (up to their 95th percentile of |yaw|, 16 deg). Measured: 0.2 % at most."""
     f = result.scope_fits[S.CAMPAIGN]
     yaws = np.concatenate([np.abs(p.yaw_deg[p.valid]) for p in result.prepared])
     grid = np.linspace(0.0, np.percentile(yaws, 95), 20)
@@ -126,10 +182,10 @@ def test_yaw_dependence_of_drag(result, truth):
     assert np.max(np.abs(fitted / true - 1)) <= 0.05
 
 
-def test_corrections_the_wrong_way_or_skipped_fail(runs, vehicle, track, settings, truth, monkeypatch):
+def test_corrections_the_wrong_way_or_skipped_fail(runs, sessions, vehicle, track, settings, truth, monkeypatch):
     """Each correction applied the wrong way, applied twice, or the calibration skipped, breaks the recovery."""
     def err(s=settings):
-        res = S.analyse(runs, vehicle=vehicle, track=track, settings=s)
+        res = S.analyse(runs, vehicle=vehicle, track=track, settings=s, sessions=sessions)
         return max(_road_load_error(res, truth, CALM) / 0.01, _road_load_error(res, truth, WINDY) / 0.02)
 
     assert err() < 1.0
@@ -147,7 +203,7 @@ def test_corrections_the_wrong_way_or_skipped_fail(runs, vehicle, track, setting
     # K_a on top of the measured density: the windy day's (16 degC, 93.4 kPa, K_a = 1.038) Cd comes out 3.8 %
     # high; the still-air force moves by 1.5 %, inside the windy day's 2 %, so the test is on cd0 (truth within 1 %)
     def windy_a0_error():
-        res = S.analyse(runs, vehicle=vehicle, track=track, settings=settings)
+        res = S.analyse(runs, vehicle=vehicle, track=track, settings=settings, sessions=sessions)
         return abs(res.scope_fits[WINDY].params["a0"] / truth["cd_zero_yaw"] - 1)
 
     assert windy_a0_error() < 0.01
@@ -271,6 +327,29 @@ def test_artifacts_checked_and_reproducible(runs_dir, tmp_path, check_artifact):
             )[pooled.scope != S.CAMPAIGN].all()
 
 
+def test_calibration_reads_the_whole_tests_beside_the_runs(runs_dir, tmp_path, capsys):
+    """By default the calibration reads decoded/<test>.parquet beside the run folder; '--calibration-data runs'
+    keeps it to the coasts; a pattern that matches nothing is a usage error that says what to give."""
+    from fmtvproc.cli.main import run
+
+    def data_used(*extra):
+        out = tmp_path / f"o{len(extra)}"
+        assert run(["coastdown", str(runs_dir / "*.parquet"), "--out", str(out), "--no-figures", *extra]) == 0
+        table = artifacts.read_table(out / "anemometer.parquet")
+        return set(table.table["data"]), {s["file"] for s in table.sources}
+
+    data, sources = data_used()
+    assert data == {"sessions"} and {"021709_0020.parquet", "021809_0001.parquet"} <= sources
+    data, sources = data_used("--calibration-data", "runs")
+    assert data == {"runs"} and "021709_0020.parquet" not in sources
+    capsys.readouterr()
+    assert run(["coastdown", str(runs_dir / "*.parquet"), "--out", str(tmp_path / "x"), "--no-figures",
+                "--calibration-data", str(tmp_path / "nothing*.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert "no decoded test matches --calibration-data" in err and "'runs'" in err
+    assert not (tmp_path / "x").exists()
+
+
 def test_csv_runs_give_the_same_result(runs_dir, tmp_path):
     from fmtvproc.cli.main import run
 
@@ -327,7 +406,7 @@ def test_no_valid_run_exits_1(runs_dir, tmp_path, capsys):
     assert not (tmp_path / "o").exists()
     assert run(["coastdown", str(tmp_path / "021709_0020_run01.csv"), "--out", str(tmp_path / "o"),
                 "--vehicle", "fmtv_m1078_a1r", "--track", "apg_oval"]) == 1
-    assert "calibration needs runs in opposite directions" in capsys.readouterr().err
+    assert "calibration needs data in opposite directions" in capsys.readouterr().err
 
 
 def test_settings_errors_name_the_key(tmp_path):

@@ -112,7 +112,7 @@ def test_rolling_resistance_warmup_decays_with_distance(base):
     t, flat = cruise(warm, duration_s=600.0), cruise(base, duration_s=600.0)
     x = t.distance_m.to_numpy()
     expected = 0.10 * np.exp(-x / 5000.0) * (base.road_load_f0_n + base.road_load_f1_n_per_kph * 70.0)
-    sel = t.time_s > 1
+    sel = t.time_s > 2  # after the start's shifts from the launch gear, each slipping the lock-up clutch
     assert (t.wheel_force_n - flat.wheel_force_n)[sel].to_numpy() == pytest.approx(expected[sel], rel=2e-3)
 
 

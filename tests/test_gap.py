@@ -153,8 +153,11 @@ def acceptance():
         matrix.loc[effect or "none", first] += 1
         if len(acc) > 1:
             matrix.loc[effect or "none", "more"] += 1
+    shrink = pd.DataFrame([{"hidden": e, "shrink_pct": acc[0].shrink_pct} for e, _, acc in results
+                           if e and acc and acc[0].name == e]).groupby("hidden").shrink_pct.agg(["min", "median"])
     sys.__stdout__.write("\ngap confusion matrix (rows hidden, columns named first; 'more': a second effect "
-                         f"also named), {len(ACCEPTANCE_SEEDS)} seeds each:\n{matrix.to_string()}\n")
+                         f"also named), {len(ACCEPTANCE_SEEDS)} seeds each:\n{matrix.to_string()}\n"
+                         f"own-measure shrink [%] where named right:\n{shrink.round(1).to_string()}\n")
     return results, matrix
 
 

@@ -42,6 +42,25 @@ def read_run(path: Path) -> tuple[RunInput, dict]:
         dict(art.config)
 
 
+def _session_files(given: list[str] | None, run_files: list[Path], runs: list[RunInput]) -> list[Path]:
+    """The whole decoded tests the calibration reads: the given globs, none for 'runs', or by default each run's
+    test in the ``decoded`` folder beside its run folder, where it exists."""
+    if given == ["runs"]:
+        return []
+    if given:
+        found = [Path(f) for item in given for f in sorted(glob.glob(item))]
+        if not found:
+            raise UsageError(f"no decoded test matches --calibration-data {' '.join(given)}",
+                             hint="give decoded/<test>.parquet files, or 'runs' to calibrate on the coasts only")
+        return list(dict.fromkeys(found))
+    out = []
+    for f, r in zip(run_files, runs, strict=True):
+        cand = f.parent.parent / "decoded" / f"{r.test}.parquet"
+        if cand.is_file() and cand not in out:
+            out.append(cand)
+    return out
+
+
 def coastdown(
     inputs: Annotated[list[str] | None,
                       typer.Argument(help="run files, Parquet or CSV (default build/<campaign>/runs)")] = None,
@@ -54,6 +73,9 @@ def coastdown(
     = None,
     figures: Annotated[bool, typer.Option("--figures/--no-figures", help="write the per-run and per-day PNGs")]
     = True,
+    calibration_data: Annotated[list[str] | None, typer.Option(
+        "--calibration-data", help="whole decoded coast-down tests for the anemometer calibration (default: "
+        "decoded/<test>.parquet beside each run folder; 'runs' to calibrate on the coasts only)")] = None,
 ):
     """Road load by SAE J2263: anemometer calibration, the study's filter chain per run, least-squares fits per
     run, per day and pooled, the still-air A, B, C at standard conditions, and the analytical coast-down check."""
@@ -67,11 +89,12 @@ def coastdown(
         files.extend(Path(f) for f in found)
     if not files:
         raise UsageError("no coast-down run file found", hint="run fmtvproc decode on the campaign, or give run files")
-    runs, unreadable, configs = [], {}, []
+    runs, run_files, unreadable, configs = [], [], {}, []
     for f in files:
         try:
             run, cfg = read_run(f)
             runs.append(run)
+            run_files.append(f)
             configs.append(cfg)
         except FmtvprocError as exc:  # one bad file does not stop the others
             warn(exc.message())
@@ -86,9 +109,19 @@ def coastdown(
     cfg_settings = load_coastdown_settings(settings)
     mass = VehicleMass(mass_kg=veh.test_mass_kg, effective_mass_kg=veh.effective_mass_kg,
                        frontal_area_m2=veh.frontal_area_m2)
-    res = S.analyse(runs, vehicle=mass, track=trk, settings=cfg_settings, select=use, unreadable=unreadable)
+    session_files = _session_files(calibration_data, run_files, runs)
+    sessions = []
+    for f in session_files:
+        try:
+            sessions.append(read_run(f)[0])
+        except FmtvprocError as exc:
+            warn(exc.message() + " (the anemometer calibration goes on without it)")
+    res = S.analyse(runs, vehicle=mass, track=trk, settings=cfg_settings, select=use, unreadable=unreadable,
+                    sessions=sessions or None)
     target_dir = out or paths.stage_dir("params")
     used = [f for f in files if f.name not in res.rejected]
+    if sessions and res.calibration is not None and res.calibration.data == "sessions":
+        used += [f for f in session_files if f not in used]
     sources = artifacts.source_entries(used)
     config = {"vehicle": veh.name, "track": trk.name, "settings": cfg_settings.name, "aero": cfg_settings.aero,
               "use": res.selected}
@@ -128,7 +161,7 @@ def _summary(res: S.CoastdownResult, written: dict) -> dict:
             "anemometer": None if cal is None else {
                 "speed_factor": cal.calibration.speed_factor, "speed_factor_se": cal.speed_factor_se,
                 "angle_factor": cal.calibration.angle_factor, "angle_factor_se": cal.angle_factor_se,
-                "angle_offset_deg": cal.calibration.angle_offset_deg},
+                "angle_offset_deg": cal.calibration.angle_offset_deg, "data": cal.data, "points": cal.n_points},
             "runs_accepted": len(res.prepared) - sum(1 for p in res.prepared if p.source.name in res.rejected),
             "rejected": res.rejected,
             "check_mean_abs_delta_pct": float(np.nanmean(np.abs(chk["delta_pct"]))) if len(chk) else None,
@@ -142,7 +175,8 @@ def _lines(res: S.CoastdownResult, written: dict) -> list[str]:
     if cal is not None:
         c = cal.calibration
         lines.append(f"anemometer: speed factor {c.speed_factor:.4f} ± {cal.speed_factor_se:.4f}, angle factor "
-                     f"{c.angle_factor:.3f} ± {cal.angle_factor_se:.3f}, offset {c.angle_offset_deg:+.2f} deg")
+                     f"{c.angle_factor:.3f} ± {cal.angle_factor_se:.3f}, offset {c.angle_offset_deg:+.2f} deg "
+                     f"({cal.n_points} points of the {cal.data} in {cal.n_blocks} blocks)")
     for scope, f in res.scope_fits.items():
         if f.refused:
             lines.append(f"{scope}: refused: {f.refused}")

@@ -60,11 +60,15 @@ def _direction(run: PreparedRun, track: Track | None) -> str:
 
 
 def analyse(runs: list[RunInput], *, vehicle: VehicleMass, track: Track | None, settings: CoastdownSettings,
-            select: str = CAMPAIGN, unreadable: dict | None = None) -> CoastdownResult:
-    """Everything of the stage on runs already read. ``unreadable`` maps file names that could not be read to
-    the reason (reported with the rejected runs). ``select`` names the scope whose still-air road load is the
-    result: a day, "campaign" (all accepted runs pooled) or "calmest" (the day with the least relative-wind
-    difference, the study's choice of 02-17-09)."""
+            select: str = CAMPAIGN, unreadable: dict | None = None,
+            sessions: list[RunInput] | None = None) -> CoastdownResult:
+    """Everything of the stage on runs already read.
+
+    ``sessions`` are the whole decoded coast-down tests: the anemometer calibration's data when given (the runs
+    otherwise). ``unreadable`` maps file names that could not be read to the reason (reported with the rejected
+    runs). ``select`` names the scope whose still-air road load is the result: a day, "campaign" (all accepted
+    runs pooled) or "calmest" (the day with the least relative-wind difference, the study's choice of
+    02-17-09)."""
     rejected = dict(unreadable or {})
     notes = []
     usable = []
@@ -83,7 +87,7 @@ def analyse(runs: list[RunInput], *, vehicle: VehicleMass, track: Track | None, 
         if track is None:
             raise NoResultError("the anemometer calibration needs the track (heading from lap distance)",
                                 hint="give --track, or set calibrate = false")
-        cal = calibrate(usable, track, settings)
+        cal = calibrate(usable, track, settings, sessions)
         calibration = cal.calibration
         notes.extend(cal.notes)
     else:
@@ -272,5 +276,6 @@ def anemometer_table(res: CoastdownResult) -> pd.DataFrame:
                      "angle_calibrated": cal.angle_calibrated, "wind_speed_mps": d.wind_speed_mps,
                      "wind_from_deg": d.wind_from_deg, "station_wind_speed_mps": d.station_wind_speed_mps,
                      "station_wind_from_deg": d.station_wind_from_deg, "points": d.n_points,
-                     "runs_per_heading": json.dumps(d.runs_per_heading, sort_keys=True)})
+                     "points_per_heading": json.dumps(d.points_per_heading, sort_keys=True),
+                     "sweep_points": d.sweep_points, "data": cal.data, "blocks": cal.n_blocks})
     return pd.DataFrame(rows)

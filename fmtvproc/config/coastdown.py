@@ -34,6 +34,8 @@ class CoastdownSettings:
     min_yaw_span_deg: float
     max_condition: float
     station_wind_sd_mps: float
+    calibration_speed_min_kph: float
+    calibration_block_s: float
     calibrate: bool
     check_window_kph: tuple[float, float]
     provenance: MappingProxyType
@@ -77,6 +79,8 @@ def load_coastdown_settings(ref: str | Path = "j2263") -> CoastdownSettings:
         min_yaw_span_deg=a.number("min_yaw_span_deg", positive=True),
         max_condition=a.number("max_condition", min=10.0),
         station_wind_sd_mps=an.number("station_wind_sd_mps", positive=True),
+        calibration_speed_min_kph=an.number("speed_min_kph", positive=True),
+        calibration_block_s=an.number("block_s", positive=True),
         calibrate=an.flag("calibrate"),
         check_window_kph=(float(window[0]), float(window[1])),
         provenance=MappingProxyType(root.provenance), path=path)

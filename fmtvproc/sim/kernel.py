@@ -445,13 +445,17 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
     e = np.zeros(N_CHANNELS)
     eff_prev = 0.0
     mode = CONVERTER if auto else OPEN
+    slip_left = 0.0  # [s] lock-up clutch slip still to go
+    slip_total = 0.0
+    we_slip0 = -1.0  # [rad/s] engine speed where the slip began (< 0: the converter's at the step it began)
+    we = s[S_IDLE] / RPM
     for k in range(n_steps):
         v = target_kph[k] / 3.6
         v_next = target_kph[min(k + 1, n_steps - 1)] / 3.6
         vk = v * 3.6
         a = (v_next - v) / dt
         v_mean = 0.5 * (v + v_next)
-        gear, shift_timer, _started = _shift_logic(gear, shift_timer, vk, s, up, down, eff_prev)
+        gear, shift_timer, started = _shift_logic(gear, shift_timer, vk, s, up, down, eff_prev)
         ratio = g_ratio[gear - 1] * s[S_AXLE]
         eta = g_eff[gear - 1] * s[S_ETA_AXLE]
         j_in = s[S_JENG] + g_j[gear - 1]
@@ -463,8 +467,28 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             f_gr = 0.0
         f_need = m_out * a + f_rl + f_gr
         if auto:
-            locked = vk > lockup[gear - 1] and w_in * RPM > s[S_IDLE] - s[S_GOV_BAND]
-            mode = LOCKED if locked else CONVERTER
+            # the dynamic solver's lock-up logic: unlock below the lock-up speed less the hysteresis; lock after
+            # an engagement of S_LOCKUP_S; slip the lock-up clutch through a shift. While it slips the engine
+            # moves linearly from where it was to the input shaft's speed.
+            lock_speed = lockup[gear - 1]
+            if mode == LOCKED or mode == SLIP:
+                if vk < lock_speed - s[S_LOCKUP_HYST] or w_in * RPM < s[S_IDLE] - 2.0 * s[S_GOV_BAND]:
+                    mode = CONVERTER
+                    slip_left = 0.0
+                elif started and mode == LOCKED:
+                    mode = SLIP
+                    slip_left = shift_timer
+                    slip_total = shift_timer
+                    we_slip0 = we  # the previous step's engine speed, in the old gear
+            elif vk > lock_speed and w_in * RPM > s[S_IDLE] - s[S_GOV_BAND]:
+                mode = SLIP
+                slip_left = s[S_LOCKUP_S]
+                slip_total = s[S_LOCKUP_S]
+                we_slip0 = -1.0  # from the converter's speed
+            if mode == SLIP:
+                slip_left -= dt
+                if slip_left <= 0.0:
+                    mode = LOCKED
         else:
             mode = LOCKED if w_in * RPM >= s[S_LAUNCH_RPM] or (w_in * RPM > s[S_IDLE] and a <= 0.0) else SLIP
             if mode == SLIP and f_need <= 0.0:
@@ -484,6 +508,15 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
                 we = _converter_engine_speed(w_in, t_need, s, sr_tab, tr_tab, k_tab)
                 t_c = t_need
             we_mean = we
+        elif mode == SLIP and auto:  # lock-up clutch slipping: engagement or a shift
+            if we_slip0 < 0.0:
+                tp_i, tt_i, _d = converter(s[S_IDLE] / RPM, w_in, sr_tab, tr_tab, k_tab)
+                we_slip0 = s[S_IDLE] / RPM if t_need <= tt_i else _converter_engine_speed(w_in, t_need, s, sr_tab,
+                                                                                         tr_tab, k_tab)
+            frac = min(max(slip_left / slip_total, 0.0), 1.0) if slip_total > 0.0 else 0.0
+            we = w_in + (we_slip0 - w_in) * frac
+            we_mean = we
+            t_c = t_need
         elif mode == SLIP:  # AMT launch: engine at launch speed, clutch slipping
             we = s[S_LAUNCH_RPM] / RPM
             we_mean = we
@@ -533,7 +566,12 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             row = (k + 1) // stride if k > 0 else 0
             if row < n_out:
                 speed = v_next * 3.6 if k > 0 else v * 3.6
-                _record(out[row], e, (k + 1) * dt if k > 0 else 0.0, speed, speed, we * RPM, t_brake, tfr,
+                # the engine speed at the recorded time, as the speed: a locked engine turns with the input
+                # shaft at the step's end (the dynamic solver records its state there too)
+                we_rec = we
+                if k > 0 and mode == LOCKED:
+                    we_rec = ratio * v_next / r
+                _record(out[row], e, (k + 1) * dt if k > 0 else 0.0, speed, speed, we_rec * RPM, t_brake, tfr,
                         100.0 * eff, f_brake, ff, gear, 1.0 if (auto and mode == LOCKED) else 0.0, mode, x,
                         100.0 * grade, f_wheel, 1.0 if limited else 0.0, 1.0 if shift_timer > 0.0 else 0.0, fuel_cum,
                         0.5 * m_out * v_next * v_next, ke_eng)
