@@ -157,7 +157,7 @@ def test_calibration_error_is_what_it_says():
     the speed factor within 1 % and the offset within 0.5 deg in every one; the angle factor's errors scaled by
     their reported SE have an RMS between 0.6 and 1.5 (an honest SE gives 1; for 20 seeds the 95 % range is
     0.69-1.30), and its RMS error stays under 6 %. Measured on seeds 1-30: RMS 4.3 %, z RMS 1.11, speed factor
-    within 0.41 %, offset within 0.26 deg. The coasts alone with the station's cross wind (the earlier method)
+    within 0.40 %, offset within 0.26 deg. The coasts alone with the station's cross wind (the earlier method)
     gave an RMS of 22 % on the same seeds."""
     with ProcessPoolExecutor(2) as pool:
         rows = list(pool.map(_calibration_on_seed, range(1, 21)))
