@@ -175,6 +175,58 @@ def bench_coastdown(n_runs: int = 50) -> dict:
             "baseline_s": median_s(baseline, 5)}
 
 
+def _sample_params(tmp: str) -> tuple[Path, list[str]]:
+    """The shipped campaign decoded into ``tmp`` and through coastdown, bsfc and shifts: (params folder, decoded
+    tables)."""
+    import contextlib
+    import io
+
+    from fmtvproc.cli.main import run
+
+    sample = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009" / "manifest.toml"
+    params = Path(tmp, "params")
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        assert run(["decode", str(sample), "--out", tmp]) == 0
+        decoded = sorted(str(f) for f in Path(tmp, "decoded").glob("*.parquet"))
+        assert run(["coastdown", *sorted(str(f) for f in Path(tmp, "runs").glob("*.parquet")), "--out",
+                    str(params), "--no-figures"]) == 0
+        assert run(["bsfc", *decoded, "--out", str(params)]) == 0
+        assert run(["shifts", *decoded, "--out", str(params)]) == 0
+    return params, decoded
+
+
+def bench_gap(repeats: int = 3) -> dict:
+    """Issue 9: `fmtvproc gap` on the shipped campaign (seven drive-cycle tests; every round screens nine
+    candidates, confirms by re-simulation and bootstraps), against the least it must do: one kinematic and one
+    dynamic run of each test with the fitted model (the gap "before")."""
+    import contextlib
+    import io
+
+    from fmtvproc import gap as G
+    from fmtvproc.cli.main import run
+    from fmtvproc.sim.model import load_sim_model
+
+    with tempfile.TemporaryDirectory() as tmp:
+        params, decoded = _sample_params(tmp)
+        drive = [f for f in decoded if artifacts.read_table(f).config.get("kind") == "drive_cycle"]
+
+        def gap():
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                assert run(["gap", *drive, "--params", str(params), "--out", str(Path(tmp, "gap")),
+                            "--cycle", "ftp72"]) == 0
+
+        sm = load_sim_model("fmtv_allison_baseline")
+        p = sm.params()
+        tests = [G.from_decoded(artifacts.read_table(f).table, Path(f).stem, config.load_cycle("ftp72"))[0]
+                 for f in drive]
+
+        def baseline():
+            for m in tests:
+                G.simulate(G.test_params(p, m), m, sm.driver, sm.time_step_s)
+
+        return {"tests": len(drive), "gap_s": median_s(gap, repeats), "baseline_s": median_s(baseline, repeats)}
+
+
 def bench_variants(repeats: int = 3) -> dict:
     """Issue 10: the whole `fmtvproc variants` study (five optimizations, six variants over three cycles, 40
     paired draws, readings, figures) on the sample campaign's fitted parameters, with both cores (2 threads)
@@ -184,16 +236,8 @@ def bench_variants(repeats: int = 3) -> dict:
 
     from fmtvproc.cli.main import run
 
-    sample = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009" / "manifest.toml"
     with tempfile.TemporaryDirectory() as tmp:
-        params = Path(tmp, "params")
-        with contextlib.redirect_stdout(io.StringIO()):
-            assert run(["decode", str(sample), "--out", tmp]) == 0
-            decoded = sorted(str(f) for f in Path(tmp, "decoded").glob("*.parquet"))
-            assert run(["coastdown", *sorted(str(f) for f in Path(tmp, "runs").glob("*.parquet")), "--out",
-                        str(params), "--no-figures"]) == 0
-            assert run(["bsfc", *decoded, "--out", str(params)]) == 0
-            assert run(["shifts", *decoded, "--out", str(params)]) == 0
+        params, _ = _sample_params(tmp)
 
         def study(workers: int):
             buf = io.StringIO()
@@ -265,6 +309,10 @@ def main() -> None:
           "run/day/campaign, analytical check): "
           f"{cd['full_s']:.2f} s median of 5 (issue 6: under 2 s) vs one numpy quadratic per run "
           f"{cd['baseline_s'] * 1e3:.1f} ms: ratio {cd['full_s'] / cd['baseline_s']:.0f}x")
+    gp = bench_gap()
+    print(f"gap on the sample campaign ({gp['tests']} FTP-72 tests, search to 'nothing passes', before/after, "
+          f"windows, artifacts, figure): {gp['gap_s']:.1f} s median of 3 (issue 9: at most 60 s) vs one kinematic "
+          f"and one dynamic run per test {gp['baseline_s']:.2f} s: ratio {gp['gap_s'] / gp['baseline_s']:.0f}x")
     va = bench_variants()
     print(f"variants study (5 optimizations, {va['optimizer_runs']} optimizer runs, 6 variants x 3 cycles x 40 "
           f"draws): {va['two_s']:.1f} s median of 3 on 2 threads (issue 10: under 60 s) vs {va['one_s']:.1f} s on "

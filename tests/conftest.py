@@ -40,6 +40,20 @@ def check_artifact():
     return run
 
 
+@pytest.fixture(scope="session")
+def show(pytestconfig):
+    """Print to the terminal even while pytest captures the output: the acceptance tables (confusion matrix,
+    calibration errors over seeds) that the issues ask to see in the test output."""
+    capture = pytestconfig.pluginmanager.getplugin("capturemanager")
+
+    def out(text: str) -> None:
+        with capture.global_and_fixture_disabled():
+            sys.stdout.write(text + "\n")
+            sys.stdout.flush()
+
+    return out
+
+
 # CI runs the property tests with a fixed example sequence (reproducible); locally they explore anew each run
 from hypothesis import settings  # noqa: E402
 

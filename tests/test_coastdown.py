@@ -152,7 +152,7 @@ def _calibration_on_seed(seed: int) -> dict:
 @pytest.mark.slow
 @pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="20 synthesised coast-down campaigns (about 4 min):"
                     " set FMTVPROC_SLOW=1 to run it")
-def test_calibration_error_is_what_it_says():
+def test_calibration_error_is_what_it_says(show):
     """Over 20 emulator seeds (other trucks' anemometer factors, other days' weather, never the sample's seed):
     the speed factor within 1 % and the offset within 0.5 deg in every one; the angle factor's errors scaled by
     their reported SE have an RMS between 0.6 and 1.5 (an honest SE gives 1; for 20 seeds the 95 % range is
@@ -162,7 +162,8 @@ def test_calibration_error_is_what_it_says():
     with ProcessPoolExecutor(2) as pool:
         rows = list(pool.map(_calibration_on_seed, range(1, 21)))
     table = pd.DataFrame(rows)
-    print("\n" + table.round(2).to_string(index=False))
+    show("\nanemometer calibration over 20 seeds (errors in %, offset in deg):\n"
+         + table.round(2).to_string(index=False))
     assert (table.speed_pct.abs() <= 1.0).all()
     assert (table.offset_deg.abs() <= 0.5).all()
     z = table.angle_pct / table.angle_se_pct

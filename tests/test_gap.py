@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -131,7 +130,7 @@ def test_gap_refuses_what_it_cannot_use(tmp_path, capsys):
 
 
 @pytest.fixture(scope="module")
-def acceptance():
+def acceptance(show):
     """Every effect hidden in each acceptance seed, and controls with nothing hidden (2 threads)."""
     sm = load_sim_model("fmtv_allison_baseline")
     p = sm.params()
@@ -155,9 +154,9 @@ def acceptance():
             matrix.loc[effect or "none", "more"] += 1
     shrink = pd.DataFrame([{"hidden": e, "shrink_pct": acc[0].shrink_pct} for e, _, acc in results
                            if e and acc and acc[0].name == e]).groupby("hidden").shrink_pct.agg(["min", "median"])
-    sys.__stdout__.write("\ngap confusion matrix (rows hidden, columns named first; 'more': a second effect "
-                         f"also named), {len(ACCEPTANCE_SEEDS)} seeds each:\n{matrix.to_string()}\n"
-                         f"own-measure shrink [%] where named right:\n{shrink.round(1).to_string()}\n")
+    show("\ngap confusion matrix (rows hidden, columns named first; 'more': a second effect also named), "
+         f"{len(ACCEPTANCE_SEEDS)} seeds each:\n{matrix.to_string()}\n"
+         f"own-measure shrink [%] where named right:\n{shrink.round(1).to_string()}")
     return results, matrix
 
 
