@@ -409,6 +409,17 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
 
 
 @njit(cache=True)
+def _quasi_static_converter(w_in, t_need, s, sr_tab, tr_tab, k_tab):
+    """Kinematic converter phase: (engine speed [rad/s], turbine torque [N·m]). The engine idles when the idling
+    converter already passes the needed torque (it then passes its idle torque), else it sits at the speed where
+    the converter passes ``t_need``."""
+    _tp, tt_idle, _d = converter(s[S_IDLE] / RPM, w_in, sr_tab, tr_tab, k_tab)
+    if t_need <= tt_idle:
+        return s[S_IDLE] / RPM, tt_idle
+    return _converter_engine_speed(w_in, t_need, s, sr_tab, tr_tab, k_tab), t_need
+
+
+@njit(cache=True)
 def _converter_engine_speed(wt, tt_need, s, sr_tab, tr_tab, k_tab):
     """Engine speed [rad/s] at which the converter passes turbine torque ``tt_need`` at turbine speed ``wt``
     (bisection: turbine torque rises with engine speed at fixed turbine speed)."""
@@ -445,8 +456,8 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
     e = np.zeros(N_CHANNELS)
     eff_prev = 0.0
     mode = CONVERTER if auto else OPEN
-    slip_left = 0.0  # [s] lock-up clutch slip still to go
-    slip_total = 0.0
+    slip_left_s = 0.0  # [s] lock-up clutch slip still to go
+    slip_total_s = 0.0
     we_slip0 = -1.0  # [rad/s] engine speed where the slip began (< 0: the converter's at the step it began)
     we = s[S_IDLE] / RPM
     for k in range(n_steps):
@@ -474,20 +485,20 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             if mode == LOCKED or mode == SLIP:
                 if vk < lock_speed - s[S_LOCKUP_HYST] or w_in * RPM < s[S_IDLE] - 2.0 * s[S_GOV_BAND]:
                     mode = CONVERTER
-                    slip_left = 0.0
+                    slip_left_s = 0.0
                 elif started and mode == LOCKED:
                     mode = SLIP
-                    slip_left = shift_timer
-                    slip_total = shift_timer
+                    slip_left_s = shift_timer
+                    slip_total_s = shift_timer
                     we_slip0 = we  # the previous step's engine speed, in the old gear
             elif vk > lock_speed and w_in * RPM > s[S_IDLE] - s[S_GOV_BAND]:
                 mode = SLIP
-                slip_left = s[S_LOCKUP_S]
-                slip_total = s[S_LOCKUP_S]
+                slip_left_s = s[S_LOCKUP_S]
+                slip_total_s = s[S_LOCKUP_S]
                 we_slip0 = -1.0  # from the converter's speed
             if mode == SLIP:
-                slip_left -= dt
-                if slip_left <= 0.0:
+                slip_left_s -= dt
+                if slip_left_s <= 0.0:
                     mode = LOCKED
         else:
             mode = LOCKED if w_in * RPM >= s[S_LAUNCH_RPM] or (w_in * RPM > s[S_IDLE] and a <= 0.0) else SLIP
@@ -500,20 +511,12 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             we_mean = win_mean
             t_c = t_need
         elif mode == CONVERTER:
-            tp_i, tt_i, _d = converter(s[S_IDLE] / RPM, w_in, sr_tab, tr_tab, k_tab)
-            if t_need <= tt_i:
-                we = s[S_IDLE] / RPM
-                t_c = tt_i
-            else:
-                we = _converter_engine_speed(w_in, t_need, s, sr_tab, tr_tab, k_tab)
-                t_c = t_need
+            we, t_c = _quasi_static_converter(w_in, t_need, s, sr_tab, tr_tab, k_tab)
             we_mean = we
         elif mode == SLIP and auto:  # lock-up clutch slipping: engagement or a shift
             if we_slip0 < 0.0:
-                tp_i, tt_i, _d = converter(s[S_IDLE] / RPM, w_in, sr_tab, tr_tab, k_tab)
-                we_slip0 = s[S_IDLE] / RPM if t_need <= tt_i else _converter_engine_speed(w_in, t_need, s, sr_tab,
-                                                                                         tr_tab, k_tab)
-            frac = min(max(slip_left / slip_total, 0.0), 1.0) if slip_total > 0.0 else 0.0
+                we_slip0, _t = _quasi_static_converter(w_in, t_need, s, sr_tab, tr_tab, k_tab)
+            frac = min(max(slip_left_s / slip_total_s, 0.0), 1.0) if slip_total_s > 0.0 else 0.0
             we = w_in + (we_slip0 - w_in) * frac
             we_mean = we
             t_c = t_need
