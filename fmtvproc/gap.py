@@ -38,7 +38,9 @@ on it. Acceptance, all of:
 3. a block bootstrap (blocks resampled with replacement): in at least ``win_rate_min`` of the resamples it
    explains more of its measure than every other candidate on that measure, with the same sign;
 4. the amplitude inside its physical bounds;
-5. confirmed by re-simulation with the fitted parameters: the held-out improvement holds in the full model.
+5. confirmed by re-simulation with the fitted parameters: the held-out improvement holds in the full model, and
+   the effect's own measure where it acts (its systematic part) shrinks on the held-out blocks by at least
+   ``holdout_floor`` too: an effect that makes its own measure worse is never accepted.
 
 Pure computation: no files, no printing.
 """
@@ -56,6 +58,7 @@ import pandas as pd
 from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.config.track import Track
 from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
+from fmtvproc.cycle_alignment import Alignment, align
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.kernel import LOCKED
 from fmtvproc.sim.params import SimParams, air_density_kgpm3
@@ -78,10 +81,14 @@ class GapSettings:
     hac_lags: int = 150  # 15 s of 10 Hz samples
     block_s: float = 30.0
     holdout_floor: float = 0.10
+    # [%] the fuel an overrun effect puts back must be material: on the shipped-like model-truth campaigns the
+    # timing of pedal releases and of the bus leaves 0.1 % of the fuel on the model's cut-off samples, the
+    # independent truck's threshold and delay 0.9-1.2 % (tuning seeds 3, 4 of each generator)
+    overrun_material_pct: float = 0.3
     win_rate_min: float = 0.90
     bootstrap: int = 200
     seed: int = 9
-    max_rounds: int = 4
+    max_rounds: int = 6
 
 
 @dataclass(frozen=True)
@@ -94,26 +101,44 @@ class Measured:
     temp_c: float
     baro_kpa: float
     start_lap_m: float
+    alignment: Alignment | None = None  # where the cycle starts in the log and how well the truck followed it
+
+    @property
+    def follows_cycle(self) -> bool:
+        """Whether the test may be compared against a run over its cycle (no alignment known: taken as yes)."""
+        return self.alignment is None or self.alignment.follows
 
 
 @dataclass(frozen=True)
 class Candidate:
-    """A missing-effect candidate: a simulator effect with a linear amplitude and a grid of nonlinear values."""
+    """A missing-effect candidate: a simulator effect with a linear amplitude and a grid of nonlinear values.
+
+    ``bounds`` are physical bounds on the amplitude; an on/off effect (amplitude "scale": 1 is the effect as
+    gridded) has none on its scale, only that the data ask for it (a positive slope), and its physical bounds
+    are on the gridded parameters (``param_bounds``)."""
 
     name: str
     measure: str
-    amplitude: str  # the parameter the slope scales ("scale" for on/off effects: 1 is the effect as gridded)
+    amplitude: str
     reference: float
     bounds: tuple[float, float]
-    make: Callable  # (amplitude, **nonlinear, context) -> effect
+    make: Callable  # (amplitude, context, **nonlinear) -> effect
     grid: dict = field(default_factory=dict)
     description: str = ""
+    param_bounds: dict = field(default_factory=dict)
 
     def grid_points(self) -> list[dict]:
-        if not self.grid:
-            return [{}]
-        (key, values), = self.grid.items()
-        return [{key: v} for v in values]
+        """Every combination of the gridded values."""
+        points = [{}]
+        for key, values in self.grid.items():
+            points = [{**pt, key: float(v)} for pt in points for v in values]
+        return points
+
+    def in_bounds(self, amplitude: float, slope: float, nonlinear: dict) -> bool:
+        ok = all(lo <= nonlinear[k] <= hi for k, (lo, hi) in self.param_bounds.items() if k in nonlinear)
+        if self.amplitude == "scale":
+            return ok and slope > 0.0
+        return ok and self.bounds[0] <= amplitude <= self.bounds[1]
 
 
 def lockup_later(p: SimParams, delay_kph: float):
@@ -122,6 +147,27 @@ def lockup_later(p: SimParams, delay_kph: float):
     finite = np.isfinite(speeds) & (speeds > 0)
     speeds[finite] += delay_kph
     return E.LockupSchedule(tuple(speeds))
+
+
+def lockup_at(p: SimParams, lockup_kph: float):
+    """The converter lock-up schedule with the converter gears (those that lock at a finite positive speed)
+    locking up at ``lockup_kph`` [km/h]."""
+    speeds = np.array(p.lockup_kph, float)
+    converter = np.isfinite(speeds) & (speeds > 0)
+    speeds[converter] = lockup_kph
+    return E.LockupSchedule(tuple(speeds))
+
+
+def _cutoff(rate_kgph: float, min_rpm: float, delay_s: float):
+    """Fuel cut-off above ``min_rpm`` after ``delay_s`` (inf: never), fuelled overrun at ``rate_kgph``."""
+    if not math.isfinite(min_rpm):
+        return E.OverrunFuelCutoff(False, overrun_kgph=rate_kgph)
+    return E.OverrunFuelCutoff(True, min_rpm=min_rpm, delay_s=delay_s, overrun_kgph=rate_kgph)
+
+
+#: [rpm] the fuel cut-off's engine-speed thresholds tried (inf: the truck never cuts fuel)
+CUTOFF_MIN_RPM = (900.0, 1000.0, 1100.0, 1200.0, 1300.0, 1450.0, 1600.0, 1800.0, math.inf)
+CUTOFF_DELAY_S = (0.0, 0.5, 1.0, 2.0)
 
 
 def library(track: Track) -> tuple[Candidate, ...]:
@@ -140,21 +186,24 @@ def library(track: Track) -> tuple[Candidate, ...]:
                   lambda a, ctx, distance_constant_m: E.RollingResistanceWarmup(a, distance_constant_m),
                   grid={"distance_constant_m": (500.0, 1000.0, 2000.0, 4000.0)},
                   description="cold tyres: f0, f1 raised, decaying over distance"),
-        Candidate("speed_limiter", "speed", "scale", 1.0, (0.5, 1.5),
+        Candidate("speed_limiter", "speed", "scale", 1.0, (0.0, math.inf),
                   lambda a, ctx, limit_kph: E.SpeedLimiter(limit_kph),
-                  grid={"limit_kph": tuple(np.arange(80.0, 95.01, 1.0))},
+                  grid={"limit_kph": tuple(np.arange(76.0, 95.01, 1.0))}, param_bounds={"limit_kph": (40.0, 130.0)},
                   description="a road-speed limiter"),
-        Candidate("fuel_meter_lag", "fuel_dynamics", "scale", 1.0, (0.5, 1.5),
+        Candidate("fuel_meter_lag", "fuel_dynamics", "scale", 1.0, (0.0, math.inf),
                   lambda a, ctx, time_constant_s: E.FuelMeterLag(time_constant_s),
                   grid={"time_constant_s": tuple(np.arange(0.25, 4.01, 0.25))},
-                  description="a first-order lag of the fuel meter"),
-        Candidate("overrun_fuel_cutoff", "overrun_fuel", "scale", 1.0, (0.5, 1.5),
-                  lambda a, ctx: E.OverrunFuelCutoff(False),
-                  description="no fuel cut-off on overrun: the engine idles fuelled while motored"),
-        Candidate("tc_lockup", "engine_speed", "scale", 1.0, (0.5, 1.5),
-                  lambda a, ctx, delay_kph: lockup_later(ctx["params"], delay_kph),
-                  grid={"delay_kph": (2.0, 4.0, 7.0, 10.0, 15.0)},
-                  description="the converter locks up later than the shift sequence says"),
+                  param_bounds={"time_constant_s": (0.0, 10.0)}, description="a first-order lag of the fuel meter"),
+        Candidate("overrun_fuel_cutoff", "overrun_fuel", "overrun_kgph", 1.0, (0.05, 6.0),
+                  lambda a, ctx, min_rpm, delay_s: _cutoff(a, min_rpm, delay_s),
+                  grid={"min_rpm": CUTOFF_MIN_RPM, "delay_s": CUTOFF_DELAY_S},
+                  description="the fuel cut-off on overrun acts only above an engine speed and after a delay (or "
+                              "never); the engine is fuelled at a rate of its own where it does not"),
+        Candidate("tc_lockup", "engine_speed", "scale", 1.0, (0.0, math.inf),
+                  lambda a, ctx, lockup_kph: lockup_at(ctx["params"], lockup_kph),
+                  grid={"lockup_kph": (3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 15.0, 18.0, 21.0)},
+                  param_bounds={"lockup_kph": (0.0, 40.0)},
+                  description="the converter gears lock up at another speed than the shift sequence says"),
     )
 
 
@@ -231,6 +280,33 @@ def _moving_mean(x: np.ndarray, window: int) -> np.ndarray:
         return num / den
 
 
+#: [s] after the truck's current gear reaches the selected one, the shift's transient still settles
+SHIFT_SETTLE_S = 0.5
+
+
+def truck_not_shifting(t: pd.DataFrame) -> np.ndarray:
+    """Samples where the truck itself is not in a shift: its current gear (SPN 523) equals the selected one
+    (SPN 524), and has for ``SHIFT_SETTLE_S``; all samples where the log has no current gear."""
+    if "gear_current" not in t or not np.isfinite(t["gear_current"].to_numpy(float)).any():
+        return np.ones(len(t), bool)
+    cur, sel = t["gear_current"].to_numpy(float), t["gear_selected"].to_numpy(float)
+    shifting = ~(cur == sel) & np.isfinite(sel)
+    k = int(round(SHIFT_SETTLE_S / SAMPLE_S))
+    spread = np.convolve(shifting.astype(float), np.ones(k + 1), mode="full")[:len(t)] > 0
+    return ~spread
+
+
+def truck_locked(t: pd.DataFrame) -> np.ndarray:
+    """Samples where the truck's converter is locked up (SPN 573), all samples where the log never shows a
+    lock-up (no converter, or no channel): the torque measure compares a closed driveline on both sides."""
+    if "tc_lockup" not in t:
+        return np.ones(len(t), bool)
+    lock = t["tc_lockup"].to_numpy(float)
+    if not (lock == 1).any():
+        return np.ones(len(t), bool)
+    return lock == 1
+
+
 def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) -> tuple[np.ndarray, np.ndarray]:
     """(model value, mask) of a measure on the test's samples; the measured value is ``measured_value``."""
     t = m.table
@@ -239,14 +315,14 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
     moving = t["vehicle_speed_kph"].to_numpy() > 1.0
     if name == "speed":
         model = _aligned(runs.dynamic, "vehicle_speed_kph", n)
-        return model, moving & np.isfinite(model)
+        return model, moving & np.isfinite(model) & m.follows_cycle
     if name == "torque":
         model = _aligned(kin, "engine_torque_nm", n)
         gear_ok = _aligned(kin, "gear_selected", n) == t["gear_selected"].to_numpy(float)
         fuelled = (t["accel_pedal_pct"].to_numpy(float) > 0.5) & (_aligned(kin, "accel_pedal_pct", n) > 0.5)
-        steady = _aligned(kin, "shifting", n) < 0.5
+        steady = (_aligned(kin, "shifting", n) < 0.5) & truck_not_shifting(t)
         # driveline closed: the kinematic solver's converter is quasi-static, the truck's is not (launches)
-        closed = _aligned(kin, "coupling_mode", n) == LOCKED
+        closed = (_aligned(kin, "coupling_mode", n) == LOCKED) & truck_locked(t)
         measured = np.isfinite(t["engine_torque_nm"].to_numpy(float))
         return model, moving & gear_ok & fuelled & steady & closed & np.isfinite(model) & measured
     if name == "fuel_dynamics":
@@ -256,7 +332,10 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
         return model, np.isfinite(model) & np.isfinite(t["fuel_flow_kgph"].to_numpy(float))
     if name == "overrun_fuel":
         model = _aligned(kin, "fuel_rate_lph", n) * fuel_density_kg_per_l
-        cut = (_aligned(kin, "accel_pedal_pct", n) <= 0.0) & (model <= 1e-9) & moving
+        # the truck on overrun too (its pedal released): the timing of a pedal release is the driver's, not the
+        # engine's fuel cut-off
+        cut = (_aligned(kin, "accel_pedal_pct", n) <= 0.0) & (model <= 1e-9) & moving & \
+            (t["accel_pedal_pct"].to_numpy(float) <= 0.5)
         return model, cut & np.isfinite(measured_value(name, m, fuel_density_kg_per_l))
     if name == "engine_speed":
         model = _aligned(kin, "engine_speed_rpm", n)
@@ -264,7 +343,7 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
         low = (t["vehicle_speed_kph"].to_numpy() < 30.0) & (_aligned(kin, "coupling_mode", n) >= 0)
         # not shifting: the kinematic solver puts the engine on the new gear at once, the truck slips its lock-up
         # clutch through the shift; those samples are the solver's, not the lock-up schedule's
-        steady = _aligned(kin, "shifting", n) < 0.5
+        steady = (_aligned(kin, "shifting", n) < 0.5) & truck_not_shifting(t)
         return model, (moving & gear_ok & low & steady & np.isfinite(model)
                        & np.isfinite(t["engine_speed_rpm"].to_numpy(float)))
     raise ValueError(f"unknown measure {name!r}")
@@ -351,6 +430,8 @@ class Screened:
     amplitude: float
     in_bounds: bool
     pooled: Pooled
+    fuel_share_pct: float = math.nan  # overrun: the fuel the fitted effect adds, % of the measured fuel
+
 
 
 def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measured], base_runs: list,
@@ -377,7 +458,13 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
     e = pl.r[ho] - a_tr * pl.s[ho]
     gain = 1.0 - float(e @ e) / ss0 if ss0 > 0 else 0.0
     amp = a * cand.reference
-    sc = Screened(cand, nl, a, se, a / se if se > 0 else 0.0, gain, amp, cand.bounds[0] <= amp <= cand.bounds[1], pl)
+    share = math.nan
+    ok = cand.in_bounds(amp, a, nl)
+    if cand.measure == "overrun_fuel":
+        total_g = sum(float(np.nansum(m.table["fuel_flow_kgph"].to_numpy(float))) for m in tests) * SAMPLE_S / 3.6
+        share = 100.0 * float(np.sum(a * pl.s)) * SAMPLE_S / 3.6 / total_g if total_g > 0 else 0.0
+        ok = ok and share >= settings.overrun_material_pct
+    sc = Screened(cand, nl, a, se, a / se if se > 0 else 0.0, gain, amp, ok, pl, share)
     return float(pl.s @ pl.r) ** 2 / sxx_all, sc
 
 
@@ -393,20 +480,18 @@ def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs
             scored[tuple(nl.items())] = got
     if not scored:
         return None
-    if cand.grid:
-        (key, _values), = cand.grid.items()
-        for _ in range(2):  # refine: halfway to each neighbour of the best, twice
-            best = max(scored.values(), key=lambda x: x[0])[1].nonlinear[key]
-            known = sorted({float(v) for ((_, v),) in scored})
-            i = known.index(float(best))
+    for key in cand.grid:
+        for _ in range(2):  # refine along each gridded parameter: halfway to each neighbour of the best, twice
+            best = dict(max(scored.values(), key=lambda x: x[0])[1].nonlinear)
+            known = sorted({dict(k)[key] for k in scored if all(dict(k)[o] == best[o] for o in best if o != key)})
+            i = known.index(best[key])
             for j in (i - 1, i + 1):
-                if 0 <= j < len(known):
-                    v = 0.5 * (known[i] + known[j])
-                    if ((key, v),) not in scored:
-                        got = _screen_at(cand, {key: v}, model_of, tests, base_runs, driver, dt_s, density,
-                                         settings)
+                if 0 <= j < len(known) and math.isfinite(known[i]) and math.isfinite(known[j]):
+                    point = {**best, key: 0.5 * (known[i] + known[j])}
+                    if tuple(point.items()) not in scored:
+                        got = _screen_at(cand, point, model_of, tests, base_runs, driver, dt_s, density, settings)
                         if got is not None:
-                            scored[((key, v),)] = got
+                            scored[tuple(point.items())] = got
     return max(scored.values(), key=lambda x: x[0])[1]
 
 
@@ -551,7 +636,7 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
             rows.append({"round": rnd, "effect": sc.candidate.name, "measure": sc.candidate.measure,
                          "params": _params(sc), "slope": sc.slope, "slope_se": sc.se, "z": sc.z,
                          "holdout_gain": sc.holdout_gain, "win_rate": w, "in_bounds": sc.in_bounds,
-                         "screen_pass": ok, "confirmed_gain": math.nan, "accepted": False})
+                         "screen_pass": ok, "confirmed_gain": math.nan, "own_shrink": math.nan, "accepted": False})
             if ok:
                 passing.append((sc, len(rows) - 1))
         if progress:
@@ -566,17 +651,20 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
             before = own_measure_ss(name, tests, base_runs, density, settings)
             after = own_measure_ss(name, tests, runs, density, settings)
             gain = 1.0 - after / before if before > 0 else 0.0
+            # honest acceptance: the effect's own measure, where it acts, must shrink on the held-out blocks
+            act = _active(name, tests, base_runs, runs, density)
+            own_before = own_measure_ss(name, tests, base_runs, density, settings, act)
+            own_after = own_measure_ss(name, tests, runs, density, settings, act)
+            shrink = 1.0 - own_after / own_before if own_before > 0 else 0.0
             rows[row]["confirmed_gain"] = gain
-            if gain >= settings.holdout_floor and (best is None or gain > best[1]):
-                best = (sc, gain, row, trial, runs)
+            rows[row]["own_shrink"] = shrink
+            if gain >= settings.holdout_floor and shrink >= settings.holdout_floor and (best is None or
+                                                                                      gain > best[1]):
+                best = (sc, gain, row, trial, runs, own_before, own_after)
         if best is None:
             break
-        sc, gain, row, trial, runs = best
+        sc, gain, row, trial, runs, own_before, own_after = best
         rows[row]["accepted"] = True
-        name = sc.candidate.measure
-        act = _active(name, tests, base_runs, runs, density)
-        own_before = own_measure_ss(name, tests, base_runs, density, settings, act)
-        own_after = own_measure_ss(name, tests, runs, density, settings, act)
         scale = sc.candidate.reference if sc.candidate.amplitude != "scale" else 1.0
         half = 1.96 * sc.se * scale
         centre = sc.amplitude if sc.candidate.amplitude != "scale" else sc.slope
@@ -590,15 +678,29 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
 # ---- the gap, before and after, where and in which region ------------------------------------------------------
 
 def from_decoded(table: pd.DataFrame, test: str, cycle: DriveCycle) -> tuple[Measured, list[str]]:
-    """A decoded drive-cycle table as a ``Measured`` test, with notes on what was assumed: speed gaps
+    """A decoded drive-cycle table as a ``Measured`` test on its cycle's time (``fmtvproc.cycle_alignment``: the
+    cycle's start found in the log, the table shifted by it to the nearest 0.1 s and cut to the cycle), with
+    notes on what was found and assumed: the offset and how well the truck followed the cycle, speed gaps
     interpolated (0 before the first sample), pedal 0 where missing, standard air without weather channels,
     lap distance 0 without LapDAQ."""
     notes = []
     t = table.copy()
+    ok = np.isfinite(t["time_s"].to_numpy(float)) & np.isfinite(t["vehicle_speed_kph"].to_numpy(float))
+    al = align(t["time_s"].to_numpy(float)[ok], t["vehicle_speed_kph"].to_numpy(float)[ok], cycle.time_s,
+               cycle.speed_kph) if ok.sum() > 10 else None
+    if al is None or not math.isfinite(al.offset_s):
+        notes.append(f"{test}: the log holds less than {100 * 0.9:.0f} % of cycle {cycle.name}; compared from the "
+                     "log's start and not against a run over the cycle")
+        al = Alignment(0.0, math.nan, 0.0, 0.0, False)
+    elif not al.follows:
+        notes.append(f"{test}: the truck does not follow cycle {cycle.name} ({al.within_tolerance_pct:.1f} % of its "
+                     "samples inside the driver's tolerance): left out of the comparisons with a run over the cycle")
+    shift = round(al.offset_s / SAMPLE_S) * SAMPLE_S
+    t["time_s"] = t["time_s"].to_numpy(float) - shift
     n = int(round(cycle.duration_s / SAMPLE_S)) + 1
-    t = t[(t["time_s"] >= -1e-9) & (t["time_s"] <= cycle.duration_s + 1e-9)].reset_index(drop=True)
+    t = t[(t["time_s"] >= -1e-6) & (t["time_s"] <= cycle.duration_s + 1e-6)].reset_index(drop=True)
     grid = np.round(np.arange(n) * SAMPLE_S, 6)
-    t = t.set_index(np.round(t["time_s"].to_numpy(), 6)).reindex(grid)
+    t = t.set_index(np.round(t["time_s"].to_numpy(), 1)).loc[lambda d: ~d.index.duplicated()].reindex(grid)
     t["time_s"] = grid
     v = t["vehicle_speed_kph"].astype(float)
     if v.isna().any():
@@ -620,7 +722,7 @@ def from_decoded(table: pd.DataFrame, test: str, cycle: DriveCycle) -> tuple[Mea
     m = Measured(test=test, cycle=cycle, table=t.reset_index(drop=True),
                  temp_c=temp if temp is not None else REFERENCE_TEMP_C,
                  baro_kpa=baro if baro is not None else REFERENCE_BARO_KPA,
-                 start_lap_m=float(lap.iloc[0]) if not lap.empty else 0.0)
+                 start_lap_m=float(lap.iloc[0]) if not lap.empty else 0.0, alignment=al)
     return m, notes
 
 
@@ -648,8 +750,8 @@ SPEED_BANDS_KPH = (0.0, 20.0, 40.0, 60.0, 80.0, 200.0)
 
 def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, density: float,
                settings: GapSettings) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
-    """Per test: fuel measured (meter) and modelled [g], the gap [g, %], torque, fuel-rate and engine-speed RMSE
-    overall and on the held-out blocks, gear agreement, and the study's comparison (the model driven over the
+    """Per test: fuel measured (meter) and modelled [g], the gap (model − measured) [g, %], torque, fuel-rate and
+    engine-speed RMSE overall and on the held-out blocks, gear agreement, and the study's comparison (the model driven over the
     cycle: its fuel and speed error); per region (speed band, gear, phase): RMSE and the fuel gap [g per test];
     and the traces (test -> kinematic, (test, "dynamic") -> dynamic)."""
     rows, reg, traces = [], [], {}
@@ -682,14 +784,17 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
         odd = (np.arange(n) // per) % 2 == 1
         rms = lambda x, k: float(np.sqrt(np.mean(x[k] ** 2))) if k.any() else math.nan  # noqa: E731
         rows.append({"test": m.test, "cycle": m.cycle.name, "fuel_measured_g": measured_g, "fuel_model_g": model_g,
-                     "fuel_gap_g": measured_g - model_g, "fuel_gap_pct": 100.0 * (model_g / measured_g - 1.0),
+                     "fuel_gap_g": model_g - measured_g, "fuel_gap_pct": 100.0 * (model_g / measured_g - 1.0),
                      "torque_rmse_nm": rms(dtq, tq_mask), "fuel_rate_rmse_kgph": rms(dfu, fu_mask),
                      "torque_rmse_holdout_nm": rms(dtq, tq_mask & odd),
                      "fuel_rate_rmse_holdout_kgph": rms(dfu, fu_mask & odd),
                      "engine_speed_rmse_rpm": rms(drpm, rpm_mask), "gear_agreement_pct": 100.0 * gear_agree,
-                     # the study's comparison (Figure 34): the model driven over the cycle by its driver
-                     "fuel_model_dynamic_g": dyn_g, "fuel_gap_dynamic_pct": 100.0 * (dyn_g / measured_g - 1.0),
-                     "speed_rmse_dynamic_kph": rms(dv, dv_mask)})
+                     # the study's comparison (Figure 34): the model driven over the cycle by its driver, on the
+                     # aligned window of a test that follows its cycle
+                     "fuel_model_dynamic_g": dyn_g if m.follows_cycle else math.nan,
+                     "fuel_gap_dynamic_pct": 100.0 * (dyn_g / measured_g - 1.0) if m.follows_cycle else math.nan,
+                     "speed_rmse_dynamic_kph": rms(dv, dv_mask),
+                     **(m.alignment.as_dict() if m.alignment is not None else {})})
         v = m.table["vehicle_speed_kph"].to_numpy(float)
         band = np.digitize(v, SPEED_BANDS_KPH[1:-1])
         labels = {"speed_band": np.array([f"{SPEED_BANDS_KPH[b]:.0f}-{SPEED_BANDS_KPH[b + 1]:.0f} km/h"
@@ -704,7 +809,7 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
                             "samples": int(k.sum()), "sq_torque": float(np.sum(dtq[k & tq_mask] ** 2)),
                             "n_torque": int((k & tq_mask).sum()), "sq_fuel": float(np.sum(dfu[k & fu_mask] ** 2)),
                             "n_fuel": int((k & fu_mask).sum()),
-                            "fuel_gap_g": float(np.nansum(np.where(k, dfu, 0.0)) * SAMPLE_S / 3.6)})
+                            "fuel_gap_g": -float(np.nansum(np.where(k, dfu, 0.0)) * SAMPLE_S / 3.6)})
     r = pd.DataFrame(reg)
     regions = r.groupby(["cycle", "kind", "region"], sort=True).agg(
         samples=("samples", "sum"), sq_torque=("sq_torque", "sum"), n_torque=("n_torque", "sum"),
@@ -726,10 +831,10 @@ def _long_run_sd(x: np.ndarray, lags: int) -> float:
 
 def windows(tests: list[Measured], traces: dict, density: float, settings: GapSettings, *,
             min_length_s: float = 20.0, threshold: float = 4.0, max_windows: int = 12) -> pd.DataFrame:
-    """Time windows where the fuel-rate residual (measured − model, averaged over the tests of a cycle) departs
+    """Time windows where the fuel-rate residual (averaged over the tests of a cycle) departs
     from its overall level: binary segmentation on its mean, a split kept when the CUSUM statistic exceeds
-    ``threshold`` long-run (HAC) standard deviations; each window with its mean residuals, fuel gap, speed and
-    gear (study Figure 34's 200-300 s)."""
+    ``threshold`` long-run (HAC) standard deviations; each window with its mean residuals and fuel gap (model −
+    measured, the sign of every reported gap), speed and gear (study Figure 34's 200-300 s)."""
     out = []
     by_cycle: dict[str, list[Measured]] = {}
     for m in tests:
@@ -771,8 +876,9 @@ def windows(tests: list[Measured], traces: dict, density: float, settings: GapSe
             gears = group[0].table["gear_selected"].to_numpy(float)[a:b]
             gears = gears[np.isfinite(gears)]
             out.append({"cycle": cname, "start_s": a * SAMPLE_S, "end_s": b * SAMPLE_S,
-                        "fuel_residual_kgph": float(seg.mean()), "torque_residual_nm": float(np.nanmean(dtq[a:b])),
-                        "fuel_gap_g": float(seg.sum() * SAMPLE_S / 3.6), "z": float(z),
+                        "fuel_residual_kgph": -float(seg.mean()),
+                        "torque_residual_nm": -float(np.nanmean(dtq[a:b])),
+                        "fuel_gap_g": -float(seg.sum() * SAMPLE_S / 3.6), "z": -float(z),
                         "significant": bool(abs(z) >= threshold),
                         "mean_speed_kph": float(np.mean(speed[a:b])),
                         "max_speed_kph": float(np.max(speed[a:b])),

@@ -282,15 +282,15 @@ def gap_cumulative_fuel(tests, traces_before, traces_after, windows, title: str,
     ax.plot(t, dyn, "tab:orange", lw=1, ls=":", label=f"model driven over the cycle (study Figure 34): {dyn[-1]:.0f} g")
     ax.plot(t, before, "tab:red", lw=1, label=f"model on the measured speed: {before[-1]:.0f} g")
     ax.plot(t, after, "tab:blue", lw=1, ls="--", label=f"model + accepted effects: {after[-1]:.0f} g")
-    ax2.plot(t, meas - before, "tab:red", lw=1)
-    ax2.plot(t, meas - after, "tab:blue", lw=1, ls="--")
+    ax2.plot(t, before - meas, "tab:red", lw=1)
+    ax2.plot(t, after - meas, "tab:blue", lw=1, ls="--")
     ax2.axhline(0, color="k", lw=0.5)
     for w in windows.itertuples():
         if w.significant:
             for a in (ax, ax2):
                 a.axvspan(w.start_s, w.end_s, color="0.9", zorder=0)
     ax.set_ylabel("cumulative fuel [g]")
-    ax2.set_ylabel("measured - model [g]")
+    ax2.set_ylabel("model - measured [g]")
     ax2.set_xlabel("time [s]")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from model_truth import STRENGTHS, hidden_campaign
 
 from fmtvproc import gap as G
 from fmtvproc.cli.main import run
 from fmtvproc.config import load_cycle, load_track
 from fmtvproc.sim.model import load_sim_model
-from fmtvproc.synth.hidden import STRENGTHS, hidden_campaign
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009"
 
@@ -68,7 +68,7 @@ def test_windows_find_a_step_in_the_residual():
     sig = w[w.significant]
     assert len(sig) == 1
     assert sig.start_s.iloc[0] == pytest.approx(200.0, abs=3.0) and sig.end_s.iloc[0] == pytest.approx(300.0, abs=3.0)
-    assert sig.fuel_gap_g.iloc[0] == pytest.approx(2.0 * 100.0 / 3.6, rel=0.1)
+    assert sig.fuel_gap_g.iloc[0] == pytest.approx(-2.0 * 100.0 / 3.6, rel=0.1)  # model - measured
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,7 @@ def _manifest_cycles(paths) -> dict:
     return {str(t.get("id")): t.get("cycle") for t in data.get("test", []) if t.get("cycle")}
 
 
-def _effect_toml(a: G.Accepted, track_path: Path | None) -> list[str]:
+def _effect_toml(a: G.Accepted, track_path: Path | None, model_p) -> list[str]:
     p = a.params
     lines = ["", f"[effects.{a.name}]", f'source = "fmtvproc gap: accepted in round {a.round}, win rate '
              f'{a.win_rate:.2f}, its measure shrinks {a.shrink_pct:.0f} %"']
@@ -51,14 +51,18 @@ def _effect_toml(a: G.Accepted, track_path: Path | None) -> list[str]:
     elif a.name == "fuel_meter_lag":
         lines.append(f"time_constant_s = {p['time_constant_s']:.4g}")
     elif a.name == "overrun_fuel_cutoff":
-        lines.append("enabled = false")
+        if math.isfinite(p["min_rpm"]):
+            lines += ["enabled = true", f"min_rpm = {p['min_rpm']:.5g}", f"delay_s = {p['delay_s']:.3g}"]
+        else:
+            lines.append("enabled = false")
+        lines.append(f"overrun_kgph = {p['overrun_kgph']:.4g}")
     elif a.name == "tc_lockup":
-        return lines[:-1] + [f"# tc_lockup: lock-up {p['delay_kph']:.3g} km/h later in the converter gears "
-                             "(per-gear speeds in the gap's accepted.parquet)"]
+        speeds = G.lockup_at(model_p, p["lockup_kph"]).lockup_kph  # 0: always locked, negative: never
+        lines.append("lockup_kph = [" + ", ".join(f"{v:.4g}" if math.isfinite(v) else "-1" for v in speeds) + "]")
     return lines
 
 
-def _write_model(model, accepted: list, track, folder: Path) -> Path:
+def _write_model(model, accepted: list, track, folder: Path, model_p) -> Path:
     """A new model config: the analysis model's text with the accepted effects added (never an edit of it)."""
     text = model.path.read_text()
     name = f"{model.name}_gap"
@@ -77,7 +81,7 @@ def _write_model(model, accepted: list, track, folder: Path) -> Path:
     for a in accepted:
         if f"[effects.{a.name}]" in text:
             continue
-        lines += _effect_toml(a, track_path)
+        lines += _effect_toml(a, track_path, model_p)
     path = folder / f"{name}.toml"
     atomic_write(path, lambda fh: fh.write(("\n".join(lines) + "\n").encode()), make_parents=True)
     return path
@@ -165,7 +169,7 @@ def gap(
         artifacts.write_table(rep.windows, folder / "windows.parquet", schema="gap_windows/1", sources=src,
                               config=config),
     ]
-    model_path = _write_model(sim_model, rep.search.accepted, trk, folder) if rep.search.accepted else None
+    model_path = _write_model(sim_model, rep.search.accepted, trk, folder, p) if rep.search.accepted else None
     primary = [m for m in tests if m.cycle.name == rep.primary_cycle]
     figure = plots.gap_cumulative_fuel(primary, rep.traces_before, rep.traces_after,
                                        rep.windows[rep.windows.cycle == rep.primary_cycle],

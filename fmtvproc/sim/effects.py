@@ -8,6 +8,7 @@ on by default (study §5.1 'simple fuel shutoff control during deceleration even
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,12 +87,19 @@ class Payload:
 
 @dataclass(frozen=True)
 class OverrunFuelCutoff:
-    """Fuel cut-off on overrun (pedal released above idle): on in the analysis model (study §5.1)."""
+    """Fuel cut-off on overrun (pedal released above idle): on in the analysis model (study §5.1). A truck's
+    cut-off acts only above ``min_rpm`` [rpm] (NaN: idle + the governor band) and after ``delay_s`` [s] on
+    overrun; where it does not act the engine is fuelled at ``overrun_kgph`` [kg/h] (NaN: the map's idle
+    quantity)."""
 
     enabled: bool
+    min_rpm: float = math.nan
+    delay_s: float = 0.0
+    overrun_kgph: float = math.nan
 
     def apply(self, p: SimParams) -> SimParams:
-        return p.with_(overrun_fuel_cutoff=self.enabled)
+        return p.with_(overrun_fuel_cutoff=self.enabled, fuel_cutoff_min_rpm=self.min_rpm,
+                       fuel_cutoff_delay_s=self.delay_s, overrun_fuel_kgph=self.overrun_kgph)
 
 
 @dataclass(frozen=True)
@@ -161,7 +169,11 @@ def parse_effect(name: str, node) -> object:
     if name == "payload":
         return Payload(mass_kg=node.number("mass_kg", min=-5000.0, max=50000.0))
     if name == "overrun_fuel_cutoff":
-        return OverrunFuelCutoff(enabled=node.flag("enabled"))
+        return OverrunFuelCutoff(
+            enabled=node.flag("enabled"),
+            min_rpm=node.number("min_rpm", positive=True, optional=True, default=math.nan),
+            delay_s=node.number("delay_s", min=0.0, max=60.0, optional=True, default=0.0),
+            overrun_kgph=node.number("overrun_kgph", min=0.0, max=50.0, optional=True, default=math.nan))
     if name == "rr_warmup":
         return RollingResistanceWarmup(amplitude=node.number("amplitude", min=0.0, max=2.0),
                                        distance_constant_m=node.number("distance_constant_m", positive=True))

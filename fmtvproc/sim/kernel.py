@@ -28,7 +28,8 @@ S_AUTO, S_LAUNCH, S_TOP, S_SHIFT_S, S_INTERRUPT, S_CLUTCH_CAP, S_LAUNCH_RPM = 14
 S_LAP, S_START, S_WIND, S_ACC_W, S_LIMIT, S_LIMIT_BAND, S_CUTOFF, S_RRA, S_RRD = 21, 22, 23, 24, 25, 26, 27, 28, 29
 S_KP, S_KI, S_KD, S_LOOKAHEAD_S, S_DT, S_NEUTRAL, S_V0_KPH = 30, 31, 32, 33, 34, 35, 36
 S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G, S_SHIFT_LOAD = 37, 38, 39, 40, 41
-N_SCALARS = 42
+S_CUTOFF_RPM, S_CUTOFF_DELAY_S, S_OVERRUN_KGPH = 42, 43, 44
+N_SCALARS = 45
 
 # --- output channels ------------------------------------------------------------------------------------------
 (C_TIME, C_SPEED, C_TARGET, C_RPM, C_TORQUE, C_PEDAL, C_BRAKE, C_FUEL, C_GEAR, C_LOCKUP, C_MODE, C_DIST, C_GRADE,
@@ -127,13 +128,16 @@ def engine_torque(we, pedal, s, wot_n, wot_t, fr_n, fr_t):
 
 
 @njit(cache=True)
-def fuel_rate(we, t_brake, eff, s, fs, ft, ftab):
-    """Fuel rate [kg/h]: the map at (speed, brake torque) while fuelled; zero on overrun with the cut-off on
-    (study §5.1), otherwise the idle quantity."""
+def fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s):
+    """Fuel rate [kg/h]: the map at (speed, brake torque) while fuelled; on overrun (``overrun_s`` [s] into it)
+    zero with the cut-off on (study §5.1) above its engine speed and after its delay, otherwise the fuelled-overrun
+    rate (the map's idle quantity unless given)."""
     n = we * RPM
     if eff <= 0.0:
-        if s[S_CUTOFF] > 0.5 and n > s[S_IDLE] + s[S_GOV_BAND]:
+        if s[S_CUTOFF] > 0.5 and n > s[S_CUTOFF_RPM] and overrun_s >= s[S_CUTOFF_DELAY_S]:
             return 0.0
+        if s[S_OVERRUN_KGPH] >= 0.0:
+            return s[S_OVERRUN_KGPH]
         return fuel_kgph(s[S_IDLE], 0.0, fs, ft, ftab)
     return fuel_kgph(n, max(t_brake, 0.0), fs, ft, ftab)
 
@@ -226,6 +230,7 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
     integ = 0.0
     e_prev = 0.0
     fuel_cum = 0.0
+    overrun_s = 0.0  # [s] time on overrun so far (the fuel cut-off's delay)
     alpha_prev = 0.0  # engine acceleration of the last step [rad/s²], for the mid-step torque prediction
     mode_prev = mode
     e = np.zeros(N_CHANNELS)  # cumulative energies [J] in the C_E_* slots
@@ -388,7 +393,8 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
         t_acc = s[S_ACC_W] / max(we, 10.0)
         _book(e, (t_e + t_acc) * w_mean * dt, t_acc, w_mean, f_rl, f_gr, f_brake, v_mean, t_c, t_p, win_mean,
               g_eff[gear - 1], f_wheel, mode == CONVERTER, dt)
-        ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab)
+        overrun_s = overrun_s + dt if eff <= 0.0 else 0.0
+        ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s)
         fuel_cum += ff / 3.6 * dt
         alpha_prev = (max(we_new, 1.0) - we) / dt
         mode_prev = mode
@@ -453,6 +459,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
     ke_eng_prev = 0.5 * (s[S_JENG] + g_j[gear - 1]) * we_prev * we_prev
     x = 0.0
     fuel_cum = 0.0
+    overrun_s = 0.0  # [s] time on overrun so far (the fuel cut-off's delay)
     e = np.zeros(N_CHANNELS)
     eff_prev = 0.0
     mode = CONVERTER if auto else OPEN
@@ -556,7 +563,8 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         eff = min(max((t_e + t_acc + tfr) / span, 0.0), 1.0) if span > 0.0 else 0.0
         eff_prev = eff
         t_brake = t_e + t_acc
-        ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab)
+        overrun_s = overrun_s + dt if eff <= 0.0 else 0.0
+        ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s)
         fuel_cum += ff / 3.6 * dt
         # energy book
         _book(e, (t_e - t_inertia + t_acc) * we_mean * dt + (ke_eng - ke_eng_prev), t_acc, we_mean, f_rl, f_gr,

@@ -95,6 +95,9 @@ class SimParams:
     speed_limit_kph: float = math.inf
     speed_limit_band_kph: float = 2.0
     overrun_fuel_cutoff: bool = True
+    fuel_cutoff_min_rpm: float = math.nan  # the cut-off acts above this engine speed (NaN: idle + governor band)
+    fuel_cutoff_delay_s: float = 0.0  # ... after this long on overrun
+    overrun_fuel_kgph: float = math.nan  # fuelled overrun (no cut-off) at this rate (NaN: the map's idle quantity)
     rr_warmup_amplitude: float = 0.0
     rr_warmup_distance_m: float = 1.0
     fuel_meter_lag_s: float = 0.0

@@ -61,6 +61,10 @@ def pack_scalars(p: SimParams, driver: Driver, dt_s: float, *, neutral: bool = F
         IDLE_GOVERNOR_BAND_RPM
     s[K.S_G] = G_MPS2
     s[K.S_SHIFT_LOAD] = p.shift_load_gain_kph
+    s[K.S_CUTOFF_RPM] = p.fuel_cutoff_min_rpm if math.isfinite(p.fuel_cutoff_min_rpm) else \
+        p.idle_speed_rpm + IDLE_GOVERNOR_BAND_RPM
+    s[K.S_CUTOFF_DELAY_S] = p.fuel_cutoff_delay_s
+    s[K.S_OVERRUN_KGPH] = p.overrun_fuel_kgph if math.isfinite(p.overrun_fuel_kgph) else -1.0
     return s
 
 

@@ -1,4 +1,8 @@
-"""Hidden-effect campaigns at the decoded-table level, for the gap stage's acceptance tests (issue 9).
+"""Model-truth hidden-effect campaigns at the decoded-table level: the gap stage's regression check (issue 9).
+
+Their truth is the analysis model itself plus one hidden effect, built with the gap's own conditions
+correction: they check that the search finds what the model can express, never that it holds on a truck that is
+not the model (that is ``fmtvproc.synth.independent``'s, issue 18). Kept in the tests for that reason.
 
 "Hidden" means on in the truth, off in the documented default analysis model. A campaign here is a few
 drive-cycle tests of a truck whose truth is the analysis model with

@@ -1,0 +1,58 @@
+"""The new user's workflow on an independent-truth campaign (``fmtvproc.synth.independent``), for the tests:
+the analysis model from the configs, the campaign's road load as the coast-down stage gives it, the fuel map from
+the bsfc stage and the shift schedule from the shifts stage run on the campaign's own decoded tables, each test
+aligned on its cycle (``gap.from_decoded``), then the gap stage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from fmtvproc import bsfc as B
+from fmtvproc import gap as G
+from fmtvproc import shifts as S
+from fmtvproc.config import load_cycle, load_track
+from fmtvproc.sim.model import load_sim_model
+from fmtvproc.synth.independent import Campaign
+
+MODEL = "fmtv_allison_baseline"
+
+
+def analysis_params(c: Campaign):
+    """The analysis model with the campaign's fitted road load, fuel map and shift schedule."""
+    sm = load_sim_model(MODEL)
+    p = sm.params()
+    rl = c.road_load
+    p = p.with_(road_load_f0_n=rl["f0_n"], road_load_f1_n_per_kph=rl["f1_n_per_kph"],
+                road_load_f2_mech_n_per_kph2=rl["f2_mech_n_per_kph2"],
+                road_load_f2_aero_n_per_kph2=rl["f2_aero_n_per_kph2"])
+    tables = [(t.test, t.table) for t in c.tests]
+    _, _, fuel_map = B.analyse(tables)
+    speed, torque, fuel, _ = B.map_grid(fuel_map)
+    p = p.with_(fuel_speed_rpm=np.asarray(speed, float), fuel_torque_nm=np.asarray(torque, float),
+                fuel_kgph=np.ascontiguousarray(fuel, float))
+    n = p.gear_ratio.size
+    events = [S.request_events(t.table, test_id=t.test, n_gears=n) for t in c.tests]
+    sched = S.analyse(pd.concat(events, ignore_index=True), n_gears=n)
+    up, down = S.schedule_arrays(sched.table, n)
+    p = p.with_(up_kph=np.where(np.isfinite(up), up, p.up_kph), down_kph=np.where(np.isfinite(down), down,
+                                                                                  p.down_kph))
+    return sm, p
+
+
+def measured(c: Campaign) -> tuple[list, list[str]]:
+    tests, notes = [], []
+    for t in c.tests:
+        m, n = G.from_decoded(t.table, t.test, load_cycle(t.cycle))
+        tests.append(m)
+        notes += n
+    return tests, notes
+
+
+def run_gap(c: Campaign, *, settings: G.GapSettings | None = None) -> tuple[G.GapReport, list]:
+    settings = settings or G.GapSettings()
+    sm, p = analysis_params(c)
+    tests, _ = measured(c)
+    rep = G.analyse(p, tests, sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, load_track("apg_oval"),
+                    settings)
+    return rep, tests
