@@ -752,8 +752,8 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
                settings: GapSettings) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """Per test: fuel measured (meter) and modelled [g], the gap (model − measured) [g, %], torque, fuel-rate and
     engine-speed RMSE overall and on the held-out blocks, gear agreement, and the study's comparison (the model
-    driven over the cycle: its fuel and speed error); per region (speed band, gear, phase): RMSE and the fuel gap [g per test];
-    and the traces (test -> kinematic, (test, "dynamic") -> dynamic)."""
+    driven over the cycle: its fuel and speed error); per region (speed band, gear, phase): RMSE and the fuel gap
+    [g per test]; and the traces (test -> kinematic, (test, "dynamic") -> dynamic)."""
     rows, reg, traces = [], [], {}
     per = int(round(settings.block_s / SAMPLE_S))
     for m in tests:
