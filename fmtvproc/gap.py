@@ -55,6 +55,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pandas as pd
 
+from fmtvproc import gap_joint as J
 from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.config.track import Track
 from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
@@ -85,6 +86,8 @@ class GapSettings:
     # timing of pedal releases and of the bus leaves 0.1 % of the fuel on the model's cut-off samples, the
     # independent truck's threshold and delay 0.9-1.2 % (tuning seeds 3, 4 of each generator)
     overrun_material_pct: float = 0.3
+    # the torque candidates' joint choice: a member must lower the held-out error by more than this share
+    joint_penalty: float = 0.01
     win_rate_min: float = 0.90
     bootstrap: int = 200
     seed: int = 9
@@ -399,22 +402,25 @@ class Pooled:
     s: np.ndarray
     block: np.ndarray  # block id (test x time block), contiguous segments for the HAC
     holdout: np.ndarray  # odd blocks
+    key: np.ndarray  # sample id (test x sample), increasing: where two candidates' pools meet
 
 
 def pool(residuals: list[np.ndarray], sens: list[np.ndarray], masks: list[np.ndarray],
          settings: GapSettings) -> Pooled:
-    rs, ss, bs = [], [], []
+    rs, ss, bs, ks = [], [], [], []
     per = int(round(settings.block_s / SAMPLE_S))
-    offset = 0
+    offset = sample0 = 0
     for r, s, mk in zip(residuals, sens, masks, strict=True):
         idx = np.flatnonzero(mk & np.isfinite(r) & np.isfinite(s))
         rs.append(r[idx])
         ss.append(s[idx])
         bs.append(offset + idx // per)
+        ks.append(sample0 + idx)
         offset += r.size // per + 1
+        sample0 += r.size
     block = np.concatenate(bs) if bs else np.array([], int)
     return Pooled(r=np.concatenate(rs) if rs else np.array([]), s=np.concatenate(ss) if ss else np.array([]),
-                  block=block, holdout=block % 2 == 1)
+                  block=block, holdout=block % 2 == 1, key=np.concatenate(ks) if ks else np.array([], int))
 
 
 # ---- the search -----------------------------------------------------------------------------------------------
@@ -604,6 +610,70 @@ def _active(name: str, tests: list[Measured], base_runs: list, runs: list, densi
     return out
 
 
+#: measures whose candidates compete for the same residual and are fitted together (``fmtvproc.gap_joint``)
+JOINT_MEASURES = ("torque",)
+
+
+def _row(rnd: int, sc: Screened, win: float, ok: bool, **extra) -> dict:
+    return {"round": rnd, "effect": sc.candidate.name, "measure": sc.candidate.measure, "params": _params(sc),
+            "slope": sc.slope, "slope_se": sc.se, "z": sc.z, "holdout_gain": sc.holdout_gain, "win_rate": win,
+            "in_bounds": sc.in_bounds, "screen_pass": ok, "confirmed_gain": math.nan, "own_shrink": math.nan,
+            "accepted": False, **extra}
+
+
+def _interval(sc: Screened) -> dict:
+    """95 % interval of a single candidate's amplitude from its HAC standard error (scale: of the slope)."""
+    scale = sc.candidate.reference if sc.candidate.amplitude != "scale" else 1.0
+    centre = sc.amplitude if sc.candidate.amplitude != "scale" else sc.slope
+    half = 1.96 * sc.se * scale
+    return {sc.candidate.amplitude: [centre - half, centre + half]}
+
+
+def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSettings):
+    """The candidates of one measure fitted together (``fmtvproc.gap_joint.choose``): the chosen set as one
+    trial of effects at their joint amplitudes, each with its bootstrap inclusion rate and interval; rows for
+    every candidate of the group."""
+    keys = group[0].pooled.key
+    for sc in group[1:]:
+        keys = np.intersect1d(keys, sc.pooled.key)
+    if keys.size < 100:
+        for sc in group:
+            rows.append(_row(rnd, sc, 0.0, False))
+        return None
+    cols, r, block = [], None, None
+    for sc in group:
+        pos = np.searchsorted(sc.pooled.key, keys)
+        cols.append(sc.pooled.s[pos])
+        if r is None:
+            r, block = sc.pooled.r[pos], sc.pooled.block[pos]
+    sens = np.column_stack(cols)
+
+    def allowed(c, slope):
+        cand = group[c].candidate
+        return cand.in_bounds(slope * cand.reference, slope, group[c].nonlinear)
+
+    ch = J.choose(sens, r, block, allowed=allowed, z_min=settings.z_min, lags=settings.hac_lags,
+                  penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed)
+    members = {c: i for i, c in enumerate(ch.members)}
+    ok = bool(ch.members) and ch.holdout_gain >= settings.holdout_floor and \
+        all(ch.inclusion[c] >= settings.win_rate_min for c in ch.members)
+    effects, trial_rows = [], []
+    for c, sc in enumerate(group):
+        if c in members:
+            i = members[c]
+            slope = float(ch.slopes[i])
+            joint = replace(sc, slope=slope, amplitude=slope * sc.candidate.reference, z=float(ch.z[i]))
+            lo, hi = (ch.intervals[i] * sc.candidate.reference).tolist()
+            rows.append(_row(rnd, joint, float(ch.inclusion[c]), ok, joint_holdout_gain=ch.holdout_gain))
+            trial_rows.append(len(rows) - 1)
+            effects.append(Accepted(sc.candidate.name, sc.candidate.measure, _params(joint),
+                                    {sc.candidate.amplitude: [lo, hi]}, float(ch.inclusion[c]), rnd, math.nan,
+                                    joint))
+        else:
+            rows.append(_row(rnd, sc, float(ch.inclusion[c]), False, joint_holdout_gain=ch.holdout_gain))
+    return (effects, trial_rows, ch.holdout_gain) if ok else None
+
+
 @dataclass(frozen=True, eq=False)
 class SearchResult:
     candidates: pd.DataFrame  # one row per round and candidate
@@ -627,51 +697,54 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         screened = [sc for cand in lib if cand.name not in done
                     for sc in [screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings)]
                     if sc is not None]
-        wins = win_rates(screened, settings)
-        passing = []
+        wins = win_rates([sc for sc in screened if sc.candidate.measure not in JOINT_MEASURES], settings)
+        trials = []  # (effects to add together, their rows)
         for sc in screened:
+            if sc.candidate.measure in JOINT_MEASURES:
+                continue
             w = wins.get(sc.candidate.name, 0.0)
             ok = (abs(sc.z) >= settings.z_min and sc.holdout_gain >= settings.holdout_floor
                   and w >= settings.win_rate_min and sc.in_bounds)
-            rows.append({"round": rnd, "effect": sc.candidate.name, "measure": sc.candidate.measure,
-                         "params": _params(sc), "slope": sc.slope, "slope_se": sc.se, "z": sc.z,
-                         "holdout_gain": sc.holdout_gain, "win_rate": w, "in_bounds": sc.in_bounds,
-                         "screen_pass": ok, "confirmed_gain": math.nan, "own_shrink": math.nan, "accepted": False})
+            rows.append(_row(rnd, sc, w, ok))
             if ok:
-                passing.append((sc, len(rows) - 1))
+                trials.append(([Accepted(sc.candidate.name, sc.candidate.measure, _params(sc), _interval(sc), w,
+                                         rnd, math.nan, sc)], [len(rows) - 1], sc.holdout_gain))
+        for measure_name in JOINT_MEASURES:
+            group = [sc for sc in screened if sc.candidate.measure == measure_name]
+            if group:
+                trial = _joint_trial(group, rnd, rows, settings)
+                if trial is not None:
+                    trials.append(trial)
         if progress:
-            progress(f"round {rnd}: {len(passing)} of {len(screened)} candidates pass the screen")
+            progress(f"round {rnd}: {len(trials)} trials from {len(screened)} candidates pass the screen")
         best = None
-        for sc, row in sorted(passing, key=lambda x: -x[0].holdout_gain)[:3]:
-            trial = Accepted(sc.candidate.name, sc.candidate.measure, _params(sc), {}, wins[sc.candidate.name],
-                             rnd, math.nan, sc)
-            name = sc.candidate.measure
-            trial_of = model_with(base_p, [*accepted, trial])
+        for effects, trial_rows, _gain in sorted(trials, key=lambda x: -x[2])[:3]:
+            name = effects[0].measure
+            trial_of = model_with(base_p, [*accepted, *effects])
             runs = [simulate(trial_of(m), m, driver, dt_s, dynamic=name == "speed") for m in tests]
             before = own_measure_ss(name, tests, base_runs, density, settings)
             after = own_measure_ss(name, tests, runs, density, settings)
             gain = 1.0 - after / before if before > 0 else 0.0
-            # honest acceptance: the effect's own measure, where it acts, must shrink on the held-out blocks
+            # honest acceptance: the effects' own measure, where they act, must shrink on the held-out blocks
             act = _active(name, tests, base_runs, runs, density)
             own_before = own_measure_ss(name, tests, base_runs, density, settings, act)
             own_after = own_measure_ss(name, tests, runs, density, settings, act)
             shrink = 1.0 - own_after / own_before if own_before > 0 else 0.0
-            rows[row]["confirmed_gain"] = gain
-            rows[row]["own_shrink"] = shrink
+            for row in trial_rows:
+                rows[row]["confirmed_gain"] = gain
+                rows[row]["own_shrink"] = shrink
             if gain >= settings.holdout_floor and shrink >= settings.holdout_floor and (best is None or
                                                                                       gain > best[1]):
-                best = (sc, gain, row, trial, runs, own_before, own_after)
+                best = (effects, gain, trial_rows, 100.0 * shrink)
         if best is None:
             break
-        sc, gain, row, trial, runs, own_before, own_after = best
-        rows[row]["accepted"] = True
-        scale = sc.candidate.reference if sc.candidate.amplitude != "scale" else 1.0
-        half = 1.96 * sc.se * scale
-        centre = sc.amplitude if sc.candidate.amplitude != "scale" else sc.slope
-        accepted.append(replace(trial, interval={sc.candidate.amplitude: [centre - half, centre + half]},
-                                shrink_pct=100.0 * (1.0 - own_after / own_before) if own_before > 0 else 0.0))
-        if progress:
-            progress(f"accepted {sc.candidate.name} {_params(sc)}")
+        effects, gain, trial_rows, shrink_pct = best
+        for row in trial_rows:
+            rows[row]["accepted"] = True
+        for a in effects:
+            accepted.append(replace(a, shrink_pct=shrink_pct))
+            if progress:
+                progress(f"accepted {a.name} {a.params}")
     return SearchResult(candidates=pd.DataFrame(rows), accepted=accepted)
 
 

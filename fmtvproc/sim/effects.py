@@ -77,12 +77,16 @@ class FuelMeterLag:
 
 @dataclass(frozen=True)
 class Payload:
-    """Mass added to the test mass [kg] (cargo); it adds to the linear mass only."""
+    """Mass added to the test mass [kg] (cargo): to the linear mass, and to the tyres' load, so the rolling part
+    of the road load (f0, f1: the study's mechanical drag A + B·V, mostly the tyres') grows in proportion to the
+    mass, as a tyre's rolling resistance grows with its load."""
 
     mass_kg: float
 
     def apply(self, p: SimParams) -> SimParams:
-        return p.with_(mass_kg=p.mass_kg + self.mass_kg)
+        k = (p.mass_kg + self.mass_kg) / p.mass_kg
+        return p.with_(mass_kg=p.mass_kg + self.mass_kg, road_load_f0_n=p.road_load_f0_n * k,
+                       road_load_f1_n_per_kph=p.road_load_f1_n_per_kph * k)
 
 
 @dataclass(frozen=True)
