@@ -86,8 +86,9 @@ class GapSettings:
     # timing of pedal releases and of the bus leaves 0.1 % of the fuel on the model's cut-off samples, the
     # independent truck's threshold and delay 0.9-1.2 % (tuning seeds 3, 4 of each generator)
     overrun_material_pct: float = 0.3
-    # the torque candidates' joint choice: a member must lower the held-out error by more than this share
-    joint_penalty: float = 0.01
+    # the torque candidates' joint choice: a member must lower the held-out error by more than this share (on the
+    # model-truth tuning seeds a spurious second member lowers it by 0.3-1.6 %)
+    joint_penalty: float = 0.02
     win_rate_min: float = 0.90
     bootstrap: int = 200
     seed: int = 9
@@ -169,8 +170,8 @@ def _cutoff(rate_kgph: float, min_rpm: float, delay_s: float):
 
 
 #: [rpm] the fuel cut-off's engine-speed thresholds tried (inf: the truck never cuts fuel)
-CUTOFF_MIN_RPM = (900.0, 1000.0, 1100.0, 1200.0, 1300.0, 1450.0, 1600.0, 1800.0, math.inf)
-CUTOFF_DELAY_S = (0.0, 0.5, 1.0, 2.0)
+CUTOFF_MIN_RPM = (900.0, 1050.0, 1200.0, 1400.0, 1700.0, math.inf)
+CUTOFF_DELAY_S = (0.0, 0.6, 1.2)
 
 
 def library(track: Track) -> tuple[Candidate, ...]:
@@ -191,7 +192,7 @@ def library(track: Track) -> tuple[Candidate, ...]:
                   description="cold tyres: f0, f1 raised, decaying over distance"),
         Candidate("speed_limiter", "speed", "scale", 1.0, (0.0, math.inf),
                   lambda a, ctx, limit_kph: E.SpeedLimiter(limit_kph),
-                  grid={"limit_kph": tuple(np.arange(76.0, 95.01, 1.0))}, param_bounds={"limit_kph": (40.0, 130.0)},
+                  grid={"limit_kph": tuple(np.arange(76.0, 95.01, 2.0))}, param_bounds={"limit_kph": (40.0, 130.0)},
                   description="a road-speed limiter"),
         Candidate("fuel_meter_lag", "fuel_dynamics", "scale", 1.0, (0.0, math.inf),
                   lambda a, ctx, time_constant_s: E.FuelMeterLag(time_constant_s),
@@ -629,10 +630,21 @@ def _interval(sc: Screened) -> dict:
     return {sc.candidate.amplitude: [centre - half, centre + half]}
 
 
-def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSettings):
+#: [N·m] the reference of the outside-the-library shape the torque candidates compete with: a loss growing with
+#: the engine speed squared, this much at 2000 rpm
+ENGINE_SPEED_LOSS_NM = 10.0
+
+
+def measure_of(group: list[Screened]) -> str:
+    return group[0].candidate.measure
+
+
+def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSettings, rpm_by_key: np.ndarray):
     """The candidates of one measure fitted together (``fmtvproc.gap_joint.choose``): the chosen set as one
     trial of effects at their joint amplitudes, each with its bootstrap inclusion rate and interval; rows for
-    every candidate of the group."""
+    every candidate of the group. They compete with a shape no candidate has, a torque growing with the engine
+    speed squared: where the residual prefers it, it is reported (a row "engine_speed_loss", outside the
+    library, never accepted) instead of giving its part to the wind or the accessories."""
     keys = group[0].pooled.key
     for sc in group[1:]:
         keys = np.intersect1d(keys, sc.pooled.key)
@@ -646,19 +658,37 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
         cols.append(sc.pooled.s[pos])
         if r is None:
             r, block = sc.pooled.r[pos], sc.pooled.block[pos]
+    outside = len(cols)
+    cols.append(ENGINE_SPEED_LOSS_NM * (rpm_by_key[keys] / 2000.0) ** 2)
     sens = np.column_stack(cols)
+    if not np.all(np.isfinite(sens)):
+        sens, outside = sens[:, :outside], None
 
     def allowed(c, slope):
+        if c == outside:
+            return slope > 0.0
         cand = group[c].candidate
         return cand.in_bounds(slope * cand.reference, slope, group[c].nonlinear)
 
     ch = J.choose(sens, r, block, allowed=allowed, z_min=settings.z_min, lags=settings.hac_lags,
-                  penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed)
+                  penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed,
+                  inclusion_min=settings.win_rate_min)
     members = {c: i for i, c in enumerate(ch.members)}
-    ok = bool(ch.members) and ch.holdout_gain >= settings.holdout_floor and \
-        all(ch.inclusion[c] >= settings.win_rate_min for c in ch.members)
+    if outside is not None:
+        rows.append({"round": rnd, "effect": "engine_speed_loss", "measure": measure_of(group),
+                     "params": {"nm_at_2000_rpm": float(ch.slopes[members[outside]] * ENGINE_SPEED_LOSS_NM)
+                                if outside in members else math.nan},
+                     "slope": float(ch.slopes[members[outside]]) if outside in members else math.nan,
+                     "slope_se": math.nan, "z": float(ch.z[members[outside]]) if outside in members else math.nan,
+                     "holdout_gain": math.nan, "win_rate": float(ch.inclusion[outside]), "in_bounds": False,
+                     "screen_pass": False, "confirmed_gain": math.nan, "own_shrink": math.nan, "accepted": False,
+                     "joint_holdout_gain": ch.holdout_gain})
+        members.pop(outside, None)
+    order = sorted(members, key=lambda c: -abs(ch.z[members[c]]))  # the strongest member first
+    ok = bool(members) and ch.holdout_gain >= settings.holdout_floor and \
+        all(ch.inclusion[c] >= settings.win_rate_min for c in members)
     effects, trial_rows = [], []
-    for c, sc in enumerate(group):
+    for c, sc in sorted(enumerate(group), key=lambda x: order.index(x[0]) if x[0] in members else len(group)):
         if c in members:
             i = members[c]
             slope = float(ch.slopes[i])
@@ -698,6 +728,7 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
                     for sc in [screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings)]
                     if sc is not None]
         wins = win_rates([sc for sc in screened if sc.candidate.measure not in JOINT_MEASURES], settings)
+        rpm_by_key = np.concatenate([m.table["engine_speed_rpm"].to_numpy(float) for m in tests])
         trials = []  # (effects to add together, their rows)
         for sc in screened:
             if sc.candidate.measure in JOINT_MEASURES:
@@ -712,7 +743,7 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         for measure_name in JOINT_MEASURES:
             group = [sc for sc in screened if sc.candidate.measure == measure_name]
             if group:
-                trial = _joint_trial(group, rnd, rows, settings)
+                trial = _joint_trial(group, rnd, rows, settings, rpm_by_key)
                 if trial is not None:
                     trials.append(trial)
         if progress:
@@ -776,8 +807,11 @@ def from_decoded(table: pd.DataFrame, test: str, cycle: DriveCycle) -> tuple[Mea
     t = t.set_index(np.round(t["time_s"].to_numpy(), 1)).loc[lambda d: ~d.index.duplicated()].reindex(grid)
     t["time_s"] = grid
     v = t["vehicle_speed_kph"].astype(float)
-    if v.isna().any():
-        notes.append(f"{test}: {int(v.isna().sum())} speed samples missing, interpolated")
+    have = np.flatnonzero(v.notna().to_numpy())
+    inner = int(v.iloc[have[0]:have[-1] + 1].isna().sum()) if have.size else 0
+    edge = int(v.isna().sum()) - inner  # the log ending (or starting) within the cycle: held at its last speed
+    if inner or edge > int(round(1.0 / SAMPLE_S)):
+        notes.append(f"{test}: {inner + edge} speed samples missing, interpolated")
     t["vehicle_speed_kph"] = v.interpolate(limit_direction="both").fillna(0.0).clip(lower=0.0)
     t["accel_pedal_pct"] = t.get("accel_pedal_pct", pd.Series(0.0, index=t.index)).astype(float).fillna(0.0)
     for col in ("engine_speed_rpm", "engine_torque_nm", "fuel_flow_kgph", "fuel_rate_lph", "gear_selected"):
@@ -959,6 +993,68 @@ def windows(tests: list[Measured], traces: dict, density: float, settings: GapSe
     return pd.DataFrame(out)
 
 
+#: [%] a fuel gap left after the accepted effects at least this large is reported as unexplained (the shipped
+#: campaign's is 0.3 %, the independent truck's controls 1-2 %: its converter and shift losses have no candidate)
+UNEXPLAINED_MIN_PCT = 0.5
+#: the shapes a residual's signature is told by: engine-side torque [N·m] per unit of each
+SIGNATURES = {
+    "force-like": "a constant force at the wheels [N] (rolling resistance, a dragging brake, grade)",
+    "power-like": "a constant power off the engine [kW] (accessories)",
+    "speed-like": "a force growing with the vehicle speed squared [N at 100 km/h] (aero, wind)",
+    "engine-speed-like": "a torque growing with the engine speed squared [N·m at 2000 rpm] (a parasitic loss)",
+}
+
+
+def _shapes(p: SimParams, m: Measured, kin: pd.DataFrame, n: int) -> dict[str, np.ndarray]:
+    gear = _aligned(kin, "gear_selected", n)
+    ok = np.isfinite(gear) & (gear >= 1)
+    ratio = np.full(n, np.nan)
+    ratio[ok] = np.asarray(p.gear_ratio)[gear[ok].astype(int) - 1] * p.axle_ratio_total
+    eff = p.axle_efficiency * p.transfer_case_efficiency
+    per_newton = p.rolling_radius_m / (ratio * eff)
+    rpm = m.table["engine_speed_rpm"].to_numpy(float)
+    v = m.table["vehicle_speed_kph"].to_numpy(float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return {"force-like": per_newton, "power-like": 1000.0 / (rpm * math.pi / 30.0),
+                "speed-like": per_newton * (v / 100.0) ** 2, "engine-speed-like": (rpm / 2000.0) ** 2}
+
+
+def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, traces: dict, density: float,
+                settings: GapSettings) -> dict:
+    """What the accepted effects leave: the fuel gap (model − measured) of the fitted cycle's tests, and the
+    signature of the torque residual that is left (the share of its sum of squares each shape of ``SIGNATURES``
+    explains alone, with its size); ``unexplained`` when the gap is at least ``UNEXPLAINED_MIN_PCT``. A residual
+    whose torque carries no shape (best share under 10 %) is "fuel-only": the map, the converter or the shifts."""
+    rows = after[after["test"].isin([m.test for m in tests])]
+    measured_g, model_g = float(rows["fuel_measured_g"].sum()), float(rows["fuel_model_g"].sum())
+    gap_pct = 100.0 * (model_g / measured_g - 1.0) if measured_g > 0 else math.nan
+    r_all, x_all = [], {k: [] for k in SIGNATURES}
+    for m in tests:
+        kin = traces[m.test]
+        n = len(m.table)
+        y, mk = measure("torque", m, Runs(kinematic=kin, dynamic=None), density)
+        r = y - m.table["engine_torque_nm"].to_numpy(float)  # model − measured
+        shapes = _shapes(model_of(m), m, kin, n)
+        ok = mk & np.isfinite(r) & np.all([np.isfinite(v) for v in shapes.values()], axis=0)
+        r_all.append(r[ok])
+        for k, v in shapes.items():
+            x_all[k].append(v[ok])
+    r = np.concatenate(r_all) if r_all else np.array([])
+    signature = {}
+    for k, parts in x_all.items():
+        x = np.concatenate(parts) if parts else np.array([])
+        sxx, srr = float(x @ x), float(r @ r)
+        if sxx > 0 and srr > 0:
+            a = float(x @ r) / sxx
+            signature[k] = {"share_pct": 100.0 * float(x @ r) ** 2 / (sxx * srr), "size": -a}
+    best = max(signature, key=lambda k: signature[k]["share_pct"]) if signature else None
+    kind = best if best and signature[best]["share_pct"] >= 10.0 else "fuel-only"
+    return {"fuel_gap_g": model_g - measured_g, "fuel_gap_pct": gap_pct,
+            "unexplained": bool(abs(gap_pct) >= UNEXPLAINED_MIN_PCT), "signature": kind,
+            "signature_meaning": SIGNATURES.get(kind, "no torque shape: the map, the converter or the shifts"),
+            "shapes": signature, "torque_residual_mean_nm": float(np.mean(r)) if r.size else math.nan}
+
+
 @dataclass(frozen=True, eq=False)
 class GapReport:
     """Everything ``fmtvproc gap`` reports."""
@@ -973,6 +1069,7 @@ class GapReport:
     windows_after: pd.DataFrame
     traces_before: dict
     traces_after: dict
+    unexplained: dict = field(default_factory=dict)  # what the accepted effects leave (``unexplained``)
 
     def summary(self, table: pd.DataFrame) -> dict:
         """Mean over tests per cycle: fuel gap [g, %], torque and fuel-rate RMSE (overall and held-out)."""
@@ -993,6 +1090,8 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
     result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress)
     before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, density, settings)
     after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, density, settings)
+    left = unexplained(model_with(base_p, result.accepted), fit_tests, after, tr_a, density, settings)
     return GapReport(search=result, primary_cycle=primary, before=before, after=after, regions_before=reg_b,
                      regions_after=reg_a, windows=windows(tests, tr_b, density, settings),
-                     windows_after=windows(tests, tr_a, density, settings), traces_before=tr_b, traces_after=tr_a)
+                     windows_after=windows(tests, tr_a, density, settings), traces_before=tr_b, traces_after=tr_a,
+                     unexplained=left)

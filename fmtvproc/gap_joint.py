@@ -14,7 +14,9 @@ sensitivity a column) and the sets are compared by held-out blocks:
 - the chosen set's members must each be significant in the joint fit (|slope / HAC SE| >= z) and physically
   bounded at their joint amplitude, or the set is dropped for the best set without them;
 - a block bootstrap repeats the choice on resampled blocks: a member's inclusion rate is how often the chosen
-  set of a resample contains it, and its interval the resamples' 2.5-97.5 % percentiles of its joint amplitude.
+  set of a resample contains it (a member included too rarely is dropped for the best set without it); its
+  95 % interval spans the resamples' 2.5-97.5 % percentiles of its joint
+  slope and the HAC normal interval.
 
 The fits use per-block sums (SᵀS, Sᵀr, rᵀr), so a fold, a set or a resample costs a few small solves.
 Pure computation.
@@ -62,33 +64,39 @@ def _solve(g: np.ndarray, h: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(g, h, rcond=None)[0]
 
 
-def _score(members, g, h, rr, fold, weights) -> tuple[float, float]:
-    """Held-out SS of a set (folds over the blocks, ``weights`` per block) and the held-out SS of r alone."""
-    held, base = 0.0, 0.0
+def _fold_sums(g, h, rr, fold, weights):
+    """Weighted sums of the block sums per fold: (folds x k x k, folds x k, folds)."""
+    gf = np.stack([np.tensordot(weights * (fold == f), g, 1) for f in range(FOLDS)])
+    hf = np.stack([(weights * (fold == f)) @ h for f in range(FOLDS)])
+    rf = np.array([(weights * (fold == f)) @ rr for f in range(FOLDS)])
+    return gf, hf, rf
+
+
+def _score(members, sums) -> tuple[float, float]:
+    """Held-out SS of a set over the folds (each fold fitted on the others) and the held-out SS of r alone."""
+    gf, hf, rf = sums
+    base = float(rf.sum())
     cols = list(members)
-    for f in range(FOLDS):
-        test = fold == f
-        w_tr = weights * ~test
-        w_te = weights * test
-        base += float(w_te @ rr)
-        if not cols:
-            held += float(w_te @ rr)
-            continue
-        gt = np.tensordot(w_tr, g, 1)[np.ix_(cols, cols)]
-        ht = np.tensordot(w_tr, h, 1)[cols]
-        if not np.all(np.isfinite(gt)) or np.linalg.det(gt) <= 0:
-            return math.inf, base
-        b = _solve(gt, ht)
-        ge = np.tensordot(w_te, g, 1)[np.ix_(cols, cols)]
-        he = np.tensordot(w_te, h, 1)[cols]
-        held += float(w_te @ rr) - 2.0 * float(b @ he) + float(b @ ge @ b)
+    if not cols:
+        return base, base
+    gs = gf[:, cols][:, :, cols]
+    hs = hf[:, cols]
+    gt = gs.sum(0)[None] - gs
+    ht = hs.sum(0)[None] - hs
+    try:
+        b = np.linalg.solve(gt, ht[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return math.inf, base
+    if not np.all(np.isfinite(b)):
+        return math.inf, base
+    held = base - 2.0 * float(np.sum(b * hs)) + float(np.einsum("fi,fij,fj->", b, gs, b))
     return held, base
 
 
-def _best(sets, g, h, rr, fold, weights, penalty) -> tuple[tuple, dict]:
+def _best(sets, sums, penalty) -> tuple[tuple, dict]:
     scores = {}
     for t in sets:
-        held, _ = _score(t, g, h, rr, fold, weights)
+        held, _ = _score(t, sums)
         scores[t] = held * (1.0 + penalty) ** len(t)
     return min(scores, key=scores.get), scores
 
@@ -111,18 +119,8 @@ def _hac_z(s: np.ndarray, r: np.ndarray, block: np.ndarray, cols: list[int], lag
         return b, np.where(se > 0, b / se, 0.0)
 
 
-def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: float, lags: int,
-           penalty: float, bootstrap: int, seed: int) -> JointChoice:
-    """The set of columns of ``s`` (n x k sensitivities) that best explains ``r`` (module docstring).
-    ``allowed(col, slope)`` says whether a column's joint slope is physically bounded."""
-    k = s.shape[1]
-    ids, g, h, rr = block_sums(s, r, block)
-    fold = np.arange(ids.size) % FOLDS
-    ones = np.ones(ids.size)
-    cols = list(range(k))
-    sets = [()] + [t for n in range(1, min(MAX_SET, k) + 1) for t in itertools.combinations(cols, n)]
-    chosen, scores = _best(sets, g, h, rr, fold, ones, penalty)
-    # every member significant and bounded in the joint fit, else the best set without the failing members
+def _significant(chosen, sets, scores, s, r, block, allowed, z_min, lags):
+    """Every member significant and bounded in the joint fit, else the best set without the failing members."""
     while chosen:
         b, z = _hac_z(s, r, block, list(chosen), lags)
         bad = {c for c, bi, zi in zip(chosen, b, z, strict=True) if abs(zi) < z_min or not allowed(c, bi)}
@@ -130,20 +128,56 @@ def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: f
             break
         sets = [t for t in sets if not bad & set(t)]
         chosen = min(sets, key=scores.get)
-    b, z = _hac_z(s, r, block, list(chosen), lags) if chosen else (np.array([]), np.array([]))
-    held, base = _score(chosen, g, h, rr, fold, ones)
+    return chosen, sets
+
+
+def _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed):
+    """Bootstrap over blocks: each column's inclusion rate in the chosen set, and the chosen members' slopes."""
     rng = np.random.default_rng(seed)
-    inclusion = np.zeros(k)
+    inclusion = np.zeros(g.shape[1])
     draws = []
     for _ in range(bootstrap):
         w = np.bincount(rng.integers(0, ids.size, ids.size), minlength=ids.size).astype(float)
-        pick, _ = _best(sets, g, h, rr, fold, w, penalty)
+        pick, _ = _best(sets, _fold_sums(g, h, rr, fold, w), penalty)
         for c in pick:
             inclusion[c] += 1.0
         if chosen:
             gt = np.tensordot(w, g, 1)[np.ix_(chosen, chosen)]
             draws.append(_solve(gt, np.tensordot(w, h, 1)[list(chosen)]))
-    inclusion /= max(bootstrap, 1)
-    intervals = np.percentile(np.array(draws), [2.5, 97.5], axis=0).T if draws else np.zeros((0, 2))
+    return inclusion / max(bootstrap, 1), draws
+
+
+def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: float, lags: int,
+           penalty: float, bootstrap: int, seed: int, inclusion_min: float = 0.0) -> JointChoice:
+    """The set of columns of ``s`` (n x k sensitivities) that best explains ``r`` (module docstring).
+    ``allowed(col, slope)`` says whether a column's joint slope is physically bounded; a member the bootstrap
+    includes less often than ``inclusion_min`` is dropped, and the best set without it is taken."""
+    k = s.shape[1]
+    ids, g, h, rr = block_sums(s, r, block)
+    fold = np.arange(ids.size) % FOLDS
+    cols = list(range(k))
+    sets = [()] + [t for n in range(1, min(MAX_SET, k) + 1) for t in itertools.combinations(cols, n)]
+    sums = _fold_sums(g, h, rr, fold, np.ones(ids.size))
+    chosen, scores = _best(sets, sums, penalty)
+    chosen, sets = _significant(chosen, sets, scores, s, r, block, allowed, z_min, lags)
+    inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed)
+    low = {c for c in chosen if inclusion[c] < inclusion_min}
+    if low:
+        sets = [t for t in sets if not low & set(t)]
+        chosen, sets = _significant(min(sets, key=scores.get), sets, scores, s, r, block, allowed, z_min, lags)
+        inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed)
+    b, z = _hac_z(s, r, block, list(chosen), lags) if chosen else (np.array([]), np.array([]))
+    held, base = _score(chosen, sums)
+    intervals = np.zeros((len(chosen), 2))
+    if chosen:
+        # the wider of the bootstrap's percentiles and the HAC normal interval: with a few dozen blocks the
+        # percentiles alone cover too little (tests/test_independent.py)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            half = np.where(z != 0, 1.96 * np.abs(b / z), 0.0)
+        intervals[:, 0], intervals[:, 1] = b - half, b + half
+        if draws:
+            pct = np.percentile(np.array(draws), [2.5, 97.5], axis=0).T
+            intervals[:, 0] = np.minimum(intervals[:, 0], pct[:, 0])
+            intervals[:, 1] = np.maximum(intervals[:, 1], pct[:, 1])
     return JointChoice(members=tuple(chosen), slopes=b, z=z, inclusion=inclusion, intervals=intervals,
                        holdout_gain=1.0 - held / base if base > 0 else 0.0, scores=scores)

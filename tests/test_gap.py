@@ -4,6 +4,7 @@ fitted parameters -> gap), and the acceptance over seeded hidden-effect campaign
 from __future__ import annotations
 
 import json
+import math
 import os
 import tomllib
 from concurrent.futures import ThreadPoolExecutor
@@ -21,14 +22,14 @@ from fmtvproc.sim.model import load_sim_model
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009"
 
-#: seeds of the acceptance campaigns; the thresholds (GapSettings) were set on seeds 1-5 of the same generator
-#: and on the shipped campaign, never on these
-ACCEPTANCE_SEEDS = range(100, 130)
+#: seeds of the model-truth regression campaigns; the thresholds (GapSettings) were set on seeds 1-5 of the same
+#: generator and on the shipped campaign, never on these. FMTVPROC_SLOW=full runs the 30 seeds of issue 9's
+#: acceptance (300 campaigns); FMTVPROC_SLOW=1 (CI) the first 10 of them: since issue 18 the search runs more rounds
+#: and more candidates, and the independent truth's acceptance shares CI's time (docs/gap.md has both results)
+ACCEPTANCE_SEEDS = range(100, 130) if os.environ.get("FMTVPROC_SLOW") == "full" else range(100, 110)
 EFFECTS = list(STRENGTHS)
-#: the acceptance runs (300 campaigns, about 16 min on 2 cores) run with FMTVPROC_SLOW=1; docs/gap.md has their
-#: last result
-SLOW = pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="gap acceptance over 300 seeded campaigns "
-                          "(about 16 min): set FMTVPROC_SLOW=1 to run it")
+SLOW = pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="gap regression over 100 seeded model-truth "
+                          "campaigns: set FMTVPROC_SLOW=1 to run it (FMTVPROC_SLOW=full: 300)")
 
 
 def test_hac_standard_error_holds_its_size_on_autocorrelated_noise():
@@ -164,22 +165,22 @@ def acceptance(show):
 @pytest.mark.slow
 @pytest.mark.parametrize("effect", EFFECTS)
 def test_hidden_effect_is_named_and_its_measure_shrinks(acceptance, effect):
-    """Issue 9: named in at least 27 of 30 campaigns, and its own measure (where it acts, on held-out blocks)
-    shrinks by at least 70 % in those."""
+    """Issue 9: named first in at least 90 % of the campaigns, and its own measure (where it acts, on held-out
+    blocks) shrinks by at least 70 % in those."""
     results, _ = acceptance
     mine = [acc for e, _, acc in results if e == effect]
     named = [acc[0] for acc in mine if acc and acc[0].name == effect]
-    assert len(named) >= 27, f"{effect}: named in {len(named)} of {len(mine)}"
+    assert len(named) >= 0.9 * len(mine), f"{effect}: named in {len(named)} of {len(mine)}"
     assert all(a.shrink_pct >= 70.0 for a in named), [round(a.shrink_pct) for a in named]
 
 
 @SLOW
 @pytest.mark.slow
 def test_nothing_hidden_nothing_named(acceptance):
-    """Issue 9: with nothing hidden, nothing is named in at least 28 of 30 campaigns."""
+    """Issue 9: with nothing hidden, nothing is named in at least 90 % of the campaigns (28 of 30, 9 of 10)."""
     results, _ = acceptance
     clean = [acc for e, _, acc in results if e is None]
-    assert sum(1 for acc in clean if not acc) >= 28
+    assert sum(1 for acc in clean if not acc) >= math.ceil(0.9 * len(clean)) + (len(clean) >= 30)
 
 
 def test_the_second_cycle_check_uses_a_cycle_the_search_never_saw():

@@ -56,3 +56,29 @@ def run_gap(c: Campaign, *, settings: G.GapSettings | None = None) -> tuple[G.Ga
     rep = G.analyse(p, tests, sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, load_track("apg_oval"),
                     settings)
     return rep, tests
+
+
+#: background effects of the independent truck that the gap may rightly name in any campaign (synth.independent:
+#: the fuel meter's lag, the oval's climb, the cut-off's threshold and delay, the lock-up speed of its own)
+BACKGROUND = ("fuel_meter_lag", "grade", "overrun_fuel_cutoff", "tc_lockup")
+
+
+def outcome(seed: int, hidden: tuple[str, ...] = (), *, fault: bool = False, n_tests: int = 3) -> dict:
+    """One independent campaign through the workflow: what was hidden and found, with intervals, the fuel gap
+    before and after (model − measured, %), and the cycle alignment's errors."""
+    from fmtvproc.synth.independent import campaign
+
+    c = campaign(seed, hidden, fault=fault, n_tests=n_tests)
+    rep, tests = run_gap(c)
+    before = rep.before.set_index("test")
+    after = rep.after.set_index("test")
+    return {
+        "seed": seed, "hidden": hidden, "truth": c.hidden, "faulty_test": c.faulty_test,
+        "truck": {"fuel_cutoff_min_rpm": c.truck.fuel_cutoff_min_rpm,
+                  "fuel_cutoff_delay_s": c.truck.fuel_cutoff_delay_s, "lockup_kph_2nd": float(c.truck.lockup_kph[1])},
+        "accepted": [(a.name, a.params, a.interval, a.shrink_pct) for a in rep.search.accepted],
+        "gap_before_pct": before["fuel_gap_pct"].to_dict(), "gap_after_pct": after["fuel_gap_pct"].to_dict(),
+        "align_error_s": [m.alignment.offset_s - (t.cycle_start_s + t.driver_reaction_s)
+                          for m, t in zip(tests, c.tests, strict=True)],
+        "unexplained": {k: v for k, v in rep.unexplained.items() if k != "shapes"},
+    }

@@ -161,7 +161,7 @@ def gap(
         artifacts.write_table(cand, folder / "candidates.parquet", schema="gap_candidates/1", sources=src,
                               config=config),
         artifacts.write_table(acc_table, folder / "accepted.parquet", schema="gap_accepted/1", sources=src,
-                              config=config, meta={"accepted": accepted}),
+                              config=config, meta={"accepted": accepted, "unexplained": rep.unexplained}),
         artifacts.write_table(per_test, folder / "gap_per_test.parquet", schema="gap_per_test/1", sources=src,
                               config=config),
         artifacts.write_table(regions, folder / "regions.parquet", schema="gap_regions/1", sources=src,
@@ -178,6 +178,7 @@ def gap(
     before, after = rep.summary(rep.before), rep.summary(rep.after)
     wins = rep.windows[rep.windows.significant].to_dict(orient="records")
     summary = {"accepted": accepted, "gap_before": before, "gap_after": after, "windows": wins,
+               "unexplained": rep.unexplained,
                "model_config": str(model_path) if model_path else None,
                "artifacts": [str(w) for w in written], "figure": str(figure)}
     lines = []
@@ -201,6 +202,13 @@ def gap(
         lines.append(f"model with the accepted effects: {model_path}")
     else:
         lines.append("no missing effect found")
+    left = rep.unexplained
+    if left.get("unexplained"):
+        shape = left["shapes"].get(left["signature"], {})
+        size = f", size {shape['size']:+.3g}" if shape else ""
+        lines.append(f"unexplained: {left['fuel_gap_g']:+.1f} g ({left['fuel_gap_pct']:+.2f} %, model − measured) "
+                     f"of {rep.primary_cycle} fuel is left after the accepted effects; its torque signature is "
+                     f"{left['signature']}{size} ({left['signature_meaning']})")
     lines.append(f"artifacts: {folder}")
     if any(math.isnan(v) for c in before.values() for v in c.values() if isinstance(v, float)):
         warn("some gap figures are missing (a channel the measure needs is absent)")

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy.signal import lfilter
 
 from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.constants import G_MPS2, KPH_PER_MPH
@@ -95,12 +96,11 @@ def meter_lag(values: np.ndarray, period_s: float, time_constant_s: float) -> np
     if time_constant_s <= 0.0:
         return values.copy()
     a = math.exp(-period_s / time_constant_s)
-    out = np.empty_like(values)
-    state = values[0]
-    for i, x in enumerate(values):
-        state = a * state + (1.0 - a) * x
-        out[i] = state
-    return out
+    x = np.asarray(values, float)
+    if x.size == 0:
+        return x.copy()
+    # y[i] = a y[i-1] + (1 - a) x[i], starting from y[-1] = x[0]
+    return lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])[0]
 
 
 def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:

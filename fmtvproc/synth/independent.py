@@ -8,7 +8,7 @@ whose parameters differ from the configs' the way a real truck's do:
 - lock-up in 2nd at 6-9 km/h (the configs say 5), another converter (K at stall 56-70, coupling at SR
   0.82-0.9, stall torque ratio 1.9-2.1);
 - shifts scattered around the study's §4.4 schedule, taken 0.1-0.4 s after the speed, lasting 0.5-0.9 s with
-  the torque dipping to 60-90 %;
+  the engine's torque cut to 60-90 % (torque management);
 - road load from its own coefficients (the coast-down stage's figures stand for the campaign's road-load fit:
   the still-air A, B, C at 20 °C and 98.21 kPa within 0.5 %, docs/coastdown.md), the oval's curves climbing
   1:380-1:460, a 0.3-2 m/s wind of the day with gusts, a fuel meter 1-2 s behind the engine;

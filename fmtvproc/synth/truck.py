@@ -12,7 +12,8 @@ and differs from it in form wherever a real truck would:
 - converter: a capacity factor K(SR) = K_stall / sqrt(1 - (SR/SR_c)^p) and a linear torque ratio, lock-up per
   gear at speeds of its own, engaged over a slipping clutch;
 - gearbox: speed-based shifts that wait ``shift_delay_s`` after the threshold, take ``shift_s`` with the
-  transmitted torque dipping to ``shift_torque_frac`` and the engine slipping between the two ratios;
+  engine's torque above its losses cut to ``shift_torque_frac`` (the gearbox's torque management) and the engine
+  slipping between the two ratios;
 - road: rolling resistance scaling with the carried mass and with temperature as exp(-k (T - 20)), aero drag
   with yaw Cd(Y) = Cd0 (1 + g sin²Y) in the day's gusting wind on the oval's headings, the oval's grade;
 - a driver with feed-forward and a reaction delay, service brakes, a road-speed limiter of its own form.
@@ -233,6 +234,9 @@ def _loop(target_kph, stride, dt, mass, j_wheel, radius, axle, eta_axle, brake_c
         if rpm >= max_rpm:
             t_ind = min(t_ind, t_fr + t_acc + t_loss)
         t_ind = min(t_ind, t_wot + t_fr)
+        if shift_left > 0.0 and t_ind > t_fr + t_acc + t_loss:
+            # torque management: the gearbox asks the engine for less torque through the shift
+            t_ind = t_fr + t_acc + t_loss + (t_ind - t_fr - t_acc - t_loss) * shift_frac
         if fuel <= 0.0 and t_ind > 0.0:
             fuel = t_ind * we / (_eta(rpm, t_ind, eta_peak, eta_curv, eta_part, eta_part_t) * LHV_J_PER_KG) * 3600.0
         t_net = t_ind - t_fr - t_acc - t_loss  # at the flywheel
@@ -260,8 +264,6 @@ def _loop(target_kph, stride, dt, mass, j_wheel, radius, axle, eta_axle, brake_c
             we += (t_net - t_pump - t_clutch) / j_eng * dt
             we = max(we, 300.0 * RAD_S_PER_RPM)
             j_out += j_gbox[gsel - 1] * (ratio * axle / radius) ** 2
-        if shift_left > 0.0:
-            t_in *= shift_frac
         f_wheel = t_in * ratio * axle / radius
         f_wheel = f_wheel * eff * eta_axle if f_wheel >= 0.0 else f_wheel / (eff * eta_axle)
         # --- road

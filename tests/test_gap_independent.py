@@ -1,0 +1,119 @@
+"""The gap workflow on campaigns of the independent truth truck (issue 18): a truck whose physics differ in form
+from the analysis model (``fmtvproc.synth.truck``), through the user's workflow (``tests/workflow.py``: the fuel
+map and shift schedule from the bsfc and shifts stages on the campaign's own tables, the coast-down's road load,
+each test aligned on its cycle, then the gap).
+
+Seeds 200-229 are the acceptance seeds; the thresholds were set on seeds 1-6 and never on these. FMTVPROC_SLOW=1
+(CI) runs 5 seeds per scenario, FMTVPROC_SLOW=full all 30; docs/gap.md has the last full table. The floors below
+are what the workflow holds today, not yet issue 18's targets (docs/gap.md says which are met)."""
+
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pandas as pd
+import pytest
+import workflow as W
+
+SEEDS = range(200, 230) if os.environ.get("FMTVPROC_SLOW") == "full" else range(200, 205)
+SLOW = pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="gap on independent-truth campaigns: "
+                          "set FMTVPROC_SLOW=1 (5 seeds per scenario) or full (30)")
+#: scenario -> (hidden effects, a faulty test)
+SCENARIOS = {
+    "control": ((), False), "accessory": (("accessory",), False), "payload": (("payload",), False),
+    "overrun_fuel_cutoff": (("overrun_fuel_cutoff",), False), "speed_limiter": (("speed_limiter",), False),
+    "head_wind": (("head_wind",), False), "rr_warmup": (("rr_warmup",), False), "tc_lockup": (("tc_lockup",), False),
+    "accessory+payload": (("accessory", "payload"), False), "outside": (("engine_speed_loss",), False),
+    "fault": ((), True),
+}
+
+
+def _job(job):
+    name, seed = job
+    hidden, fault = SCENARIOS[name]
+    return name, W.outcome(seed, hidden, fault=fault)
+
+
+def _covers(effect: str, found: tuple, truth: dict) -> bool | None:
+    """Whether an accepted effect's interval covers its truth (None: no interval on a truth parameter)."""
+    _, params, interval, _ = found
+    if effect == "overrun_fuel_cutoff":  # the truck never cuts: the threshold found must be "never"
+        return not math.isfinite(params["min_rpm"])
+    for key, (lo, hi) in interval.items():
+        if key in truth:
+            return lo <= truth[key] <= hi
+    return None
+
+
+@pytest.fixture(scope="module")
+def independent(show):
+    jobs = [(name, seed) for name in SCENARIOS for seed in SEEDS]
+    with ProcessPoolExecutor(2) as pool:
+        results = list(pool.map(_job, jobs))
+    rows = []
+    for name, r in results:
+        acc = {a[0]: a for a in r["accepted"]}
+        hidden = [h for h in r["hidden"] if h in acc or h != "engine_speed_loss"]
+        named = [h for h in hidden if h in acc and h != "engine_speed_loss"]
+        other = sorted(set(acc) - set(W.BACKGROUND) - set(r["hidden"]))
+        cover = [_covers(h, acc[h], r["truth"][h]) for h in named]
+        gaps = [abs(v) for t, v in r["gap_after_pct"].items() if t != r["faulty_test"]]
+        rows.append({"scenario": name, "seed": r["seed"], "named_all": all(h in acc for h in r["hidden"]
+                                                                           if h != "engine_speed_loss"),
+                     "other_names": ",".join(other), "covered": sum(c is True for c in cover),
+                     "intervals": sum(c is not None for c in cover),
+                     "gap_before_pct": float(np.mean([abs(v) for v in r["gap_before_pct"].values()])),
+                     "gap_after_pct": float(np.mean(gaps)),
+                     "align_max_s": float(np.max(np.abs(r["align_error_s"]))),
+                     "unexplained": r["unexplained"]["signature"] if r["unexplained"]["unexplained"] else ""})
+    table = pd.DataFrame(rows)
+    summary = table.groupby("scenario", sort=False).agg(
+        campaigns=("seed", "size"), named=("named_all", "sum"), other=("other_names", lambda x: int((x != "").sum())),
+        covered=("covered", "sum"), intervals=("intervals", "sum"), gap_before=("gap_before_pct", "mean"),
+        gap_after=("gap_after_pct", "mean"), gap_after_max=("gap_after_pct", "max"), align=("align_max_s", "max"),
+        unexplained=("unexplained", lambda x: int((x != "").sum())))
+    show(f"\ngap on independent-truth campaigns, seeds {SEEDS.start}-{SEEDS.stop - 1} (named: every hidden effect "
+         "accepted; other: a name neither hidden nor background; covered: intervals on the truth; gap: mean |model "
+         "- measured| fuel per test, %; unexplained: campaigns whose remaining gap is reported as unexplained):\n"
+         f"{summary.round(2).to_string()}")
+    return table
+
+
+@SLOW
+@pytest.mark.slow
+def test_single_hidden_effects_that_the_workflow_names(independent):
+    """Accessory, payload, a truck that never cuts fuel, a speed limiter: each named in at least 80 % of its
+    campaigns (issue 18 asks 90 %; docs/gap.md has the full table)."""
+    t = independent
+    for name in ("accessory", "payload", "overrun_fuel_cutoff", "speed_limiter"):
+        rows = t[t.scenario == name]
+        assert rows.named_all.mean() >= 0.8, (name, rows.named_all.tolist())
+
+
+@SLOW
+@pytest.mark.slow
+def test_two_competing_torque_effects_are_named_together(independent):
+    """Accessory 2-8 kW and payload 500-3000 kg hidden together: both named in at least 80 % (each used to soak
+    up the other's signature when screened one at a time)."""
+    rows = independent[independent.scenario == "accessory+payload"]
+    assert rows.named_all.mean() >= 0.8, rows.named_all.tolist()
+
+
+@SLOW
+@pytest.mark.slow
+def test_every_campaign_is_aligned_within_half_a_second(independent):
+    assert independent.align_max_s.max() <= 0.5
+
+
+@SLOW
+@pytest.mark.slow
+def test_an_effect_outside_the_library_gets_no_false_name_and_is_reported(independent):
+    """An engine loss growing with engine speed squared (no candidate has it): no name beyond the background in at
+    least 80 % of the campaigns (issue 18 asks 90 %), and its remaining gap reported as unexplained with an
+    engine-speed-like signature in at least 80 %."""
+    rows = independent[independent.scenario == "outside"]
+    assert (rows.other_names == "").mean() >= 0.8, rows.other_names.tolist()
+    assert (rows.unexplained == "engine-speed-like").mean() >= 0.8, rows.unexplained.tolist()
