@@ -1055,6 +1055,39 @@ def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, 
             "shapes": signature, "torque_residual_mean_nm": float(np.mean(r)) if r.size else math.nan}
 
 
+#: [N] a test whose own constant force at the wheels differs from the other tests' by more than this is a
+#: test-specific anomaly (a dragging brake, a tyre of its own); tests of one truck on one track differ by tens of
+#: newtons (their tyres ±1 %, the day's wind), a dragging brake by hundreds
+ANOMALY_FORCE_N = 150.0
+
+
+def anomalies(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, density: float,
+              settings: GapSettings) -> list[dict]:
+    """Tests whose torque residual carries a constant force of their own: each test's force-like size (the
+    least-squares force at the wheels, N, on its torque samples, residual measured − model) against the median of
+    all tests'. Needs three tests or more; at most a third of them can be odd."""
+    if len(tests) < 3:
+        return []
+    sizes = {}
+    for m in tests:
+        p = model_of(m)
+        kin = simulate(p, m, driver, dt_s, dynamic=False).kinematic
+        y, mk = measure("torque", m, Runs(kinematic=kin, dynamic=None), density)
+        r = m.table["engine_torque_nm"].to_numpy(float) - y
+        x = _shapes(p, m, kin, len(m.table))["force-like"]
+        ok = mk & np.isfinite(r) & np.isfinite(x)
+        if ok.sum() >= 100:
+            sizes[m.test] = float(x[ok] @ r[ok]) / float(x[ok] @ x[ok])
+    if len(sizes) < 3:
+        return []
+    centre = float(np.median(list(sizes.values())))  # robust to one odd test of three
+    out = [{"test": test, "signature": "force-like", "size_n": size - centre,
+            "window_s": [0.0, float(tests[0].cycle.duration_s)]}
+           for test, size in sizes.items() if abs(size - centre) > ANOMALY_FORCE_N]
+    # a campaign-wide effect is not an anomaly: at most a third of the tests can be odd
+    return out if len(out) <= len(sizes) // 3 else []
+
+
 @dataclass(frozen=True, eq=False)
 class GapReport:
     """Everything ``fmtvproc gap`` reports."""
@@ -1070,6 +1103,7 @@ class GapReport:
     traces_before: dict
     traces_after: dict
     unexplained: dict = field(default_factory=dict)  # what the accepted effects leave (``unexplained``)
+    anomalies: list = field(default_factory=list)  # test-specific anomalies, left out of the search
 
     def summary(self, table: pd.DataFrame) -> dict:
         """Mean over tests per cycle: fuel gap [g, %], torque and fuel-rate RMSE (overall and held-out)."""
@@ -1087,6 +1121,10 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
     counts = pd.Series([m.cycle.name for m in tests]).value_counts()
     primary = str(sorted(counts[counts == counts.max()].index)[0])
     fit_tests = [m for m in tests if m.cycle.name == primary]
+    odd = anomalies(model_with(base_p, []), fit_tests, driver, dt_s, density, settings)
+    if odd and progress:
+        progress("test-specific anomalies, left out of the search: " + ", ".join(a["test"] for a in odd))
+    fit_tests = [m for m in fit_tests if m.test not in {a["test"] for a in odd}]
     result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress)
     before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, density, settings)
     after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, density, settings)
@@ -1094,4 +1132,4 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
     return GapReport(search=result, primary_cycle=primary, before=before, after=after, regions_before=reg_b,
                      regions_after=reg_a, windows=windows(tests, tr_b, density, settings),
                      windows_after=windows(tests, tr_a, density, settings), traces_before=tr_b, traces_after=tr_a,
-                     unexplained=left)
+                     unexplained=left, anomalies=odd)

@@ -68,16 +68,18 @@ def independent(show):
                      "gap_before_pct": float(np.mean([abs(v) for v in r["gap_before_pct"].values()])),
                      "gap_after_pct": float(np.mean(gaps)),
                      "align_max_s": float(np.max(np.abs(r["align_error_s"]))),
-                     "unexplained": r["unexplained"]["signature"] if r["unexplained"]["unexplained"] else ""})
+                     "unexplained": r["unexplained"]["signature"] if r["unexplained"]["unexplained"] else "",
+                     "localized": r["anomalies"] == ([r["faulty_test"]] if r["faulty_test"] else [])})
     table = pd.DataFrame(rows)
     summary = table.groupby("scenario", sort=False).agg(
         campaigns=("seed", "size"), named=("named_all", "sum"), other=("other_names", lambda x: int((x != "").sum())),
         covered=("covered", "sum"), intervals=("intervals", "sum"), gap_before=("gap_before_pct", "mean"),
         gap_after=("gap_after_pct", "mean"), gap_after_max=("gap_after_pct", "max"), align=("align_max_s", "max"),
-        unexplained=("unexplained", lambda x: int((x != "").sum())))
+        unexplained=("unexplained", lambda x: int((x != "").sum())), localized=("localized", "sum"))
     show(f"\ngap on independent-truth campaigns, seeds {SEEDS.start}-{SEEDS.stop - 1} (named: every hidden effect "
          "accepted; other: a name neither hidden nor background; covered: intervals on the truth; gap: mean |model "
-         "- measured| fuel per test, %; unexplained: campaigns whose remaining gap is reported as unexplained):\n"
+         "- measured| fuel per test, %, the faulty test left out; unexplained: campaigns whose remaining gap is "
+         "reported as unexplained; localized: the faulty test flagged and no other):\n"
          f"{summary.round(2).to_string()}")
     return table
 
@@ -117,3 +119,14 @@ def test_an_effect_outside_the_library_gets_no_false_name_and_is_reported(indepe
     rows = independent[independent.scenario == "outside"]
     assert (rows.other_names == "").mean() >= 0.8, rows.other_names.tolist()
     assert (rows.unexplained == "engine-speed-like").mean() >= 0.8, rows.unexplained.tolist()
+
+
+@SLOW
+@pytest.mark.slow
+def test_a_faulty_test_is_localized_and_no_sound_test_is_flagged(independent):
+    """One test of three drags a brake (250-600 N): flagged as a test-specific anomaly, alone, in at least 90 %
+    (issue 18's figure), and no test of the other campaigns is flagged in at least 90 % of them."""
+    fault = independent[independent.scenario == "fault"]
+    assert fault.localized.mean() >= 0.9, fault.localized.tolist()
+    sound = independent[independent.scenario != "fault"]
+    assert sound.localized.mean() >= 0.9, sound[~sound.localized][["scenario", "seed"]].values.tolist()

@@ -81,4 +81,5 @@ def outcome(seed: int, hidden: tuple[str, ...] = (), *, fault: bool = False, n_t
         "align_error_s": [m.alignment.offset_s - (t.cycle_start_s + t.driver_reaction_s)
                           for m, t in zip(tests, c.tests, strict=True)],
         "unexplained": {k: v for k, v in rep.unexplained.items() if k != "shapes"},
+        "anomalies": [a["test"] for a in rep.anomalies],
     }

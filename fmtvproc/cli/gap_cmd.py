@@ -161,7 +161,8 @@ def gap(
         artifacts.write_table(cand, folder / "candidates.parquet", schema="gap_candidates/1", sources=src,
                               config=config),
         artifacts.write_table(acc_table, folder / "accepted.parquet", schema="gap_accepted/1", sources=src,
-                              config=config, meta={"accepted": accepted, "unexplained": rep.unexplained}),
+                              config=config, meta={"accepted": accepted, "unexplained": rep.unexplained,
+                                                   "anomalies": rep.anomalies}),
         artifacts.write_table(per_test, folder / "gap_per_test.parquet", schema="gap_per_test/1", sources=src,
                               config=config),
         artifacts.write_table(regions, folder / "regions.parquet", schema="gap_regions/1", sources=src,
@@ -178,7 +179,7 @@ def gap(
     before, after = rep.summary(rep.before), rep.summary(rep.after)
     wins = rep.windows[rep.windows.significant].to_dict(orient="records")
     summary = {"accepted": accepted, "gap_before": before, "gap_after": after, "windows": wins,
-               "unexplained": rep.unexplained,
+               "unexplained": rep.unexplained, "anomalies": rep.anomalies,
                "model_config": str(model_path) if model_path else None,
                "artifacts": [str(w) for w in written], "figure": str(figure)}
     lines = []
@@ -202,6 +203,9 @@ def gap(
         lines.append(f"model with the accepted effects: {model_path}")
     else:
         lines.append("no missing effect found")
+    for a in rep.anomalies:
+        lines.append(f"test {a['test']}: a constant force of its own, {a['size_n']:+.0f} N at the wheels against the "
+                     "other tests (a dragging brake?): left out of the search, its gap shown with the others")
     left = rep.unexplained
     if left.get("unexplained"):
         shape = left["shapes"].get(left["signature"], {})
