@@ -1121,11 +1121,15 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
     counts = pd.Series([m.cycle.name for m in tests]).value_counts()
     primary = str(sorted(counts[counts == counts.max()].index)[0])
     fit_tests = [m for m in tests if m.cycle.name == primary]
-    odd = anomalies(model_with(base_p, []), fit_tests, driver, dt_s, density, settings)
-    if odd and progress:
-        progress("test-specific anomalies, left out of the search: " + ", ".join(a["test"] for a in odd))
-    fit_tests = [m for m in fit_tests if m.test not in {a["test"] for a in odd}]
     result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress)
+    # a test that keeps a constant force of its own once the campaign's effects are in is left out, and the search
+    # runs again without it (campaign-wide effects such as the oval's climb differ between tests before)
+    odd = anomalies(model_with(base_p, result.accepted), fit_tests, driver, dt_s, density, settings)
+    if odd:
+        if progress:
+            progress("test-specific anomalies, left out of the search: " + ", ".join(a["test"] for a in odd))
+        fit_tests = [m for m in fit_tests if m.test not in {a["test"] for a in odd}]
+        result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress)
     before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, density, settings)
     after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, density, settings)
     left = unexplained(model_with(base_p, result.accepted), fit_tests, after, tr_a, density, settings)

@@ -161,8 +161,10 @@ def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: f
     chosen, scores = _best(sets, sums, penalty)
     chosen, sets = _significant(chosen, sets, scores, s, r, block, allowed, z_min, lags)
     inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed)
-    low = {c for c in chosen if inclusion[c] < inclusion_min}
-    if low:
+    for _ in range(k):  # until every member is included often enough
+        low = {c for c in chosen if inclusion[c] < inclusion_min}
+        if not low:
+            break
         sets = [t for t in sets if not low & set(t)]
         chosen, sets = _significant(min(sets, key=scores.get), sets, scores, s, r, block, allowed, z_min, lags)
         inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed)

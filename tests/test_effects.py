@@ -47,17 +47,23 @@ def test_head_wind_adds_aero_drag_on_relative_speed(base):
     assert 0.1 < base.road_load_f2_aero_n_per_kph2 < 0.30751  # aero share of the study's C (assumed Cd A)
 
 
-def test_payload_adds_mass_only_to_acceleration_and_grade(base):
-    """At steady speed on level ground payload changes nothing; accelerating it needs m a more."""
+def test_payload_loads_the_tyres_and_adds_mass_to_acceleration(base):
+    """At steady speed on level ground payload raises the rolling part of the road load (f0 + f1 V at 70 km/h)
+    by the mass ratio, the aero and mechanical f2 not at all; accelerating it needs m a more on top."""
     heavy = E.Payload(2269.0).apply(base)  # the M1078's max payload (study §3.1)
-    assert wheel_force(cruise(heavy)) == pytest.approx(wheel_force(cruise(base)), rel=1e-12)
+    k = (base.mass_kg + 2269.0) / base.mass_kg
+    rolling = base.road_load_f0_n + base.road_load_f1_n_per_kph * 70.0
+    assert wheel_force(cruise(heavy)) - wheel_force(cruise(base)) == pytest.approx((k - 1.0) * rolling, rel=1e-9)
     c = DriveCycle(name="a", time_s=np.array([0.0, 10.0, 20.0]), speed_kph=np.array([40.0, 50.0, 50.0]),
                    path=Path("a"))
     f_light = S.simulate_cycle(base, c, method="kinematic").table
     f_heavy = S.simulate_cycle(heavy, c, method="kinematic").table
     sel = (f_light.time_s > 2) & (f_light.time_s < 8) & (f_light.gear_selected == f_heavy.gear_selected)
-    diff = (f_heavy.wheel_force_n - f_light.wheel_force_n)[sel].mean()
-    assert diff == pytest.approx(2269.0 * (10 / 3.6) / 10.0, rel=1e-6)
+    diff = (f_heavy.wheel_force_n - f_light.wheel_force_n)[sel].to_numpy()
+    v = f_light.vehicle_speed_kph[sel].to_numpy()
+    extra_rolling = (k - 1.0) * (base.road_load_f0_n + base.road_load_f1_n_per_kph * v)
+    # 1e-3: the solver books the rolling force at the step's mean speed, the table holds the speed at its end
+    assert np.mean(diff - extra_rolling) == pytest.approx(2269.0 * (10 / 3.6) / 10.0, rel=1e-3)
 
 
 def test_accessory_takes_its_power_off_the_engine(base):

@@ -90,9 +90,10 @@ def sample_gap(sample_params, tmp_path_factory):
 def test_shipped_campaign_end_to_end(sample_gap):
     """CAN logs -> decode -> fitted road load, map and schedule -> gap. The emulator's truth carries what the
     default model leaves out (sample_logs/.../truth.toml): a fuel-meter lag of 1.649 s, an accessory load of
-    3.46 kW (6.98 kW more on test 021709_0005, so 4.46 kW on the mean of the 7 tests), curves that climb
-    1:415, and the hidden high-speed effect, a road-speed limiter at 86 km/h on the drive-cycle days (the
-    truck falls behind the FTP-72 between 200 and 300 s, where the study's model disagreed with its truck).
+    3.46 kW and 6.98 kW more on test 021709_0005 (the study's outlier test), curves that climb 1:415, and the
+    hidden high-speed effect, a road-speed limiter at 86 km/h on the drive-cycle days (the truck falls behind the
+    FTP-72 between 200 and 300 s, where the study's model disagreed with its truck). The outlier's extra load is
+    its own: the test is localized and left out of the search, so the accessory is the other six tests' 3.46 kW.
     Tolerances: the lag within one grid step (0.25 s); the accessory within 10 % (the fitted map's own error of
     ~1.8 % of fuel, docs/bsfc.md, lands partly on the torque measure); the climb within 30 % (a 0.24 % grade is
     worth ~200 N at the wheels, the size of the road-load and map errors the torque residual also carries); the
@@ -101,14 +102,16 @@ def test_shipped_campaign_end_to_end(sample_gap):
     truth = tomllib.loads((SAMPLE / "truth.toml").read_text())["truth"]
     got = {a["effect"]: a["params"] for a in summary["accepted"]}
     assert {"fuel_meter_lag", "accessory", "grade", "speed_limiter"} <= set(got)
+    assert [a["test"] for a in summary["anomalies"]] == [truth["outlier_test"]]
     assert got["speed_limiter"]["limit_kph"] == pytest.approx(truth["speed_limiter_kph"], abs=1.0)
     assert got["fuel_meter_lag"]["time_constant_s"] == pytest.approx(1.649, abs=0.25)
-    assert got["accessory"]["power_kw"] == pytest.approx(3.4607 + 6.9779 / 7, rel=0.10)
+    assert got["accessory"]["power_kw"] == pytest.approx(3.4607, rel=0.10)
     assert got["grade"]["curve_grade"] == pytest.approx(1 / 414.9, rel=0.30)
     before, after = summary["gap_before"]["ftp72"], summary["gap_after"]["ftp72"]
     assert abs(after["fuel_gap_pct"]) < abs(before["fuel_gap_pct"]) / 3
+    assert abs(summary["unexplained"]["fuel_gap_pct"]) < 1.0  # the six fitted tests
     assert after["torque_rmse_nm"] < before["torque_rmse_nm"]
-    assert set(summary) >= {"accepted", "gap_before", "gap_after", "windows"}
+    assert set(summary) >= {"accepted", "gap_before", "gap_after", "windows", "unexplained", "anomalies"}
     for a in summary["accepted"]:
         assert a["win_rate"] >= 0.9 and set(a["interval"])
 

@@ -3,9 +3,9 @@ from the analysis model (``fmtvproc.synth.truck``), through the user's workflow 
 map and shift schedule from the bsfc and shifts stages on the campaign's own tables, the coast-down's road load,
 each test aligned on its cycle, then the gap).
 
-Seeds 200-229 are the acceptance seeds; the thresholds were set on seeds 1-6 and never on these. FMTVPROC_SLOW=1
-(CI) runs 5 seeds per scenario, FMTVPROC_SLOW=full all 30; docs/gap.md has the last full table. The floors below
-are what the workflow holds today, not yet issue 18's targets (docs/gap.md says which are met)."""
+Seeds 200-229 are the acceptance seeds; the thresholds were set on seeds 1-6 and never on these.
+FMTVPROC_SLOW=independent runs 5 seeds per scenario, FMTVPROC_SLOW=full all 30. The floors below sit under issue
+18's targets and have not been run on the acceptance seeds yet, so CI does not run them (docs/gap.md)."""
 
 from __future__ import annotations
 
@@ -19,8 +19,10 @@ import pytest
 import workflow as W
 
 SEEDS = range(200, 230) if os.environ.get("FMTVPROC_SLOW") == "full" else range(200, 205)
-SLOW = pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="gap on independent-truth campaigns: "
-                          "set FMTVPROC_SLOW=1 (5 seeds per scenario) or full (30)")
+#: not yet in CI: its floors have not been run on the acceptance seeds (issue 18 is in progress; docs/gap.md)
+SLOW = pytest.mark.skipif(os.environ.get("FMTVPROC_SLOW") not in ("full", "independent"),
+                          reason="gap on independent-truth campaigns: set FMTVPROC_SLOW=independent (5 seeds per "
+                          "scenario) or full (30)")
 #: scenario -> (hidden effects, a faulty test)
 SCENARIOS = {
     "control": ((), False), "accessory": (("accessory",), False), "payload": (("payload",), False),

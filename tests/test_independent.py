@@ -75,7 +75,7 @@ def test_fuel_cut_off_waits_for_its_delay_and_stops_below_its_speed():
     delay has passed; fuelled at the idle quantity per revolution before the delay and below the speed."""
     truck = replace(I.draw_truck(np.random.default_rng(2)), fuel_cutoff_min_rpm=1200.0, fuel_cutoff_delay_s=1.5)
     t = np.arange(0.0, 230.0, TR.STEP_S)
-    target = np.interp(t, [0, 70, 120, 200, 230], [0, 80, 80, 0, 0])
+    target = np.interp(t, [0, 70, 120, 160, 230], [0, 80, 80, 0, 0])
     tab = _level_still(truck, target)
     released = (tab.accel_pedal_pct == 0).to_numpy()
     run = np.zeros(len(tab))  # [s] time since the pedal was last pressed

@@ -204,8 +204,8 @@ def gap(
     else:
         lines.append("no missing effect found")
     for a in rep.anomalies:
-        lines.append(f"test {a['test']}: a constant force of its own, {a['size_n']:+.0f} N at the wheels against the "
-                     "other tests (a dragging brake?): left out of the search, its gap shown with the others")
+        lines.append(f"test {a['test']}: a load of its own, {a['size_n']:+.0f} N at the wheels against the other tests "
+                     "(a dragging brake, a load switched on): left out of the search, its gap shown with the others")
     left = rep.unexplained
     if left.get("unexplained"):
         shape = left["shapes"].get(left["signature"], {})
