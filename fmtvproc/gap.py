@@ -145,30 +145,6 @@ class Candidate:
         return ok and self.bounds[0] <= amplitude <= self.bounds[1]
 
 
-def lockup_later(p: SimParams, delay_kph: float):
-    """The converter lock-up schedule with every gear that locks at a speed locking ``delay_kph`` [km/h] later."""
-    speeds = np.array(p.lockup_kph, float)
-    finite = np.isfinite(speeds) & (speeds > 0)
-    speeds[finite] += delay_kph
-    return E.LockupSchedule(tuple(speeds))
-
-
-def lockup_at(p: SimParams, lockup_kph: float):
-    """The converter lock-up schedule with the converter gears (those that lock at a finite positive speed)
-    locking up at ``lockup_kph`` [km/h]."""
-    speeds = np.array(p.lockup_kph, float)
-    converter = np.isfinite(speeds) & (speeds > 0)
-    speeds[converter] = lockup_kph
-    return E.LockupSchedule(tuple(speeds))
-
-
-def _cutoff(rate_kgph: float, min_rpm: float, delay_s: float):
-    """Fuel cut-off above ``min_rpm`` after ``delay_s`` (inf: never), fuelled overrun at ``rate_kgph``."""
-    if not math.isfinite(min_rpm):
-        return E.OverrunFuelCutoff(False, overrun_kgph=rate_kgph)
-    return E.OverrunFuelCutoff(True, min_rpm=min_rpm, delay_s=delay_s, overrun_kgph=rate_kgph)
-
-
 #: [rpm] the fuel cut-off's engine-speed thresholds tried (inf: the truck never cuts fuel)
 CUTOFF_MIN_RPM = (900.0, 1050.0, 1200.0, 1400.0, 1700.0, math.inf)
 CUTOFF_DELAY_S = (0.0, 0.6, 1.2)
@@ -199,12 +175,12 @@ def library(track: Track) -> tuple[Candidate, ...]:
                   grid={"time_constant_s": tuple(np.arange(0.25, 4.01, 0.25))},
                   param_bounds={"time_constant_s": (0.0, 10.0)}, description="a first-order lag of the fuel meter"),
         Candidate("overrun_fuel_cutoff", "overrun_fuel", "overrun_kgph", 1.0, (0.05, 6.0),
-                  lambda a, ctx, min_rpm, delay_s: _cutoff(a, min_rpm, delay_s),
+                  lambda a, ctx, min_rpm, delay_s: E.OverrunFuelCutoff.at(min_rpm, delay_s, a),
                   grid={"min_rpm": CUTOFF_MIN_RPM, "delay_s": CUTOFF_DELAY_S},
                   description="the fuel cut-off on overrun acts only above an engine speed and after a delay (or "
                               "never); the engine is fuelled at a rate of its own where it does not"),
         Candidate("tc_lockup", "engine_speed", "scale", 1.0, (0.0, math.inf),
-                  lambda a, ctx, lockup_kph: lockup_at(ctx["params"], lockup_kph),
+                  lambda a, ctx, lockup_kph: E.lockup_at(ctx["params"], lockup_kph),
                   grid={"lockup_kph": (3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 15.0, 18.0, 21.0)},
                   param_bounds={"lockup_kph": (0.0, 40.0)},
                   description="the converter gears lock up at another speed than the shift sequence says"),

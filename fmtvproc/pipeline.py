@@ -7,8 +7,8 @@ commands on the same inputs give the same bytes (DESIGN.md §1), so the two ways
 
 Every target is an artifact. A decode step per test: touching one recording re-decodes that test and then the
 stages that read it, nothing else. The parameter stages read the tests of their kind; ``simulate`` reads configs
-only; ``gap`` and ``variants`` read the parameters; ``report`` reads everything. Figures are side outputs of the
-step that draws them; the Parquet tables are what a step is judged by.
+only; ``gap`` reads the parameters, ``variants`` the parameters and the gap's accepted effects; ``report`` reads
+everything. Figures are side outputs of the step that draws them; the Parquet tables are what a step is judged by.
 """
 
 from __future__ import annotations
@@ -156,7 +156,9 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
     if runs and cycles:
         fitted = [*roadload, *fuel_map, *schedule]
         add("gap", "gap", ("gap",), [*cycles, *fitted, manifest_path, *configs], out("gap", GAP_TABLES))
-        add("variants", "variants", ("variants",), [*fitted, *configs], out("sim", VARIANTS_TABLES))
+        # the variants run on the model the gap correlated (its accepted vehicle effects)
+        add("variants", "variants", ("variants",), [*fitted, *out("gap", ["accepted"]), *configs],
+            out("sim", VARIANTS_TABLES))
     add("report", "report", ("report",), [*raw_files, *made_by, *configs], out("report", REPORT_FILES, suffix=""))
     return Plan(campaign=paths.name, ref=ref, manifest=manifest_path, configs=configs, steps=tuple(steps))
 

@@ -771,7 +771,14 @@ def _gap(inp: ReportInputs, study: StudyTables) -> Section:
                                                                       "measure shrinks [%]", "parameters",
                                                                       "95 % interval"), body,
                                  (0, 0, 0, 3, 1, 0, 0)))
-    return Section("gap", title, _status(len(got), len(keys)), missing, (), tuple(tables),
+    paragraphs = []
+    if "gap_per_test" in got:
+        cfg = got["gap_per_test"].config
+        params = ("the campaign's fitted road load, fuel map and measured schedule" if cfg.get("fitted", True)
+                  else "the configs' parameters (--no-fitted)")
+        paragraphs.append(f"Model: {cfg.get('model', 'the analysis model')} with {params}, at each test's own "
+                          "conditions (weather, mass); 'after' adds the accepted effects.")
+    return Section("gap", title, _status(len(got), len(keys)), missing, tuple(paragraphs), tuple(tables),
                    _figures_under(inp, "gap/"))
 
 
@@ -789,6 +796,8 @@ def _amt(inp: ReportInputs, study: StudyTables) -> Section:
         if used_study and used_study != study.variant_study:
             paragraphs.append(f"The variants ran study {used_study}; the study figures are those of "
                               f"{study.variant_study}.")
+        if art.meta.get("model"):
+            paragraphs.append(f"Model: {art.meta['model']}.")
         study_cycle = study.correlation_cycle
         base_study = sv.get(f"variants.{baseline}.fuel_g")
         for cycle in list(dict.fromkeys(t["cycle"].astype(str))):

@@ -52,7 +52,8 @@ BAND_PCT = (2.5, 97.5)
 
 @dataclass(frozen=True, eq=False)
 class Setup:
-    """One variant ready to run: its model, parameters (schedule applied) and how the schedule was made."""
+    """One variant ready to run: its model, parameters (the campaign's and the schedule applied), the model's own
+    parameters (before the campaign's: draws start from them) and how the schedule was made."""
 
     variant: Variant
     model: SimModel
@@ -60,15 +61,21 @@ class Setup:
     schedule: Schedule
     schedule_source: str
     optimization: OptimizationResult | None
+    model_params: SimParams
 
     @property
     def transmission(self) -> str:
         return self.model.parts.transmission.name
 
 
+def _own_params(model: SimModel, variant: Variant, transmission: TransmissionConfig | None = None,
+                axle: float | None = None) -> SimParams:
+    return model.params(transmission=transmission, axle_ratio_overall=axle or variant.axle_ratio_overall)
+
+
 def _base_params(model: SimModel, variant: Variant, campaign: CampaignParams | None,
                  transmission: TransmissionConfig | None = None, axle: float | None = None) -> SimParams:
-    p = model.params(transmission=transmission, axle_ratio_overall=axle or variant.axle_ratio_overall)
+    p = _own_params(model, variant, transmission, axle)
     return campaign.apply(p) if campaign is not None else p
 
 
@@ -87,7 +94,8 @@ def prepare(study: VariantStudy, models: dict, optimize_cycle: DriveCycle, *, ca
     model's schedule, with a note."""
     settings = settings or OptimizerSettings()
     notes: list[str] = []
-    base = {v.name: _base_params(models[v.model], v, campaign) for v in study.variants}
+    own = {v.name: _own_params(models[v.model], v) for v in study.variants}
+    base = {n: campaign.apply(p) if campaign is not None else p for n, p in own.items()}
 
     def measured_of(v: Variant) -> tuple[Schedule, str]:
         tr = models[v.model].parts.transmission.name
@@ -129,7 +137,7 @@ def prepare(study: VariantStudy, models: dict, optimize_cycle: DriveCycle, *, ca
                 notes.append(f"{v.name}: the optimizer stopped after {result.n_iterations} iterations without "
                              "converging")
         setups[v.name] = Setup(variant=v, model=model, params=sched.apply(p), schedule=sched,
-                               schedule_source=source, optimization=result)
+                               schedule_source=source, optimization=result, model_params=own[v.name])
     return setups, notes
 
 
@@ -162,7 +170,7 @@ def evaluate(study: VariantStudy, setups: dict, cycles: dict, *, campaign: Campa
         for k in range(study.draws):
             draw = campaign.draw(rng, transmissions)
             for name, s in setups.items():
-                pk = draw.apply(s.params, campaign.fitted_map, s.transmission)
+                pk = s.schedule.apply(draw.apply(s.model_params, campaign, s.transmission))
                 for cname, cycle in cycles.items():
                     jobs.append((pk, cycle, s.model))
                     keys.append((k, name, cname))
@@ -305,6 +313,18 @@ def wheel_power(p: SimParams, wot_speed_rpm, wot_torque_nm, transfer_ratio: floa
 #: [%] a variant whose distance over a cycle differs from the baseline's by more than this gets a note: its
 #: fuel-mass reduction (the study's basis) then mixes fuel and distance; the mi/gal gain does not
 FOLLOW_NOTE_PCT = 1.0
+
+
+def model_words(fitted: bool, effects: list) -> str:
+    """Which model the variants ran on, in words (the CLI's and the report's line); ``effects``: the records
+    of ``CampaignParams.correlated``."""
+    if not fitted:
+        return "each variant's model config (--no-fitted)"
+    words = "each variant's model config with the campaign's fitted road load and fuel map"
+    if not effects:
+        return words + " (not correlated: no gap effect carried)"
+    return words + ", correlated by the gap stage: " + "; ".join(
+        f"{e['effect']} " + ", ".join(f"{k}={v:.4g}" for k, v in e["params"].items()) for e in effects)
 
 
 def following_notes(table: pd.DataFrame) -> list[str]:

@@ -26,10 +26,19 @@ import numpy as np
 
 from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.config.track import Track
-from fmtvproc.gap import Measured, lockup_later, test_params
+from fmtvproc.gap import Measured, test_params
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.params import SimParams
 from fmtvproc.sim.simulate import Driver, simulate_cycle
+
+
+def lockup_later(p: SimParams, delay_kph: float):
+    """The converter lock-up schedule with every gear that locks at a speed locking ``delay_kph`` [km/h] later."""
+    speeds = np.array(p.lockup_kph, float)
+    finite = np.isfinite(speeds) & (speeds > 0)
+    speeds[finite] += delay_kph
+    return E.LockupSchedule(tuple(speeds))
+
 
 #: the hidden effects' strengths: ranges a seed draws from (clearly detectable on three FTP-72 tests)
 STRENGTHS = {

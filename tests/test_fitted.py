@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pandas as pd
@@ -99,3 +100,80 @@ def test_measured_schedule_is_order_checked_and_gearbox_checked(tmp_path):
 def test_campaign_params_name_the_missing_stage(tmp_path):
     with pytest.raises(InputDataError, match="run fmtvproc coastdown"):
         F.read_campaign_params(tmp_path)
+
+
+def _campaign(tmp_path):
+    """A campaign of the test road load and a flat fuel map (the map does not matter here)."""
+    rl = F.read_road_load(_roadload(tmp_path / "roadload.parquet"))
+    speed, torque = np.array([600.0, 2600.0]), np.array([0.0, 1000.0])
+    fmap = FuelMap("m", "", speed, torque, np.array([[1.0, 40.0], [3.0, 60.0]]), {}, None)
+    ns, nt = np.meshgrid(speed, torque, indexing="ij")
+    fm = F.FittedMap(fuel_map=fmap, coef_scaled=np.zeros(9), cov_scaled=np.diag(np.full(9, 1e-4)),
+                     design=B.design_scaled(ns, nt), carry=np.zeros((2, 2), int))
+    return F.CampaignParams(road_load=rl, fitted_map=fm, sources=())
+
+
+ACCEPTED = [  # as fmtvproc gap writes them (accepted.parquet's meta), in the order accepted
+    {"effect": "fuel_meter_lag", "params": {"time_constant_s": 1.6}},
+    {"effect": "accessory", "params": {"power_kw": 3.5}},
+    {"effect": "grade", "params": {"curve_grade": 0.0024}},
+    {"effect": "payload", "params": {"mass_kg": 1200.0}},
+    {"effect": "speed_limiter", "params": {"limit_kph": 86.0}},
+    {"effect": "head_wind", "params": {"speed_kph": 12.0}},
+    {"effect": "overrun_fuel_cutoff", "params": {"min_rpm": math.inf, "delay_s": 0.0, "overrun_kgph": 2.4}},
+    {"effect": "tc_lockup", "params": {"lockup_kph": 9.0}},
+]
+
+
+def test_the_correlated_model_carries_the_trucks_own_effects_and_not_the_tests(tmp_path):
+    """The gap's accepted effects of the truck (accessory, payload, limiter, cut-off, lock-up) go into the
+    variants; the sensor's, the track's and the day's (meter lag, grade, wind) do not. Payload: on the road load
+    fitted without it, the tyres' part scaled by the mass ratio (effects.Payload)."""
+    own = load_sim_model("fmtv_allison_baseline").params()
+    c = _campaign(tmp_path).correlated_by(ACCEPTED, tmp_path / "accepted.parquet")
+    assert [e["effect"] for e in c.correlated] == ["accessory", "payload", "speed_limiter", "overrun_fuel_cutoff",
+                                                   "tc_lockup"]
+    p = c.apply(own)
+    k = (own.mass_kg + 1200.0) / own.mass_kg
+    assert p.mass_kg == pytest.approx(own.mass_kg + 1200.0)
+    assert p.road_load_f0_n == pytest.approx(730.0 * k) and p.road_load_f1_n_per_kph == pytest.approx(17.0 * k)
+    assert p.accessory_power_w == 3500.0 and p.speed_limit_kph == 86.0 and not p.overrun_fuel_cutoff
+    assert p.overrun_fuel_kgph == 2.4 and p.fuel_meter_lag_s == own.fuel_meter_lag_s
+    assert p.head_wind_kph == own.head_wind_kph and np.array_equal(p.grade_fraction, own.grade_fraction)
+    locks = np.asarray(own.lockup_kph)
+    converter = np.isfinite(locks) & (locks > 0)
+    assert converter.any() and np.all(np.asarray(p.lockup_kph)[converter] == 9.0)
+    assert np.array_equal(np.asarray(p.lockup_kph)[~converter], locks[~converter])
+    amt = c.apply(load_sim_model("fmtv_zf_base_fd").params())  # no converter: nothing to lock
+    assert np.all(np.isinf(amt.lockup_kph)) and amt.accessory_power_w == 3500.0
+    assert c.sources == (tmp_path / "accepted.parquet",)
+
+
+def test_a_draw_of_the_correlated_model_adds_the_payload_once(tmp_path):
+    """A draw replaces the road load by its own and then adds the effects: the mass is the model's plus the payload
+    (not twice), and the tyres' part is the drawn road load's scaled by the mass ratio."""
+    own = load_sim_model("fmtv_allison_baseline").params()
+    c = _campaign(tmp_path).correlated_by(ACCEPTED, tmp_path / "accepted.parquet")
+    d = c.draw(np.random.default_rng(1), ["allison_3700sp"])
+    p = d.apply(own, c, "allison_3700sp")
+    k = (own.mass_kg + 1200.0) / own.mass_kg
+    assert p.mass_kg == pytest.approx(own.mass_kg + 1200.0)
+    assert p.road_load_f0_n == pytest.approx(d.road_load.f0_n * k) and d.road_load.f0_n != 730.0
+    eff, eff0 = np.asarray(p.gear_efficiency), np.asarray(own.gear_efficiency)
+    unclipped = eff < F.GEAR_EFFICIENCY_MAX
+    assert unclipped.any() and np.allclose(eff[unclipped] / eff0[unclipped], d.efficiency_factor["allison_3700sp"])
+
+
+def test_a_gap_run_on_the_configs_parameters_does_not_correlate_the_fitted_model(tmp_path):
+    path = tmp_path / "accepted.parquet"
+    artifacts.write_table(pd.DataFrame({"effect": ["accessory"]}), path, schema="gap_accepted/1",
+                          config={"fitted": False}, meta={"accepted": ACCEPTED[1:2]})
+    with pytest.raises(InputDataError, match="--no-fitted"):
+        F.read_correlation(path)
+    artifacts.write_table(pd.DataFrame({"effect": ["accessory"]}), path, schema="gap_accepted/1",
+                          config={"fitted": True}, meta={})
+    with pytest.raises(InputDataError, match="no accepted effects"):
+        F.read_correlation(path)
+    artifacts.write_table(pd.DataFrame({"effect": ["accessory"]}), path, schema="gap_accepted/1",
+                          config={"fitted": True}, meta={"accepted": ACCEPTED})
+    assert F.read_correlation(path) == ACCEPTED

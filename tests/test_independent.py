@@ -15,6 +15,7 @@ from fmtvproc import gap as G
 from fmtvproc import gap_joint as J
 from fmtvproc.config import load_cycle
 from fmtvproc.cycle_alignment import align
+from fmtvproc.sim import effects as E
 from fmtvproc.synth import independent as I
 from fmtvproc.synth import truck as TR
 
@@ -186,7 +187,7 @@ def test_model_and_truth_lock_up_differ_only_by_the_physical_speed():
 
     p = load_sim_model("fmtv_allison_baseline").params()
     lib = {c.name: c for c in G.library(load_track("apg_oval"))}
-    eff = G.lockup_at(p, 9.0)
+    eff = E.lockup_at(p, 9.0)
     assert [v for v in eff.lockup_kph if math.isfinite(v) and v > 0] == [9.0] * int(
         np.sum(np.isfinite(p.lockup_kph) & (p.lockup_kph > 0)))
     assert lib["tc_lockup"].in_bounds(1.0, 2.4, {"lockup_kph": 9.0})

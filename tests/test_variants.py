@@ -161,3 +161,79 @@ def test_shipped_study_loads():
     s = load_variant_study("study_s7")
     assert s.baseline == "allison_opt" and [v.name for v in s.variants][:2] == ["allison_exp", "allison_opt"]
     assert pd.Series([v.study_fuel_g for v in s.variants]).notna().all()
+
+
+SMALL_STUDY = """name = "small"
+description = "two variants without optimization: the correlation's plumbing"
+baseline = "allison_exp"
+optimize_cycle = "ftp72"
+cycles = ["ftp72"]
+
+[[variant]]
+name = "allison_exp"
+label = "Allison, measured schedule"
+model = "fmtv_allison_baseline"
+schedule = "measured"
+
+[[variant]]
+name = "zf_model"
+label = "ZF 12, its config's schedule"
+model = "fmtv_zf_base_fd"
+schedule = "model"
+
+[uncertainty]
+draws = { value = 3, assumed = "a few: the band is not what is tested" }
+seed = { value = 1, assumed = "fixed" }
+"""
+
+
+def _small_variants(tmp_path, params_dir, gap_dir, *extra):
+    import contextlib
+    import io
+
+    study = tmp_path / "small.toml"
+    study.write_text(SMALL_STUDY)
+    out = tmp_path / f"out{len(list(tmp_path.glob('out*')))}"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = run(["--json", "variants", "--study", str(study), "--params", str(params_dir), "--gap", str(gap_dir),
+                    "--out", str(out), *extra])
+    assert code == 0
+    art = artifacts.read_table(out / "variants.parquet", schema="variants")
+    return art, json.loads(buf.getvalue())
+
+
+def test_the_variants_run_on_the_model_the_gap_correlated(params_dir, tmp_path):
+    """A gap result with a 5 kW accessory, a 70 km/h limiter and a 9 km/h lock-up (written by hand, the gap
+    stage's format): every variant carries the truck's own effects. The baseline burns the accessory's energy
+    (5 kW over the 1372 s of FTP-72: 1.91 kWh) at a diesel's marginal 150-300 g/kWh (the Willans slope of a
+    medium diesel is near 200; overrun, where the accessory is driven for free, and idle widen the range): 286-572
+    g more; the limiter takes the FTP-72's 91 km/h peak off, so the distance falls by more than 1 %; the meter lag
+    (not the truck's) is not carried. --no-correlated and a missing gap result both give the fitted model."""
+    gap = tmp_path / "gap"
+    accepted = [{"effect": "fuel_meter_lag", "params": {"time_constant_s": 30.0}},
+                {"effect": "accessory", "params": {"power_kw": 5.0}},
+                {"effect": "speed_limiter", "params": {"limit_kph": 70.0}},
+                {"effect": "tc_lockup", "params": {"lockup_kph": 9.0}}]
+    artifacts.write_table(pd.DataFrame({"effect": [a["effect"] for a in accepted]}), gap / "accepted.parquet",
+                          schema="gap_accepted/1", config={"fitted": True}, meta={"accepted": accepted})
+    corr, summary = _small_variants(tmp_path, params_dir, gap)
+    plain, _ = _small_variants(tmp_path, params_dir, gap, "--no-correlated")
+    missing, _ = _small_variants(tmp_path, params_dir, tmp_path / "no_gap")
+    assert [e["effect"] for e in summary["correlated"]] == ["accessory", "speed_limiter", "tc_lockup"]
+    assert "correlated by the gap stage: accessory power_kw=5" in corr.meta["model"]
+    assert "not correlated" in plain.meta["model"] and corr.config["correlated"] == summary["correlated"]
+    c, u = corr.table.set_index("variant"), plain.table.set_index("variant")
+    assert missing.table.fuel_g.tolist() == plain.table.fuel_g.tolist()
+    for v in ("allison_exp", "zf_model"):
+        assert c.distance_km[v] < 0.99 * u.distance_km[v], v
+    # on the same distance: the limiter alone would save fuel, so the accessory's share is bounded from the run
+    # without it (the same gap result less the accessory)
+    no_acc = [a for a in accepted if a["effect"] != "accessory"]
+    artifacts.write_table(pd.DataFrame({"effect": [a["effect"] for a in no_acc]}), gap / "accepted.parquet",
+                          schema="gap_accepted/1", config={"fitted": True}, meta={"accepted": no_acc})
+    limited, _ = _small_variants(tmp_path, params_dir, gap)
+    lim = limited.table.set_index("variant")
+    for v in ("allison_exp", "zf_model"):
+        assert 240.0 <= c.fuel_g[v] - lim.fuel_g[v] <= 420.0, (v, c.fuel_g[v] - lim.fuel_g[v])
+        assert lim.distance_km[v] == pytest.approx(c.distance_km[v], rel=2e-3), v

@@ -20,6 +20,7 @@ from fmtvproc.cli.output import OPTIONS, emit, progress, warn
 from fmtvproc.config import load_cycle, load_track
 from fmtvproc.errors import FmtvprocError, NoResultError
 from fmtvproc.paths import campaign_paths
+from fmtvproc.sim import effects as E
 from fmtvproc.sim.model import load_sim_model
 
 
@@ -57,7 +58,7 @@ def _effect_toml(a: G.Accepted, track_path: Path | None, model_p) -> list[str]:
             lines.append("enabled = false")
         lines.append(f"overrun_kgph = {p['overrun_kgph']:.4g}")
     elif a.name == "tc_lockup":
-        speeds = G.lockup_at(model_p, p["lockup_kph"]).lockup_kph  # 0: always locked, negative: never
+        speeds = E.lockup_at(model_p, p["lockup_kph"]).lockup_kph  # 0: always locked, negative: never
         lines.append("lockup_kph = [" + ", ".join(f"{v:.4g}" if math.isfinite(v) else "-1" for v in speeds) + "]")
     return lines
 
@@ -77,10 +78,10 @@ def _write_model(model, accepted: list, track, folder: Path, model_p) -> Path:
                        count=1, flags=re.M)
         ttext = ttext.replace(f'name = "{track.name}"', f'name = "{track.name}_gap"', 1)
         atomic_write(track_path, lambda fh: fh.write(ttext.encode()), make_parents=True)
+    for a in accepted:  # an effect the model already sets is replaced by what the gap found
+        text = re.sub(rf"^\[effects\.{a.name}\]\n(?:(?!\[).*\n?)*", "", text, flags=re.M)
     lines = [text.rstrip("\n"), "", "# --- effects accepted by fmtvproc gap (on the campaign's fitted parameters) ---"]
     for a in accepted:
-        if f"[effects.{a.name}]" in text:
-            continue
         lines += _effect_toml(a, track_path, model_p)
     path = folder / f"{name}.toml"
     atomic_write(path, lambda fh: fh.write(("\n".join(lines) + "\n").encode()), make_parents=True)

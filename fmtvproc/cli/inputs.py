@@ -1,4 +1,5 @@
-"""What several commands read the same way: decoded tables by glob, and a campaign's fitted parameters."""
+"""What several commands read the same way: decoded tables by glob, a campaign's fitted parameters and the
+gap stage's correlation."""
 
 from __future__ import annotations
 
@@ -13,13 +14,16 @@ from fmtvproc.cli.output import warn
 from fmtvproc.config import load_transmission
 from fmtvproc.errors import UsageError
 from fmtvproc.paths import CampaignPaths
-from fmtvproc.sim.fitted import CampaignParams, read_campaign_params, schedule_from_artifact
+from fmtvproc.sim.fitted import CampaignParams, read_campaign_params, read_correlation, schedule_from_artifact
 
 FittedOption = Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load, "
                                             "fuel map and measured schedule (params/) instead of the configs'")]
 ParamsOption = Annotated[Path | None, typer.Option("--params", help="the parameter stages' folder (default "
                                                    "build/<campaign>/params)")]
 WorkersOption = Annotated[int, typer.Option("--workers", help="threads for the independent runs")]
+CorrelatedOption = Annotated[bool, typer.Option("--correlated/--no-correlated", help="add the truck's own effects "
+                                                "the gap stage accepted (accessory, payload, speed limiter, fuel "
+                                                "cut-off, lock-up; gap/accepted.parquet) to the fitted model")]
 
 
 def decoded_files(inputs: list[str] | None, paths: CampaignPaths) -> list[Path]:
@@ -48,3 +52,15 @@ def fitted_inputs(params_dir: Path, fitted: bool) -> tuple[CampaignParams | None
     else:
         warn(f"{path}: no measured shift schedule (run fmtvproc shifts); models keep their own schedules")
     return campaign, measured, sources
+
+
+def correlated_inputs(campaign: CampaignParams | None, gap_dir: Path, correlated: bool) -> CampaignParams | None:
+    """The fitted parameters with the gap stage's accepted vehicle effects when ``correlated`` (a missing gap
+    result is a warning: the fitted model runs uncorrelated)."""
+    if not correlated or campaign is None:
+        return campaign
+    path = gap_dir / "accepted.parquet"
+    if not path.is_file():
+        warn(f"{path}: no gap result (run fmtvproc gap): the fitted model runs without the truck's own effects")
+        return campaign
+    return campaign.correlated_by(read_correlation(path), path)

@@ -11,7 +11,14 @@ import typer
 
 from fmtvproc import artifacts, plots
 from fmtvproc import variants as V
-from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption, fitted_inputs
+from fmtvproc.cli.inputs import (
+    CorrelatedOption,
+    FittedOption,
+    ParamsOption,
+    WorkersOption,
+    correlated_inputs,
+    fitted_inputs,
+)
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
 from fmtvproc.config import load_cycle, load_shift_schedule, load_transmission, load_variant_study
 from fmtvproc.errors import UsageError
@@ -32,6 +39,9 @@ def variants(
                                               "default the study's)")] = None,
     fitted: FittedOption = True,
     params: ParamsOption = None,
+    correlated: CorrelatedOption = True,
+    gap: Annotated[Path | None, typer.Option("--gap", help="the gap stage's folder (default: gap/ beside the "
+                                             "parameters' folder, build/<campaign>/gap)")] = None,
     workers: WorkersOption = 2,
     out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/sim)")] = None,
 ):
@@ -50,6 +60,12 @@ def variants(
     names = list(dict.fromkeys([cfg.optimize_cycle, *(cycles or cfg.cycles)]))
     drive_cycles = {n: load_cycle(n) for n in names}
     campaign, measured, sources = fitted_inputs(params or paths.stage_dir("params"), fitted)
+    # the gap folder of the same build as the parameters: never another campaign's
+    gap_dir = gap or (params.parent / "gap" if params else paths.stage_dir("gap"))
+    campaign = correlated_inputs(campaign, gap_dir, correlated)
+    if campaign is not None:
+        sources = [*dict.fromkeys([*sources, *campaign.sources])]
+    effects = list(campaign.correlated) if campaign is not None else []
     if campaign is None and cfg.draws > 0:
         warn("no uncertainty band without the fitted parameters (--no-fitted)")
     setups, notes = V.prepare(cfg, models, drive_cycles[cfg.optimize_cycle], campaign=campaign, measured=measured,
@@ -69,11 +85,12 @@ def variants(
     src = artifacts.source_entries(dict.fromkeys(inputs))
     config = {"study": cfg.name, "baseline": cfg.baseline, "optimize_cycle": cfg.optimize_cycle,
               "cycles": list(drive_cycles), "draws": cfg.draws if campaign else 0, "seed": cfg.seed,
-              "fitted": fitted}
+              "fitted": fitted, "correlated": effects}
     points, iterations, curves = V.optimizer_tables(setups)
     written = [
         artifacts.write_table(table, folder / "variants.parquet", schema="variants/1", sources=src, config=config,
-                              meta={"notes": notes, "band_pct": list(V.BAND_PCT)}),
+                              meta={"notes": notes, "band_pct": list(V.BAND_PCT),
+                                    "model": V.model_words(fitted, effects)}),
         artifacts.write_table(V.schedules_table(setups), folder / "variants_schedules.parquet",
                               schema="variant_schedules/1", sources=src, config=config),
         artifacts.write_table(points, folder / "variants_optimizer.parquet", schema="optimizer_points/1",
@@ -101,11 +118,12 @@ def variants(
                                              folder / "variants" / f"road_load_power_{n}.png"))
     for note in notes:
         warn(note)
-    summary = {"study": cfg.name, "baseline": cfg.baseline, "table": table.to_dict(orient="records"),
+    summary = {"study": cfg.name, "baseline": cfg.baseline, "correlated": effects,
+               "table": table.to_dict(orient="records"),
                "readings": readings.to_dict(orient="records"), "notes": notes,
                "optimizations": {n: s.optimization.summary() for n, s in setups.items() if s.optimization},
                "artifacts": [str(w) for w in written], "figures": [str(f) for f in figures]}
-    lines = []
+    lines = [f"model: {V.model_words(fitted, effects)}"]
     for cname, t in table.groupby("cycle", sort=False):
         lines.append(f"{cname}: against {cfg.baseline} ({t[t.variant == cfg.baseline].fuel_g.iloc[0]:.1f} g)")
         lines.append(f"  {'variant':12s} {'fuel g':>8s} {'Δ g':>8s} {'reduction %':>12s} {'band %':>15s} "

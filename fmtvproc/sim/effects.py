@@ -101,6 +101,13 @@ class OverrunFuelCutoff:
     delay_s: float = 0.0
     overrun_kgph: float = math.nan
 
+    @classmethod
+    def at(cls, min_rpm: float, delay_s: float, overrun_kgph: float) -> OverrunFuelCutoff:
+        """Cut-off above ``min_rpm`` after ``delay_s`` (inf: the truck never cuts), fuelled at ``overrun_kgph``."""
+        if not math.isfinite(min_rpm):
+            return cls(False, overrun_kgph=overrun_kgph)
+        return cls(True, min_rpm=min_rpm, delay_s=delay_s, overrun_kgph=overrun_kgph)
+
     def apply(self, p: SimParams) -> SimParams:
         return p.with_(overrun_fuel_cutoff=self.enabled, fuel_cutoff_min_rpm=self.min_rpm,
                        fuel_cutoff_delay_s=self.delay_s, overrun_fuel_kgph=self.overrun_kgph)
@@ -129,6 +136,15 @@ class LockupSchedule:
         return p.with_(lockup_kph=np.asarray(self.lockup_kph, dtype=float))
 
 
+def lockup_at(p: SimParams, lockup_kph: float) -> LockupSchedule:
+    """The lock-up schedule with the converter gears of ``p`` (those that lock at a finite positive speed) locking
+    up at ``lockup_kph`` [km/h]; gears always locked and a gearbox without a converter are left as they are."""
+    speeds = np.array(p.lockup_kph, float)
+    converter = np.isfinite(speeds) & (speeds > 0)
+    speeds[converter] = lockup_kph
+    return LockupSchedule(tuple(speeds))
+
+
 @dataclass(frozen=True)
 class LoadDependentShifts:
     """Shift speeds that rise with load: both up and down speeds + ``gain_kph`` x pedal (0-1)."""
@@ -144,6 +160,32 @@ EFFECTS = {
     "fuel_meter_lag": FuelMeterLag, "payload": Payload, "overrun_fuel_cutoff": OverrunFuelCutoff,
     "rr_warmup": RollingResistanceWarmup, "tc_lockup": LockupSchedule, "load_dependent_shifts": LoadDependentShifts,
 }
+
+
+#: the truck's own effects among those the gap stage accepts, carried into the variants (study §7: "once the
+#: model was correlated ... updates were made for the variants"); the sensor's, the track's and the test day's
+#: (fuel meter lag, grade, wind, cold tyres) belong to the campaign's tests, not to the truck
+VEHICLE_EFFECTS = ("accessory", "payload", "speed_limiter", "overrun_fuel_cutoff", "tc_lockup")
+
+
+def vehicle_effects(accepted, p: SimParams) -> list:
+    """The vehicle effects (:data:`VEHICLE_EFFECTS`) among a gap stage's accepted effects, in their order, built
+    for the parameter set ``p``. ``accepted``: records with ``effect`` (a name) and ``params`` (its physical
+    parameters, as ``fmtvproc gap`` writes them in ``accepted.parquet``)."""
+    out = []
+    for a in accepted:
+        name, q = a["effect"], a["params"]
+        if name == "accessory":
+            out.append(Accessory(float(q["power_kw"])))
+        elif name == "payload":
+            out.append(Payload(float(q["mass_kg"])))
+        elif name == "speed_limiter":
+            out.append(SpeedLimiter(float(q["limit_kph"])))
+        elif name == "overrun_fuel_cutoff":
+            out.append(OverrunFuelCutoff.at(float(q["min_rpm"]), float(q["delay_s"]), float(q["overrun_kgph"])))
+        elif name == "tc_lockup":
+            out.append(lockup_at(p, float(q["lockup_kph"])))
+    return out
 
 
 def apply_all(params: SimParams, effects) -> SimParams:

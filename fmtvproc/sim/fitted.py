@@ -4,7 +4,10 @@ The parameter stages write (DESIGN.md §1, ``build/<campaign>/params/``): the st
 conditions (``roadload.parquet``, coastdown stage, the row marked ``selected``), the fuel map (``bsfc_map.parquet``
 with its regression in ``bsfc_fit.parquet``, bsfc stage) and the measured shift schedule
 (``shift_schedule.parquet``, shifts stage). ``CampaignParams.apply`` puts the first two into a model's
-parameter set in place of the configs' values; ``measured_schedule`` gives the third.
+parameter set in place of the configs' values; ``measured_schedule`` gives the third. A campaign correlated by
+the gap stage (``build/<campaign>/gap/accepted.parquet``) also carries the truck's own effects the gap accepted
+(accessory, payload, speed limiter, fuel cut-off, lock-up: ``effects.VEHICLE_EFFECTS``); ``CampaignParams.apply``
+adds them after the road load and the map.
 
 Uncertainty (``CampaignParams.draw``), for paired comparisons (the same draw for every variant):
 
@@ -23,7 +26,7 @@ Pure computation except the readers at the bottom, which take paths and raise ou
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +38,7 @@ from fmtvproc.config.fuel_map import FuelMap, fuel_map_from_artifact
 from fmtvproc.config.shift_schedule import order_problems
 from fmtvproc.errors import InputDataError, NoResultError
 from fmtvproc.optimize import Schedule
+from fmtvproc.sim import effects as E
 from fmtvproc.sim.params import SimParams
 
 #: [-] standard deviation of a transmission's efficiency factor (assumed: study Figures 5-7 print efficiencies
@@ -103,22 +107,35 @@ class Draw:
     fuel_kgph: np.ndarray
     efficiency_factor: dict  # transmission name -> factor
 
-    def apply(self, p: SimParams, fitted_map: FittedMap, transmission: str) -> SimParams:
+    def apply(self, p: SimParams, campaign: CampaignParams, transmission: str) -> SimParams:
+        """``campaign.apply`` with this draw's road load, map and gearbox efficiency, on a model's own
+        parameters ``p`` (before the campaign's: the payload's tyre load scales the drawn road load)."""
         factor = self.efficiency_factor.get(transmission, 1.0)
         eff = np.minimum(np.asarray(p.gear_efficiency) * factor, GEAR_EFFICIENCY_MAX)
-        return fitted_map.apply(self.road_load.apply(p), self.fuel_kgph).with_(gear_efficiency=eff)
+        return campaign.apply(p.with_(gear_efficiency=eff), road_load=self.road_load, fuel_kgph=self.fuel_kgph)
 
 
 @dataclass(frozen=True, eq=False)
 class CampaignParams:
-    """A campaign's fitted road load and fuel map, and the files they came from."""
+    """A campaign's fitted road load and fuel map, the gap stage's accepted vehicle effects (``correlated``:
+    records ``{"effect", "params"}``, empty when the model is not correlated), and the files they came from."""
 
     road_load: RoadLoad
     fitted_map: FittedMap
     sources: tuple[Path, ...]
+    correlated: tuple = ()
 
-    def apply(self, p: SimParams) -> SimParams:
-        return self.fitted_map.apply(self.road_load.apply(p))
+    def apply(self, p: SimParams, *, road_load: RoadLoad | None = None,
+              fuel_kgph: np.ndarray | None = None) -> SimParams:
+        """A model's own parameters with the fitted road load and map (or a draw's), then the vehicle effects."""
+        p = self.fitted_map.apply((road_load or self.road_load).apply(p), fuel_kgph)
+        return E.apply_all(p, E.vehicle_effects(self.correlated, p)) if self.correlated else p
+
+    def correlated_by(self, accepted, source: Path) -> CampaignParams:
+        """These parameters with the vehicle effects among a gap stage's ``accepted`` records."""
+        mine = tuple({"effect": a["effect"], "params": dict(a["params"])} for a in accepted
+                     if a["effect"] in E.VEHICLE_EFFECTS)
+        return replace(self, correlated=mine, sources=(*self.sources, source))
 
     def draw(self, rng: np.random.Generator, transmissions: list[str]) -> Draw:
         return Draw(road_load=self.road_load.drawn(rng), fuel_kgph=self.fitted_map.drawn_fuel_kgph(rng),
@@ -211,6 +228,22 @@ def read_campaign_params(params_dir: Path) -> CampaignParams:
     fitted_map = read_fitted_map(params_dir / "bsfc_map.parquet", params_dir / "bsfc_fit.parquet")
     return CampaignParams(road_load=road_load, fitted_map=fitted_map,
                           sources=tuple(params_dir / n for n in need))
+
+
+def read_correlation(path: Path) -> list[dict]:
+    """The gap stage's accepted effects (``accepted.parquet``'s records, in the order accepted); a gap run on the
+    configs' parameters (``--no-fitted``) is refused: its effects are not the fitted model's."""
+    art = read_table(path, schema="gap_accepted", required=("effect",))
+    if art.config.get("fitted") is False:
+        raise InputDataError("the gap stage ran on the configs' parameters (--no-fitted): its effects do not "
+                             "correlate the fitted model", path=path,
+                             hint="rerun fmtvproc gap with the fitted parameters, or give --no-correlated")
+    accepted = art.meta.get("accepted")
+    if not isinstance(accepted, list) or any(not isinstance(a, dict) or "effect" not in a or "params" not in a
+                                             for a in accepted):
+        raise InputDataError("no accepted effects in the metadata (fmtvproc.meta 'accepted')", path=path,
+                             hint="rerun fmtvproc gap")
+    return accepted
 
 
 def read_measured_schedule(path: Path, n_gears: int, transmission: str) -> Schedule:
