@@ -591,11 +591,19 @@ def _active(name: str, tests: list[Measured], base_runs: list, runs: list, densi
 JOINT_MEASURES = ("torque",)
 
 
+def _blank_row(rnd: int, effect: str, measure: str, **values) -> dict:
+    """A row of the candidates table: what is not given is missing (NaN) or false."""
+    row = {"round": rnd, "effect": effect, "measure": measure, "params": {}, "slope": math.nan,
+           "slope_se": math.nan, "z": math.nan, "holdout_gain": math.nan, "win_rate": math.nan, "in_bounds": False,
+           "screen_pass": False, "confirmed_gain": math.nan, "own_shrink": math.nan, "accepted": False}
+    row.update(values)
+    return row
+
+
 def _row(rnd: int, sc: Screened, win: float, ok: bool, **extra) -> dict:
-    return {"round": rnd, "effect": sc.candidate.name, "measure": sc.candidate.measure, "params": _params(sc),
-            "slope": sc.slope, "slope_se": sc.se, "z": sc.z, "holdout_gain": sc.holdout_gain, "win_rate": win,
-            "in_bounds": sc.in_bounds, "screen_pass": ok, "confirmed_gain": math.nan, "own_shrink": math.nan,
-            "accepted": False, **extra}
+    return _blank_row(rnd, sc.candidate.name, sc.candidate.measure, params=_params(sc), slope=sc.slope,
+                      slope_se=sc.se, z=sc.z, holdout_gain=sc.holdout_gain, win_rate=win, in_bounds=sc.in_bounds,
+                      screen_pass=ok, **extra)
 
 
 def _interval(sc: Screened) -> dict:
@@ -609,10 +617,6 @@ def _interval(sc: Screened) -> dict:
 #: [N·m] the reference of the outside-the-library shape the torque candidates compete with: a loss growing with
 #: the engine speed squared, this much at 2000 rpm
 ENGINE_SPEED_LOSS_NM = 10.0
-
-
-def measure_of(group: list[Screened]) -> str:
-    return group[0].candidate.measure
 
 
 def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSettings, rpm_by_key: np.ndarray):
@@ -651,14 +655,13 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
                   inclusion_min=settings.win_rate_min)
     members = {c: i for i, c in enumerate(ch.members)}
     if outside is not None:
-        rows.append({"round": rnd, "effect": "engine_speed_loss", "measure": measure_of(group),
-                     "params": {"nm_at_2000_rpm": float(ch.slopes[members[outside]] * ENGINE_SPEED_LOSS_NM)
-                                if outside in members else math.nan},
-                     "slope": float(ch.slopes[members[outside]]) if outside in members else math.nan,
-                     "slope_se": math.nan, "z": float(ch.z[members[outside]]) if outside in members else math.nan,
-                     "holdout_gain": math.nan, "win_rate": float(ch.inclusion[outside]), "in_bounds": False,
-                     "screen_pass": False, "confirmed_gain": math.nan, "own_shrink": math.nan, "accepted": False,
-                     "joint_holdout_gain": ch.holdout_gain})
+        k = members.get(outside)
+        rows.append(_blank_row(rnd, "engine_speed_loss", group[0].candidate.measure,
+                               params={"nm_at_2000_rpm": math.nan if k is None
+                                       else float(ch.slopes[k] * ENGINE_SPEED_LOSS_NM)},
+                               slope=math.nan if k is None else float(ch.slopes[k]),
+                               z=math.nan if k is None else float(ch.z[k]), win_rate=float(ch.inclusion[outside]),
+                               joint_holdout_gain=ch.holdout_gain))
         members.pop(outside, None)
     order = sorted(members, key=lambda c: -abs(ch.z[members[c]]))  # the strongest member first
     ok = bool(members) and ch.holdout_gain >= settings.holdout_floor and \

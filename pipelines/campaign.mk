@@ -1,8 +1,9 @@
 # Whole-campaign pipeline, driven by the top-level Makefile: make all CAMPAIGN=<name or folder>.
 #
 # The steps and their file dependencies come from one graph (fmtvproc/pipeline.py), written as make rules to
-# build/<campaign>/pipeline.mk by `fmtvproc batch --makefile` and remade when the manifest or the set of models
-# changes. `fmtvproc batch` runs the same graph on dask. Every target is an artifact:
+# build/<campaign>/pipeline.mk by `fmtvproc batch --makefile` and remade when the manifest, the set of models
+# or the graph's source (fmtvproc/pipeline.py) changes. `fmtvproc batch` runs the same graph on dask. Every
+# target is an artifact:
 #   decode/<test>    raw recordings -> build/<campaign>/decoded/<test>.parquet (coast-down tests: and runs/)
 #   coastdown        study §4.2, §4.5, §6.1: SAE J2263 road load from the coast-down tests' runs
 #   bsfc             study §4.4, Appendix 1: steady-state filter, nine-term fuel-rate regression, fuel map
@@ -25,8 +26,10 @@ PLAN := build/$(NAME)/pipeline.mk
 .DEFAULT_GOAL := all
 
 CONFIGS_DIR := $(or $(FMTVPROC_CONFIGS),$(abspath $(dir $(lastword $(MAKEFILE_LIST)))../configs))
+# the graph's own source: a new version of the steps' inputs and outputs remakes the plan
+GRAPH_SOURCE := $(abspath $(dir $(lastword $(MAKEFILE_LIST)))../fmtvproc/pipeline.py)
 
-$(PLAN): $(RAW)/manifest.toml $(wildcard $(CONFIGS_DIR)/models/*.toml)
+$(PLAN): $(RAW)/manifest.toml $(wildcard $(CONFIGS_DIR)/models/*.toml) $(wildcard $(GRAPH_SOURCE))
 	$(FMTVPROC) batch $(CAMPAIGN) --makefile $@
 
 include $(PLAN)

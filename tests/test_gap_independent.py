@@ -3,9 +3,12 @@ from the analysis model (``fmtvproc.synth.truck``), through the user's workflow 
 map and shift schedule from the bsfc and shifts stages on the campaign's own tables, the coast-down's road load,
 each test aligned on its cycle, then the gap).
 
-Seeds 200-229 are the acceptance seeds; the thresholds were set on seeds 1-6 and never on these.
-FMTVPROC_SLOW=independent runs 5 seeds per scenario, FMTVPROC_SLOW=full all 30. The floors below sit under issue
-18's targets and have not been run on the acceptance seeds yet, so CI does not run them (docs/gap.md)."""
+Seeds 200-229 are the acceptance seeds; the thresholds were set on seeds 1-6 and never on these. CI
+(FMTVPROC_SLOW=1) runs seed 200 of every scenario (11 campaigns, about 5 minutes on 2 cores);
+FMTVPROC_SLOW=independent runs seeds 200-204, FMTVPROC_SLOW=full all 30 (about 2.5 hours). docs/gap.md has the
+tables of seeds 200-204. The floors sit under issue 18's targets where the workflow does not reach them yet: the
+named share (80 %, issue 18 asks 90 %) and the outside effect's clean share (80 %); the interval coverage and the
+remaining fuel gap are reported, not asserted (docs/gap.md: what is open)."""
 
 from __future__ import annotations
 
@@ -18,11 +21,11 @@ import pandas as pd
 import pytest
 import workflow as W
 
-SEEDS = range(200, 230) if os.environ.get("FMTVPROC_SLOW") == "full" else range(200, 205)
-#: not yet in CI: its floors have not been run on the acceptance seeds (issue 18 is in progress; docs/gap.md)
-SLOW = pytest.mark.skipif(os.environ.get("FMTVPROC_SLOW") not in ("full", "independent"),
-                          reason="gap on independent-truth campaigns: set FMTVPROC_SLOW=independent (5 seeds per "
-                          "scenario) or full (30)")
+SEEDS = {"full": range(200, 230), "independent": range(200, 205)}.get(os.environ.get("FMTVPROC_SLOW", ""),
+                                                                      range(200, 201))
+SLOW = pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"),
+                          reason="gap on independent-truth campaigns: set FMTVPROC_SLOW=1 (seed 200 of each "
+                          "scenario), independent (5 seeds) or full (30)")
 #: scenario -> (hidden effects, a faulty test)
 SCENARIOS = {
     "control": ((), False), "accessory": (("accessory",), False), "payload": (("payload",), False),
@@ -95,6 +98,15 @@ def test_single_hidden_effects_that_the_workflow_names(independent):
     for name in ("accessory", "payload", "overrun_fuel_cutoff", "speed_limiter"):
         rows = t[t.scenario == name]
         assert rows.named_all.mean() >= 0.8, (name, rows.named_all.tolist())
+
+
+@SLOW
+@pytest.mark.slow
+def test_controls_get_no_hidden_effect_name(independent):
+    """Nothing hidden beyond the differences every truck has: no name beyond the background in at least 80 % of
+    the control campaigns (issue 18 asks 95 %; seeds 200-204: 5 of 5)."""
+    rows = independent[independent.scenario == "control"]
+    assert (rows.other_names == "").mean() >= 0.8, rows.other_names.tolist()
 
 
 @SLOW
