@@ -50,6 +50,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -690,8 +691,10 @@ class SearchResult:
 
 
 def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
-           settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None) -> SearchResult:
-    """Screen, confirm, accept, add and repeat until nothing passes (module docstring)."""
+           settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None,
+           workers: int = 1) -> SearchResult:
+    """Screen, confirm, accept, add and repeat until nothing passes (module docstring). ``workers`` threads
+    screen the candidates side by side (the solver releases the GIL; the result is the same for any number)."""
     lib = library(track)
     accepted: list[Accepted] = []
     rows = []
@@ -703,9 +706,17 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
 
         base_runs = [simulate(model_of(m), m, driver, dt_s) for m in tests]
         done = {a.name for a in accepted}
-        screened = [sc for cand in lib if cand.name not in done
-                    for sc in [screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings)]
-                    if sc is not None]
+        todo = [cand for cand in lib if cand.name not in done]
+
+        def screen_one(cand, model_of=model_of, base_runs=base_runs):
+            return screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings)
+
+        if workers > 1:
+            with ThreadPoolExecutor(workers) as threads:
+                got = list(threads.map(screen_one, todo))
+        else:
+            got = [screen_one(cand) for cand in todo]
+        screened = [sc for sc in got if sc is not None]
         wins = win_rates([sc for sc in screened if sc.candidate.measure not in JOINT_MEASURES], settings)
         rpm_by_key = np.concatenate([m.table["engine_speed_rpm"].to_numpy(float) for m in tests])
         trials = []  # (effects to add together, their rows)
@@ -1094,13 +1105,14 @@ class GapReport:
 
 
 def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
-            settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None) -> GapReport:
+            settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None,
+            workers: int = 1) -> GapReport:
     """Search on the tests of the most common cycle; the gap before and after on every test (tests of other
     cycles are the second-cycle check: the effects are never fitted on them)."""
     counts = pd.Series([m.cycle.name for m in tests]).value_counts()
     primary = str(sorted(counts[counts == counts.max()].index)[0])
     fit_tests = [m for m in tests if m.cycle.name == primary]
-    result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress)
+    result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress, workers)
     # a test that keeps a constant force of its own once the campaign's effects are in is left out, and the search
     # runs again without it (campaign-wide effects such as the oval's climb differ between tests before)
     odd = anomalies(model_with(base_p, result.accepted), fit_tests, driver, dt_s, density, settings)
@@ -1108,7 +1120,7 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
         if progress:
             progress("test-specific anomalies, left out of the search: " + ", ".join(a["test"] for a in odd))
         fit_tests = [m for m in fit_tests if m.test not in {a["test"] for a in odd}]
-        result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress)
+        result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress, workers)
     before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, density, settings)
     after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, density, settings)
     left = unexplained(model_with(base_p, result.accepted), fit_tests, after, tr_a, density, settings)

@@ -210,10 +210,10 @@ def bench_gap(repeats: int = 3) -> dict:
         params, decoded = _sample_params(tmp)
         drive = [f for f in decoded if artifacts.read_table(f).config.get("kind") == "drive_cycle"]
 
-        def gap():
+        def gap(workers: int = 2):
             with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                 assert run(["gap", *drive, "--params", str(params), "--out", str(Path(tmp, "gap")),
-                            "--cycle", "ftp72"]) == 0
+                            "--cycle", "ftp72", "--workers", str(workers)]) == 0
 
         sm = load_sim_model("fmtv_allison_baseline")
         p = sm.params()
@@ -224,7 +224,15 @@ def bench_gap(repeats: int = 3) -> dict:
             for m in tests:
                 G.simulate(G.test_params(p, m), m, sm.driver, sm.time_step_s)
 
-        return {"tests": len(drive), "gap_s": median_s(gap, repeats), "baseline_s": median_s(baseline, repeats)}
+        def one_kinematic():
+            G.simulate(G.test_params(p, tests[0]), tests[0], sm.driver, sm.time_step_s, dynamic=False)
+
+        gap_s = median_s(gap, repeats)
+        start = time.perf_counter()
+        gap(1)  # once: warm already
+        one_thread_s = time.perf_counter() - start
+        return {"tests": len(drive), "gap_s": gap_s, "gap_one_thread_s": one_thread_s,
+                "baseline_s": median_s(baseline, repeats), "kinematic_s": median_s(one_kinematic, 20)}
 
 
 def bench_variants(repeats: int = 3) -> dict:
@@ -311,8 +319,10 @@ def main() -> None:
           f"{cd['baseline_s'] * 1e3:.1f} ms: ratio {cd['full_s'] / cd['baseline_s']:.0f}x")
     gp = bench_gap()
     print(f"gap on the sample campaign ({gp['tests']} FTP-72 tests, search to 'nothing passes', before/after, "
-          f"windows, artifacts, figure): {gp['gap_s']:.1f} s median of 3 (issue 9: at most 60 s) vs one kinematic "
-          f"and one dynamic run per test {gp['baseline_s']:.2f} s: ratio {gp['gap_s'] / gp['baseline_s']:.0f}x")
+          f"windows, artifacts, figure): {gp['gap_s']:.1f} s median of 3 on 2 threads (issue 18: at most 60 s; "
+          f"{gp['gap_one_thread_s']:.1f} s on one) vs one kinematic and one dynamic run per test "
+          f"{gp['baseline_s']:.2f} s: ratio {gp['gap_s'] / gp['baseline_s']:.0f}x; vs one kinematic run of one test "
+          f"{gp['kinematic_s'] * 1e3:.1f} ms: ratio {gp['gap_s'] / gp['kinematic_s']:.0f}x")
     va = bench_variants()
     print(f"variants study (5 optimizations, {va['optimizer_runs']} optimizer runs, 6 variants x 3 cycles x 40 "
           f"draws): {va['two_s']:.1f} s median of 3 on 2 threads (issue 10: under 60 s) vs {va['one_s']:.1f} s on "

@@ -207,3 +207,17 @@ def test_the_second_cycle_check_uses_a_cycle_the_search_never_saw():
     after = rep.after.set_index("cycle").loc["hwfet", "fuel_gap_pct"]
     assert abs(before) > 2.0  # the hidden load is visible on the unseen cycle
     assert abs(after) < abs(before) / 3, (before, after)
+
+
+def test_screening_on_two_threads_gives_the_same_round():
+    """`fmtvproc gap --workers 2` (the default) screens the candidates side by side: the same candidates table,
+    to the bit, as one thread (one round of three model-truth FTP-72 tests with a hidden accessory)."""
+    sm = load_sim_model("fmtv_allison_baseline")
+    p = sm.params()
+    track = load_track("apg_oval")
+    c = hidden_campaign(p, load_cycle("ftp72"), track, "accessory", seed=4)
+    one_round = G.GapSettings(max_rounds=1)
+    runs = [G.search(p, c.tests, sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, track, one_round, workers=w)
+            for w in (1, 2)]
+    pd.testing.assert_frame_equal(runs[0].candidates, runs[1].candidates)
+    assert [a.name for a in runs[0].accepted] == [a.name for a in runs[1].accepted] == ["accessory"]

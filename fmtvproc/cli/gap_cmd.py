@@ -15,10 +15,10 @@ import typer
 from fmtvproc import artifacts, plots
 from fmtvproc import gap as G
 from fmtvproc.atomic import atomic_write
-from fmtvproc.cli.inputs import FittedOption, ParamsOption, decoded_files, fitted_inputs
+from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption, decoded_files, fitted_inputs
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
 from fmtvproc.config import load_cycle, load_track
-from fmtvproc.errors import FmtvprocError, NoResultError
+from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
 from fmtvproc.paths import campaign_paths
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.model import load_sim_model
@@ -98,11 +98,14 @@ def gap(
     fitted: FittedOption = True,
     params: ParamsOption = None,
     track: Annotated[str, typer.Option("--track", help="track config for the grade candidate")] = "apg_oval",
+    workers: WorkersOption = 2,
     out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/gap)")] = None,
 ):
     """Simulate every drive-cycle test at its own conditions, localize where the model and the truck disagree,
     name the missing effect (screened, confirmed by re-simulation, accepted only if significant under
     autocorrelation, better on held-out blocks and winning a block bootstrap), add it, repeat."""
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
     paths = campaign_paths(OPTIONS.campaign)
     files = decoded_files(inputs, paths)
     sim_model = load_sim_model(model)
@@ -140,7 +143,7 @@ def gap(
         warn(n)
     progress(f"{len(tests)} tests; screening {len(G.library(trk))} candidate effects")
     rep = G.analyse(p, tests, sim_model.driver, sim_model.time_step_s, sim_model.fuel.density_kg_per_l, trk,
-                    progress=progress)
+                    progress=progress, workers=workers)
     folder = out or paths.stage_dir("gap")
     src = artifacts.source_entries([*used, *sources, sim_model.path])
     config = {"model": sim_model.name, "fitted": fitted, "primary_cycle": rep.primary_cycle,
