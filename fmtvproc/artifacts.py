@@ -13,6 +13,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -159,6 +160,8 @@ def read_table(path: str | Path, *, schema: str | None = None, required: Iterabl
                              hint="give the artifact this stage reads")
     table = arrow.to_pandas()
     _check_required(table, required, path)
+    if found_schema.startswith("decoded"):
+        _check_samples(table, path, first_line=None)
     try:
         return Artifact(table=table, schema=found_schema, units=json.loads(raw.get(META_UNITS, "{}")),
                         sources=json.loads(raw.get(META_SOURCES, "[]")),
@@ -180,8 +183,42 @@ def _read_csv(path: Path, required: Iterable[str]) -> Artifact:
         units = units_for(table.columns)
     except ArtifactError as exc:
         raise InputDataError(exc.what, path=path, hint=exc.hint) from exc
+    _check_samples(table, path, first_line=2)
     return Artifact(table=table, schema="csv", units=units, sources=[{"file": path.name, "sha256": sha256_of(path)}],
                     config={}, meta={}, path=path)
+
+
+def _check_samples(table: pd.DataFrame, path: Path, *, first_line: int | None) -> None:
+    """A table of samples (decoded, a run, a CSV with the canonical header): at least two rows, numbers in every
+    column with a unit, and a finite time_s that only increases; else an InputDataError naming the first bad row
+    (``first_line``: the file line of the first row, for a CSV)."""
+
+    def where(i: int) -> str:
+        return f"line {i + first_line}" if first_line is not None else f"row {i}"
+
+    if "time_s" in table and len(table) < 2:
+        raise InputDataError(f"{len(table)} row(s): a table of samples needs at least two", path=path,
+                             hint="give the whole recording")
+    for col in table.columns:
+        if not unit_of(col) or pd.api.types.is_numeric_dtype(table[col]) or pd.api.types.is_bool_dtype(table[col]):
+            continue
+        values = pd.to_numeric(table[col], errors="coerce")
+        bad = np.flatnonzero(values.isna().to_numpy() & table[col].notna().to_numpy())
+        if bad.size:
+            raise InputDataError(f"column {col} holds {table[col].iloc[bad[0]]!r} at {where(int(bad[0]))}, not a "
+                                 "number", path=path, hint="give numbers (empty for a missing value)")
+        table[col] = values
+    if "time_s" in table:
+        t = table["time_s"].to_numpy(dtype=float)
+        bad = np.flatnonzero(~np.isfinite(t))
+        if bad.size:
+            raise InputDataError(f"time_s is missing at {where(int(bad[0]))}", path=path,
+                                 hint="every sample needs its time")
+        back = np.flatnonzero(np.diff(t) <= 0)
+        if back.size:
+            i = int(back[0]) + 1
+            raise InputDataError(f"time_s goes from {t[i - 1]:.6g} to {t[i]:.6g} s at {where(i)}: it must only "
+                                 "increase", path=path, hint="sort the samples by time and drop repeated ones")
 
 
 def _check_required(table: pd.DataFrame, required: Iterable[str], path: Path) -> None:

@@ -18,20 +18,44 @@ from fmtvproc.config.fuel import Fuel
 from fmtvproc.errors import InputDataError, NoResultError
 
 GRUBBS_ALPHA = 0.05
+#: the share of samples a channel may miss and still be integrated (bridged linearly); more is an error
+MAX_MISSING = 0.05
+
+
+def _channel(table: pd.DataFrame, column: str, t: np.ndarray, path) -> np.ndarray | None:
+    """A channel to integrate: None when absent or empty, linear across short gaps (at most MAX_MISSING of the
+    samples), an InputDataError when more is missing (a distance or fuel mass from half a channel is wrong)."""
+    if column not in table:
+        return None
+    x = table[column].to_numpy(dtype=float)
+    ok = np.isfinite(x)
+    if not ok.any():
+        return None
+    if ok.all():
+        return x
+    if (~ok).mean() > MAX_MISSING:
+        first = float(t[np.flatnonzero(~ok)[0]])
+        raise InputDataError(f"{column} is missing in {100 * (~ok).mean():.0f} % of the samples (first at "
+                             f"t = {first:.1f} s)", path=path,
+                             hint=f"decode the whole test; at most {100 * MAX_MISSING:.0f} % may be bridged")
+    return np.interp(t, t[ok], x[ok])
 
 
 def economy_of_test(table: pd.DataFrame, fuel: Fuel, *, test_id: str, path=None) -> dict:
     """Fuel [g] (meter and ECU), distance [km] and mi/gal of one decoded test (trapezoidal integration)."""
     if "vehicle_speed_kph" not in table:
         raise InputDataError("no vehicle_speed_kph channel", path=path, hint="decode the test with its CAN log")
-    t = table["time_s"].to_numpy()
-    speed = np.nan_to_num(table["vehicle_speed_kph"].to_numpy())
+    t = table["time_s"].to_numpy(dtype=float)
+    speed = _channel(table, "vehicle_speed_kph", t, path)
+    if speed is None:
+        raise InputDataError("vehicle_speed_kph holds no value", path=path, hint="decode the test with its CAN log")
     distance_km = float(np.trapezoid(speed, t) / 3600.0)
     out = {"test": test_id, "duration_s": float(t[-1] - t[0]), "distance_km": distance_km}
-    if "fuel_flow_kgph" in table:
-        out["fuel_meter_g"] = float(np.trapezoid(np.nan_to_num(table["fuel_flow_kgph"].to_numpy()), t) / 3.6)
-    if "fuel_rate_lph" in table:
-        lph = np.nan_to_num(table["fuel_rate_lph"].to_numpy())
+    meter = _channel(table, "fuel_flow_kgph", t, path)
+    if meter is not None:
+        out["fuel_meter_g"] = float(np.trapezoid(meter, t) / 3.6)
+    lph = _channel(table, "fuel_rate_lph", t, path)
+    if lph is not None:
         out["fuel_ecu_g"] = float(np.trapezoid(lph, t) / 3.6 * fuel.density_kg_per_l)
     if "fuel_meter_g" not in out and "fuel_ecu_g" not in out:
         raise InputDataError("neither fuel_flow_kgph (meter) nor fuel_rate_lph (ECU) in the table", path=path,

@@ -61,6 +61,7 @@ from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.config.track import Track
 from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
 from fmtvproc.cycle_alignment import Alignment, align
+from fmtvproc.errors import InputDataError
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.kernel import LOCKED
 from fmtvproc.sim.params import SimParams, air_density_kgpm3
@@ -780,6 +781,13 @@ def from_decoded(table: pd.DataFrame, test: str, cycle: DriveCycle) -> tuple[Mea
     notes = []
     t = table.copy()
     ok = np.isfinite(t["time_s"].to_numpy(float)) & np.isfinite(t["vehicle_speed_kph"].to_numpy(float))
+    if ok.sum() < 0.5 * min(len(t), cycle.duration_s / SAMPLE_S):
+        raise InputDataError(f"test {test}: vehicle_speed_kph holds {int(ok.sum())} values of {len(t)} samples, "
+                             f"too few to compare with cycle {cycle.name}", hint="decode the whole test")
+    fuel = [c for c in ("fuel_rate_lph", "fuel_flow_kgph") if c in t and np.isfinite(t[c].to_numpy(float)).any()]
+    if not fuel:
+        raise InputDataError(f"test {test}: neither fuel_rate_lph (ECU) nor fuel_flow_kgph (meter) holds a value",
+                             hint="decode the test with a log carrying LFE or its LapDAQ record")
     al = align(t["time_s"].to_numpy(float)[ok], t["vehicle_speed_kph"].to_numpy(float)[ok], cycle.time_s,
                cycle.speed_kph) if ok.sum() > 10 else None
     if al is None or not math.isfinite(al.offset_s):

@@ -463,9 +463,8 @@ def physical_values(raw: np.ndarray, spec: SignalSpec) -> np.ndarray:
             raise UsageError(f"signal {spec.message}.{spec.signal}: float of {length} bits",
                              hint="a float signal has 32 or 64 bits")
     elif spec.is_signed:
-        signed = raw.astype(np.int64)
-        if length < 64:
-            signed = np.where(signed >= (1 << (length - 1)), signed - (1 << length), signed)
+        shift = np.uint64(64 - length)  # sign-extend by shifting the sign bit to bit 63 and back (any length)
+        signed = (raw.astype(np.uint64) << shift).view(np.int64) >> shift.astype(np.int64)
         number = signed.astype(np.float64)
     else:
         number = raw.astype(np.float64)

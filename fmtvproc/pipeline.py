@@ -155,7 +155,7 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
             out("sim", [f"{model}_{SIMULATE_CYCLE}"]))
     if runs and cycles:
         fitted = [*roadload, *fuel_map, *schedule]
-        add("gap", "gap", ("gap",), [*cycles, *fitted, manifest_path, *configs], out("gap", GAP_TABLES))
+        add("gap", "gap", ("gap",), [*cycles, *fitted, *configs], out("gap", GAP_TABLES))
         # the variants run on the model the gap correlated (its accepted vehicle effects)
         add("variants", "variants", ("variants",), [*fitted, *out("gap", ["accepted"]), *configs],
             out("sim", VARIANTS_TABLES))

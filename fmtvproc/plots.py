@@ -7,17 +7,20 @@ from pathlib import Path
 
 import matplotlib
 
+from fmtvproc.atomic import atomic_write
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
 def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110, metadata={"Software": None})
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    """Write the figure atomically (a unique temporary name beside it, then renamed); a folder that cannot be
+    written is an ArtifactError naming the file, never a traceback or a half-written PNG."""
+    try:
+        return atomic_write(Path(path), lambda fh: fig.savefig(fh, format="png", dpi=110, metadata={"Software": None}),
+                            make_parents=True)
+    finally:
+        plt.close(fig)
 
 
 def _finish(fig, ax, title: str, path: Path) -> Path:

@@ -1070,8 +1070,15 @@ def render_html(report: Report) -> str:
     return "\n".join(out)
 
 
+def _md_text(text: str) -> str:
+    """Text for Markdown with HTML markup outside `code` spans escaped (a test id or cycle name is data, never
+    markup: ``<script>`` in a manifest must not become a script in summary.md)."""
+    parts = str(text).split("`")
+    return "`".join(p if i % 2 else html.escape(p, quote=False) for i, p in enumerate(parts))
+
+
 def _md_cell(text: str) -> str:
-    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
+    return _md_text(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
 
 
 def _md_table(t: Table) -> list[str]:
@@ -1090,13 +1097,14 @@ def render_markdown(report: Report) -> str:
         prefix = report.figure_link_prefix
         return f"`{path}`" if prefix is None else f"[{path}]({prefix}{path})"
 
-    out = [f"# {report.title}", "", f"Build folder `{report.build_label}`, fmtvproc {report.version}.", ""]
-    out += [f"- {s.title}: {s.status}" for s in report.sections]
+    out = [f"# {_md_text(report.title)}", "", f"Build folder `{report.build_label}`, fmtvproc {report.version}.",
+           ""]
+    out += [f"- {_md_text(s.title)}: {_md_text(s.status)}" for s in report.sections]
     out.append("")
     for s in report.sections:
-        out += [f"## {s.title}", "", f"Status: {s.status}", ""]
-        out += [f"> {m}" for m in s.missing] + ([""] if s.missing else [])
-        out += [p for par in s.paragraphs for p in (par, "")]
+        out += [f"## {_md_text(s.title)}", "", f"Status: {_md_text(s.status)}", ""]
+        out += [f"> {_md_text(m)}" for m in s.missing] + ([""] if s.missing else [])
+        out += [p for par in s.paragraphs for p in (_md_text(par), "")]
         for t in s.tables:
             out += _md_table(t)
         if s.figures:

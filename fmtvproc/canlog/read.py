@@ -56,6 +56,8 @@ from fmtvproc.errors import InputDataError
 
 #: a file whose first frame is later than this [s] is taken to carry epoch time (1e8 s is 1973-03-03 UTC)
 EPOCH_THRESHOLD_S = 1e8
+#: [s] no timestamp is later than this (2100-01-01 UTC in epoch time): a larger one is a garbled line, not a time
+MAX_TIMESTAMP_S = 4_102_444_800.0
 #: default upper bound of frames per chunk of :func:`iter_log`
 CHUNK_FRAMES = 1_000_000
 #: bytes of text parsed at a time (whole lines); bounds the engine's working memory to a few times this
@@ -112,6 +114,8 @@ class ReadReport:
     start_time: datetime | None = None
     #: the timestamps were synthesized (candump console output without timestamps, ``untimed_period_s``)
     timestamps_synthesized: bool = False
+    #: what else the reader set aside or could not read (a header value, say), for the user to be told
+    notes: list = field(default_factory=list)
 
     def as_dict(self) -> dict:
         """The report as JSON-ready values (the start time as ISO 8601 text)."""
@@ -417,6 +421,18 @@ def _checked_chunks(chunks: Iterator[tuple[FrameArrays, np.ndarray | None]], ctx
         if n == 0:
             continue
         ts = frames.timestamp_s
+        wild = np.flatnonzero(~(np.abs(ts) <= MAX_TIMESTAMP_S))
+        if wild.size:  # a garbled or absurd stamp: a bad line (refused, or skipped and counted with --skip-bad)
+            k = int(wild[0])
+            at = int(where[k]) if where is not None else (None if binary else index + k)
+            ctx.bad(at, f"timestamp {ts[k]:.6g} s is not a time (later than 2100-01-01)", count=int(wild.size))
+            keep = np.ones(n, bool)
+            keep[wild] = False
+            frames = frames.select(keep)
+            n = len(frames)
+            if n == 0:
+                continue
+            ts = frames.timestamp_s
         if epoch is None:
             epoch = bool(ts[0] > EPOCH_THRESHOLD_S)
         if frames.epoch != epoch:
@@ -613,6 +629,8 @@ def _bulk_decimal(T: np.ndarray, start: int, dot: int, end: int, exp: int,
     decimal point at ``dot`` (-1: none): (seconds, valid). ``padded``: the integer part may start with spaces."""
     int_end = dot if dot >= 0 else end
     nf = end - dot - 1 if dot >= 0 else 0
+    if int_end - start > 15 or nf > 18:  # beyond what the integer sums hold: such lines go to the per-line parser
+        return np.zeros(T.shape[1]), np.zeros(T.shape[1], bool)
     region = T[start:int_end]
     idig = region - np.uint8(48)  # wraps above 9 for anything but a digit
     pad_ok = None

@@ -144,6 +144,8 @@ class TrcParser(LineParser):
         rest = toks[i + 1:]
         if rest and rest[0][2] == "RTR":
             return Skip("remote", ts_text)
+        if rest and rest[0][2] == "ERROR":  # 1.0 marks an error frame in its data ('4  ERROR 00 19 08 08')
+            return Skip("error", ts_text)
         if dlc > 8:
             raise BadLine(f"data length code {dlc} above 8")
         data = _data(rest, dlc)
@@ -204,28 +206,32 @@ class TrcParser(LineParser):
         return LineFrame(ts_text, can_id, extended, dlc, data, layout)
 
 
-def _header(path: Path, compressed: bool) -> tuple[str | None, float | None, str | None, str | None]:
-    version = start_days = columns = first_data = None
+def _header(path: Path, compressed: bool) -> tuple[str | None, float | None, str | None, str | None, str | None]:
+    version = start_days = columns = first_data = bad_start = None
     for line in first_lines(path, compressed):
         text = line.strip()
         if text.startswith(";$FILEVERSION="):
             version = text.split("=", 1)[1].strip()
         elif text.startswith(";$STARTTIME="):
+            value = text.split("=", 1)[1].strip().rstrip(";").strip()  # 1.2 writes a ';' after the value
             try:
-                start_days = float(text.split("=", 1)[1])
+                start_days = float(value)
             except ValueError:
                 start_days = None
+                bad_start = value
         elif text.startswith(";$COLUMNS="):
             columns = text.split("=", 1)[1].strip()
         elif text and not text.startswith(";"):
             first_data = text
             break
-    return version, start_days, columns, first_data
+    return version, start_days, columns, first_data, bad_start
 
 
 def read_trc(path: Path, ctx: ReadContext, compressed: bool):
     """Frames of a TRC file, in blocks, with their line numbers (see the module docstring)."""
-    version, start_days, columns, first_data = _header(path, compressed)
+    version, start_days, columns, first_data, bad_start = _header(path, compressed)
+    if bad_start is not None:
+        ctx.report.notes.append(f"$STARTTIME '{bad_start}' is not a number of days: the file's start time is unknown")
     if version is None:  # no header: 1.0 has no type column, 1.1 does
         toks = (first_data or "").split()
         version = "1.1" if len(toks) > 2 and toks[2] in ("Rx", "Tx", "Warng", "Error") else "1.0"

@@ -9,8 +9,8 @@ import typer
 
 from fmtvproc import artifacts, plots
 from fmtvproc import bsfc as B
-from fmtvproc.cli.inputs import decoded_files
-from fmtvproc.cli.output import OPTIONS, emit, warn
+from fmtvproc.cli.inputs import one_campaign, stage_inputs
+from fmtvproc.cli.output import OPTIONS, FileErrors, emit, warn
 from fmtvproc.errors import FmtvprocError
 from fmtvproc.paths import campaign_paths
 
@@ -34,36 +34,48 @@ def bsfc(
     speed and brake torque, the fuel/BSFC grid with extrapolation, idle and overrun rules, residual and contour
     figures (study §4.4, Appendix 1; docs/bsfc.md)."""
     paths = campaign_paths(OPTIONS.campaign)
-    files = decoded_files(inputs, paths)
-    tables, used = [], []
-    for f in files:
+    given = stage_inputs(inputs, paths)
+    changed = [name for name, value, default in (
+        ("--torque-rate-max", torque_rate_max, B.TORQUE_RATE_MAX_PCT_PER_S), ("--min-torque", min_torque,
+         B.MIN_TORQUE_PCT), ("--max-speed", max_speed, B.MAX_SPEED_KPH), ("--meter-lag", meter_lag, None))
+        if value != default]
+    folder = given.output(out, "params", option=", ".join(changed) or None)
+    tables, used, configs, skipped = [], [], [], FileErrors()
+    for f in given.files:
         try:
             art = artifacts.read_table(f, schema="decoded")
             if art.config.get("kind", "drive_cycle") != "drive_cycle":
                 continue
             B.combine_tests([(art.config.get("test", f.stem), art.table)])  # checks the channels, names the file
         except FmtvprocError as exc:  # one bad file does not stop the others
-            warn(f"{f}: {exc.message()}" if exc.path is None else exc.message())
+            if exc.path is None:
+                exc.path = str(f)
+            skipped.add(exc)
             continue
         tables.append((art.config.get("test", f.stem), art.table))
         used.append(f)
+        configs.append(art.config)
+    skipped.report(used)
+    campaign = one_campaign(configs, used).get("campaign") or given.name(folder)
     filt, fit, table = B.analyse(tables, meter_lag_s=meter_lag, torque_rate_max_pct_per_s=torque_rate_max,
                                  min_torque_pct=min_torque, max_speed_kph=max_speed)
     for w in fit.warnings:
         warn(w)
-    folder = out or paths.stage_dir("params")
     lag = filt.meter_lag
     config = {"torque_rate_max_pct_per_s": torque_rate_max, "min_torque_pct": min_torque,
               "max_speed_kph": max_speed, "derivative_decimals": B.DERIVATIVE_DECIMALS,
               "meter_lag_s": meter_lag if meter_lag is not None else "estimated"}
     steps = filt.steps.to_dict(orient="records")
     sources = artifacts.source_entries(used)
+    # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
+    residuals = plots.bsfc_residuals(fit, folder / "bsfc_residuals.png")
+    contour = plots.bsfc_map(table, folder / "bsfc_map.png", points=filt.filtered)
     fit_path = artifacts.write_table(fit.coefficients, folder / "bsfc_fit.parquet", schema="bsfc_fit/1",
                                      sources=sources, config=config,
                                      meta={**fit.summary(), "steps": steps, "meter_lag": lag.summary(),
                                            "covariance_scaled_hac": fit.covariance_scaled_hac.tolist(),
                                            "hac_maxlags": B.HAC_MAXLAGS},
-                                     keys={"campaign": paths.name})
+                                     keys={"campaign": campaign})
     map_path = artifacts.write_table(
         table, folder / "bsfc_map.parquet", schema="bsfc_map/1", sources=sources, config=config,
         meta={"steps": steps, "cells": B.CELL_FLAGS, "meter_lag": lag.summary(),
@@ -71,9 +83,7 @@ def bsfc(
                                   f"< {B.CUTOFF_INDICATED_PCT:g} % (cut off), else the T = 0 value; at and below "
                                   "idle + band the T = 0 value (fmtvproc.bsfc.trace_fuel_kgph)",
                           "idle_speed_rpm": B.IDLE_SPEED_RPM, "band_rpm": B.OVERRUN_BAND_RPM,
-                          "cutoff_indicated_pct": B.CUTOFF_INDICATED_PCT}}, keys={"campaign": paths.name})
-    residuals = plots.bsfc_residuals(fit, folder / "bsfc_residuals.png")
-    contour = plots.bsfc_map(table, folder / "bsfc_map.png", points=filt.filtered)
+                          "cutoff_indicated_pct": B.CUTOFF_INDICATED_PCT}}, keys={"campaign": campaign})
     lines = [f"fuel meter lag: tau = {lag.time_constant_s:.3f} s ({lag.source})"]
     if lag.per_test_s:
         lines.append(f"  per test {min(lag.per_test_s.values()):.3f}-{max(lag.per_test_s.values()):.3f} s, "

@@ -11,6 +11,7 @@ import numpy as np
 import typer
 
 from fmtvproc import artifacts
+from fmtvproc.cli.inputs import inputs_of, one_campaign
 from fmtvproc.cli.output import OPTIONS, emit, warn
 from fmtvproc.coastdown import stage as S
 from fmtvproc.coastdown.fit import VehicleMass
@@ -34,12 +35,16 @@ def _day(test: str, meta: dict) -> str:
 def read_run(path: Path) -> tuple[RunInput, dict]:
     """A run file (Parquet from decode, or CSV with the same header) and its config metadata."""
     art = artifacts.read_table(path, required=("time_s", "vehicle_speed_kph"))
+    config = dict(art.config)
+    if art.schema == "csv":  # a CSV run carries its campaign, test, vehicle and track as constant columns
+        for key in ("campaign", "test", "vehicle", "track"):
+            if key in art.table and art.table[key].nunique() == 1:
+                config[key] = str(art.table[key].iloc[0])
     stem = path.name.split(".")[0]
     m = RUN_NAME.match(stem)
-    test = str(art.config.get("test") or (m["test"] if m else stem))
-    run = int(art.config.get("run") or (int(m["run"]) if m else 0))
-    return RunInput(name=path.name, test=test, run=run, day=_day(test, dict(art.meta)), table=art.table), \
-        dict(art.config)
+    test = str(config.get("test") or (m["test"] if m else stem))
+    run = int(config.get("run") or (int(m["run"]) if m else 0))
+    return RunInput(name=path.name, test=test, run=run, day=_day(test, dict(art.meta)), table=art.table), config
 
 
 def _session_files(given: list[str] | None, run_files: list[Path], runs: list[RunInput]) -> list[Path]:
@@ -89,6 +94,11 @@ def coastdown(
         files.extend(Path(f) for f in found)
     if not files:
         raise UsageError("no coast-down run file found", hint="run fmtvproc decode on the campaign, or give run files")
+    given = inputs_of(files, "runs")
+    changed = [name for name, value, default in (("--vehicle", vehicle, None), ("--track", track, None),
+                                                 ("--settings", settings, "j2263"), ("--use", use, S.CAMPAIGN),
+                                                 ("--calibration-data", calibration_data, None)) if value != default]
+    target_dir = given.output(out, "params", option=", ".join(changed) or None)
     runs, run_files, unreadable, configs = [], [], {}, []
     for f in files:
         try:
@@ -99,6 +109,7 @@ def coastdown(
         except FmtvprocError as exc:  # one bad file does not stop the others
             warn(exc.message())
             unreadable[f.name] = exc.what
+    campaign = one_campaign(configs, run_files).get("campaign") or given.name(target_dir)
     cfg = next((c for c in configs if c.get("vehicle")), {})
     vehicle_ref = vehicle or cfg.get("vehicle")
     track_ref = track or cfg.get("track")
@@ -118,7 +129,6 @@ def coastdown(
             warn(exc.message() + " (the anemometer calibration goes on without it)")
     res = S.analyse(runs, vehicle=mass, track=trk, settings=cfg_settings, select=use, unreadable=unreadable,
                     sessions=sessions or None)
-    target_dir = out or paths.stage_dir("params")
     used = [f for f in files if f.name not in res.rejected]
     if sessions and res.calibration is not None and res.calibration.data == "sessions":
         used += [f for f in session_files if f not in used]
@@ -129,11 +139,7 @@ def coastdown(
               "roadload": (S.roadload_table(res), "roadload/1"),
               "anemometer": (S.anemometer_table(res), "anemometer/1"),
               "coastdown_check": (res.check, "coastdown_check/1")}
-    written = {}
-    for name, (table, schema) in tables.items():
-        written[name] = artifacts.write_table(table, target_dir / f"{name}.parquet", schema=schema, sources=sources,
-                                              config=config, meta={"notes": res.notes},
-                                              keys={"campaign": paths.name})
+    # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
     if figures:
         from fmtvproc import plots
 
@@ -143,6 +149,11 @@ def coastdown(
                 plots.coastdown_run(p, res, fig_dir / f"{Path(p.source.name).stem}.png")
         for day in res.conditions:
             plots.coastdown_day(res, day, fig_dir / f"drag_{day}.png")
+    written = {}
+    for name, (table, schema) in tables.items():
+        written[name] = artifacts.write_table(table, target_dir / f"{name}.parquet", schema=schema, sources=sources,
+                                              config=config, meta={"notes": res.notes},
+                                              keys={"campaign": campaign})
     for n in res.notes:
         warn(n)
     for p in res.prepared:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import glob
+import re
 from datetime import UTC
 from pathlib import Path
 from typing import Annotated
@@ -31,6 +32,15 @@ def _expand(inputs: list[str]) -> list[Path]:
     return paths
 
 
+def _runs_of(folder: Path, test_id: str) -> list[Path]:
+    """The coast-down run files of one test (``<id>_runNN.parquet``/``.csv``), matched by name, never by a glob
+    built from the id."""
+    if not folder.is_dir():
+        return []
+    pattern = re.compile(re.escape(test_id) + r"_run\d+\.(parquet|csv)")
+    return sorted(p for p in folder.iterdir() if pattern.fullmatch(p.name))
+
+
 def _write_csv(table, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     table.to_csv(tmp, index=False, lineterminator="\n", float_format="%.6g")
@@ -39,6 +49,8 @@ def _write_csv(table, path: Path) -> None:
 
 def _report_reading(path: Path, report) -> None:
     """Warn about what the reader skipped or found out of order (DESIGN.md §5: never silently)."""
+    for note in report.notes:
+        warn(f"{path.name}: {note}")
     if report.bad_lines_skipped:
         warn(f"{path.name}: skipped {report.bad_lines_skipped} bad line(s)/record(s), first at {report.first_bad}: "
              f"{report.first_bad_reason}")
@@ -80,6 +92,7 @@ def decode(
         if not selected:
             raise UsageError("no test of the manifest selected", hint="check the --tests ids")
         weather_cache = {}
+        manifest_sha = artifacts.sha256_of(manifest.path)
         for test in selected:
             counts = StreamCounts(ReadReport(path=str(test.can_log)))
             chunks = decoded_chunks(test.can_log, db, skip_bad=skip_bad, counts=counts)
@@ -102,13 +115,18 @@ def decode(
             res.meta["read"] = report.as_dict()
             inputs_used = [p for p in (test.can_log, test.lapdaq, test.weather, db.path, manifest.path) if p]
             sources = artifacts.source_entries(inputs_used)
-            config = {"vehicle": vehicle.name, "dbc": Path(db.path).stem if db.path else None, "track": track.name,
-                      "test": test.id, "kind": test.kind}
-            keys = {"campaign": build.name, "test": test.id}
+            # what every later stage needs of the manifest travels with the table, so that no stage reads
+            # a campaign's manifest (or another campaign's) to learn a test's cycle, vehicle or track
+            config = {"campaign": manifest.name, "vehicle": vehicle.name,
+                      "dbc": Path(db.path).stem if db.path else None, "track": track.name, "test": test.id,
+                      "kind": test.kind, "cycle": test.cycle,
+                      "date": None if test.date is None else test.date.isoformat(),
+                      "manifest_sha256": manifest_sha}
+            keys = {"campaign": manifest.name, "test": test.id}
             target = build / "decoded" / f"{test.id}.parquet"
             # the runs first and the decoded table last, so that a decoded table newer than its recordings
             # (what make looks at) means its runs are complete; runs of an earlier decode of the test go first
-            for stale in sorted((build / "runs").glob(f"{test.id}_run*")):
+            for stale in _runs_of(build / "runs", test.id):
                 stale.unlink()
             n_runs = 0
             if test.kind == "coastdown":
@@ -118,12 +136,15 @@ def decode(
                                           config={**config, "run": k}, meta={"start_utc": res.meta["start_utc"]},
                                           keys=keys)
                     if csv:
-                        _write_csv(run.assign(**keys), run_path.with_suffix(".csv"))
+                        _write_csv(run.assign(**keys, vehicle=vehicle.name, track=track.name),
+                                   run_path.with_suffix(".csv"))
                     n_runs = k
             artifacts.write_table(res.table, target, schema="decoded/1", sources=sources, config=config,
                                   meta=res.meta, keys=keys)
             for w in res.warnings:
                 warn(f"{test.can_log.name}: {w}")
+            for w in lap.warnings if lap else ():
+                warn(f"{test.lapdaq.name}: {w}")
             _report_reading(test.can_log, report)
             results.append({"test": test.id, "frames": n_frames, "samples": len(res.table),
                             "duration_s": float(res.table.time_s.iloc[-1]),
@@ -142,6 +163,8 @@ def decode(
                                      lapdaq=None, engine=engine, lap_length_m=1.0, period_s=period_s, can_path=path)
             report, n_frames = counts.report, counts.frames
             res.meta["read"] = report.as_dict()
+            for w in res.warnings:
+                warn(f"{path.name}: {w}")
             _report_reading(path, report)
             target = build / "decoded" / f"{path.name.split('.')[0]}.parquet"
             artifacts.write_table(res.table, target, schema="decoded/1",

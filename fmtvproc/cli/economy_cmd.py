@@ -8,8 +8,8 @@ from typing import Annotated
 import typer
 
 from fmtvproc import artifacts
-from fmtvproc.cli.inputs import decoded_files
-from fmtvproc.cli.output import OPTIONS, emit, warn
+from fmtvproc.cli.inputs import one_campaign, stage_inputs
+from fmtvproc.cli.output import OPTIONS, FileErrors, emit
 from fmtvproc.config import load_fuel
 from fmtvproc.economy import campaign_economy, economy_of_test
 from fmtvproc.errors import FmtvprocError
@@ -26,23 +26,27 @@ def economy(
     """Fuel [g] from the meter and the ECU, distance and mi/gal per drive-cycle test; mean, std (n - 1), COV,
     Grubbs' outlier test and the statistics without the most extreme test (study §4.4)."""
     paths = campaign_paths(OPTIONS.campaign)
-    files = decoded_files(inputs, paths)
+    given = stage_inputs(inputs, paths)
+    folder = given.output(out, "params")
     fuel_cfg = load_fuel(fuel)
-    rows, used = [], []
-    for f in files:
+    rows, used, configs, skipped = [], [], [], FileErrors()
+    for f in given.files:
         try:
             art = artifacts.read_table(f, schema="decoded")
             if art.config.get("kind", "drive_cycle") != "drive_cycle":
                 continue
             rows.append(economy_of_test(art.table, fuel_cfg, test_id=art.config.get("test", f.stem), path=f))
             used.append(f)
+            configs.append(art.config)
         except FmtvprocError as exc:  # one bad file does not stop the others
-            warn(exc.message())
+            skipped.add(exc)
+    skipped.report(used)
+    campaign = one_campaign(configs, used).get("campaign") or given.name(folder)
     table, summary = campaign_economy(rows)
-    target = artifacts.write_table(table, (out or paths.stage_dir("params")) / "fuel_economy.parquet",
+    target = artifacts.write_table(table, folder / "fuel_economy.parquet",
                                    schema="fuel_economy/1", sources=artifacts.source_entries(used),
                                    config={"fuel": fuel_cfg.name, "density_kg_per_l": fuel_cfg.density_kg_per_l},
-                                   meta=summary, keys={"campaign": paths.name})
+                                   meta=summary, keys={"campaign": campaign})
     lines = ["test           fuel [g] (meter / ECU)   distance [km]   mi/gal"]
     for r in table.itertuples():
         meter, ecu = getattr(r, "fuel_meter_g", float("nan")), getattr(r, "fuel_ecu_g", float("nan"))

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from pathlib import Path
 from typing import Annotated
 
@@ -15,21 +14,13 @@ import typer
 from fmtvproc import artifacts, plots
 from fmtvproc import gap as G
 from fmtvproc.atomic import atomic_write
-from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption, decoded_files, fitted_inputs
-from fmtvproc.cli.output import OPTIONS, emit, progress, warn
+from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption, fitted_inputs, one_campaign, stage_inputs
+from fmtvproc.cli.output import OPTIONS, FileErrors, emit, progress, warn
 from fmtvproc.config import load_cycle, load_track
-from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
+from fmtvproc.errors import FmtvprocError, InputDataError, NoResultError, UsageError
 from fmtvproc.paths import campaign_paths
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.model import load_sim_model
-
-
-def _manifest_cycles(paths) -> dict:
-    try:
-        data = tomllib.loads(paths.manifest.read_text())
-    except (OSError, tomllib.TOMLDecodeError):
-        return {}
-    return {str(t.get("id")): t.get("cycle") for t in data.get("test", []) if t.get("cycle")}
 
 
 def _effect_toml(a: G.Accepted, track_path: Path | None, model_p) -> list[str]:
@@ -88,16 +79,48 @@ def _write_model(model, accepted: list, track, folder: Path, model_p) -> Path:
     return path
 
 
+def read_tests(files: list[Path], cycle: str | None) -> tuple[list, list[Path], list[str], list[dict]]:
+    """The drive-cycle tests among decoded tables, each aligned on the cycle its decoded table names (the one its
+    manifest gave at decode; ``cycle`` for tables decoded from bare CAN logs): the measured tests, their files,
+    the alignment notes and the tables' configs. Unreadable tables are warned about and skipped."""
+    tests, used, notes, configs, skipped = [], [], [], [], FileErrors()
+    for f in files:
+        try:
+            art = artifacts.read_table(f, schema="decoded", required=["time_s", "vehicle_speed_kph"])
+            if art.config.get("kind", "drive_cycle") != "drive_cycle":
+                continue
+            test_id = art.config.get("test", f.stem)
+            cname = art.config.get("cycle") or cycle
+            if cname is None:
+                raise InputDataError(f"the decoded table names no cycle for test {test_id}", path=f,
+                                     hint="give --cycle (tables decoded from bare CAN logs name none)")
+            m, n = G.from_decoded(art.table, test_id, load_cycle(cname))
+        except FmtvprocError as exc:
+            if exc.path is None:
+                exc.path = str(f)
+            skipped.add(exc)
+            continue
+        tests.append(m)
+        notes += n
+        used.append(f)
+        configs.append(art.config)
+    skipped.report(used)
+    if not tests:
+        raise NoResultError("no usable drive-cycle test", hint="give decoded drive-cycle tables")
+    return tests, used, notes, configs
+
+
 def gap(
     inputs: Annotated[list[str] | None, typer.Argument(help="decoded drive-cycle tables (default "
                                                        "build/<campaign>/decoded)")] = None,
     model: Annotated[str, typer.Option("--model", help="the analysis model (configs/models)")]
     = "fmtv_allison_baseline",
-    cycle: Annotated[str | None, typer.Option("--cycle", help="the cycle of tests whose manifest entry names "
-                                              "none")] = None,
+    cycle: Annotated[str | None, typer.Option("--cycle", help="the cycle of tests whose decoded table names "
+                                              "none (decoded from CAN log files)")] = None,
     fitted: FittedOption = True,
     params: ParamsOption = None,
-    track: Annotated[str, typer.Option("--track", help="track config for the grade candidate")] = "apg_oval",
+    track: Annotated[str | None, typer.Option("--track", help="track config for the grade candidate (default: "
+                                              "the decoded tables' own)")] = None,
     workers: WorkersOption = 2,
     out: Annotated[Path | None, typer.Option("--out", help="output folder (default build/<campaign>/gap)")] = None,
 ):
@@ -107,10 +130,21 @@ def gap(
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
     paths = campaign_paths(OPTIONS.campaign)
-    files = decoded_files(inputs, paths)
+    given = stage_inputs(inputs, paths)
+    changed = [name for name, on in (("--no-fitted", not fitted), ("--model", model != "fmtv_allison_baseline"),
+                                     ("--track", track is not None), ("--params", params is not None)) if on]
+    folder = given.output(out, "gap", option=", ".join(changed) or None)
     sim_model = load_sim_model(model)
-    trk = load_track(track)
-    campaign, measured_sched, sources = fitted_inputs(params or paths.stage_dir("params"), fitted)
+    tests, used, notes, configs = read_tests(given.files, cycle)
+    identity = one_campaign(configs, used)
+    if track is None and "track" not in identity:
+        raise UsageError("the decoded tables name no track", hint="give --track (a config under configs/tracks)")
+    trk = load_track(track or identity["track"])
+    params_dir = params or (given.build / "params" if given.build else None)
+    if params_dir is None:
+        raise UsageError("the tables are not in a build folder's decoded/, so its params/ is unknown",
+                         hint="give --params DIR (the fitted parameters' folder)")
+    campaign, measured_sched, sources = fitted_inputs(params_dir, fitted)
     p = sim_model.params()
     p = campaign.apply(p) if campaign else p
     box = sim_model.parts.transmission.name
@@ -118,33 +152,11 @@ def gap(
         p = measured_sched[box].apply(p)
     else:
         warn(f"no measured schedule for {box}: the model's own schedule is used")
-    cycles = _manifest_cycles(paths)
-    tests, used, notes = [], [], []
-    for f in files:
-        try:
-            art = artifacts.read_table(f, schema="decoded", required=["time_s", "vehicle_speed_kph"])
-        except FmtvprocError as exc:
-            warn(exc.message())
-            continue
-        if art.config.get("kind", "drive_cycle") != "drive_cycle":
-            continue
-        test_id = art.config.get("test", f.stem)
-        cname = art.config.get("cycle") or cycles.get(test_id) or cycle
-        if cname is None:
-            warn(f"{f}: the manifest names no cycle for test {test_id}; give --cycle")
-            continue
-        m, n = G.from_decoded(art.table, test_id, load_cycle(cname))
-        tests.append(m)
-        notes += n
-        used.append(f)
-    if not tests:
-        raise NoResultError("no usable drive-cycle test", hint="give decoded drive-cycle tables")
     for n in notes:
         warn(n)
     progress(f"{len(tests)} tests; screening {len(G.library(trk))} candidate effects")
     rep = G.analyse(p, tests, sim_model.driver, sim_model.time_step_s, sim_model.fuel.density_kg_per_l, trk,
                     progress=progress, workers=workers)
-    folder = out or paths.stage_dir("gap")
     src = artifacts.source_entries([*used, *sources, sim_model.path])
     config = {"model": sim_model.name, "fitted": fitted, "primary_cycle": rep.primary_cycle,
               "settings": G.GapSettings().__dict__}
@@ -161,6 +173,14 @@ def gap(
     per_test = pd.concat([rep.before.assign(model="before"), rep.after.assign(model="after")], ignore_index=True)
     regions = pd.concat([rep.regions_before.assign(model="before"), rep.regions_after.assign(model="after")],
                         ignore_index=True)
+    # the figure and the model config before the tables: make's targets are the tables, so a step stopped in
+    # between is redone
+    primary = [m for m in tests if m.cycle.name == rep.primary_cycle]
+    figure = plots.gap_cumulative_fuel(primary, rep.traces_before, rep.traces_after,
+                                       rep.windows[rep.windows.cycle == rep.primary_cycle],
+                                       f"{sim_model.name} against {len(primary)} tests over {rep.primary_cycle}",
+                                       folder / "cumulative_fuel.png")
+    model_path = _write_model(sim_model, rep.search.accepted, trk, folder, p) if rep.search.accepted else None
     written = [
         artifacts.write_table(cand, folder / "candidates.parquet", schema="gap_candidates/1", sources=src,
                               config=config),
@@ -174,12 +194,6 @@ def gap(
         artifacts.write_table(rep.windows, folder / "windows.parquet", schema="gap_windows/1", sources=src,
                               config=config),
     ]
-    model_path = _write_model(sim_model, rep.search.accepted, trk, folder, p) if rep.search.accepted else None
-    primary = [m for m in tests if m.cycle.name == rep.primary_cycle]
-    figure = plots.gap_cumulative_fuel(primary, rep.traces_before, rep.traces_after,
-                                       rep.windows[rep.windows.cycle == rep.primary_cycle],
-                                       f"{sim_model.name} against {len(primary)} tests over {rep.primary_cycle}",
-                                       folder / "cumulative_fuel.png")
     before, after = rep.summary(rep.before), rep.summary(rep.after)
     wins = rep.windows[rep.windows.significant].to_dict(orient="records")
     summary = {"accepted": accepted, "gap_before": before, "gap_after": after, "windows": wins,

@@ -25,6 +25,7 @@ from fmtvproc.atomic import atomic_write
 from fmtvproc.cli.output import OPTIONS, emit
 from fmtvproc.config.registry import configs_root, resolve
 from fmtvproc.config.report import load_study_tables
+from fmtvproc.decode.manifest import check_test_id, inside_folder
 from fmtvproc.errors import ConfigError, InputDataError, UsageError
 from fmtvproc.j1939 import resolve_dbc
 from fmtvproc.paths import campaign_paths
@@ -105,8 +106,15 @@ def _manifest(path: Path | None) -> tuple[tuple[dict, ...], tuple[R.FileHash, ..
         raise InputDataError("key 'test' must be an array of tables", path=path, hint="see DESIGN.md §2")
     folder = path.parent
     names = {"manifest.toml" if path.name == "manifest.toml" else path.name}
+    campaign = data.get("campaign") if isinstance(data.get("campaign"), dict) else {}
+    outside = campaign.get("files_outside") is True
     for t in tests:
-        names |= {str(t[k]) for k in ("can_log", "lapdaq", "weather") if t.get(k)}
+        check_test_id(t.get("id"), path=path)
+        for k in ("can_log", "lapdaq", "weather"):
+            if t.get(k):  # only files of the campaign folder are read and hashed (unless it says otherwise)
+                inside_folder(folder, str(t[k]), what=f"{k} file of test {t['id']}", path=path,
+                              allow_outside=outside)
+                names.add(str(t[k]))
     hashes = []
     for name in sorted(names):
         f = folder / name if name != path.name else path

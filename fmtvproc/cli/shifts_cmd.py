@@ -9,10 +9,10 @@ import pandas as pd
 import typer
 
 from fmtvproc import artifacts, plots
-from fmtvproc.cli.inputs import decoded_files
-from fmtvproc.cli.output import OPTIONS, emit, warn
+from fmtvproc.cli.inputs import one_campaign, stage_inputs
+from fmtvproc.cli.output import OPTIONS, FileErrors, emit, warn
 from fmtvproc.config import load_transmission, load_vehicle
-from fmtvproc.errors import FmtvprocError, NoResultError
+from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
 from fmtvproc.paths import campaign_paths
 from fmtvproc.shifts import analyse, gear_agreement, request_events, schedule_arrays
 from fmtvproc.sim.model import load_sim_model
@@ -34,23 +34,27 @@ def shifts(
     """Extract the shift schedule (study §4.4): requested shifts per gear pair, the mean speed after removing the
     request latency, skipped pairs, the order check, and whether the schedule depends on load."""
     paths = campaign_paths(OPTIONS.campaign)
-    files = decoded_files(inputs, paths)
-    events, used, tables, vehicle_name = [], [], [], None
-    for f in files:
+    given = stage_inputs(inputs, paths)
+    folder = given.output(out, "params", option="--test" if test else None)
+    events, used, tables, vehicle_name, skipped = [], [], [], None, FileErrors()
+    for f in given.files:
         try:
             art = artifacts.read_table(f, schema="decoded")
         except FmtvprocError as exc:
-            warn(exc.message())
+            skipped.add(exc)
             continue
         test_id = art.config.get("test", f.stem)
         if (test and test_id not in test) or art.config.get("kind", "drive_cycle") != "drive_cycle":
             continue
         vehicle_name = vehicle_name or art.config.get("vehicle")
-        box = load_transmission(transmission or load_vehicle(vehicle_name or "fmtv_m1078_a1r").transmission)
+        if transmission is None and vehicle_name is None:
+            raise UsageError(f"{f}: the decoded table names no vehicle, so its gearbox is unknown",
+                             hint="give --transmission (a config under configs/transmissions)")
+        box = load_transmission(transmission or load_vehicle(vehicle_name).transmission)
         try:
             ev = request_events(art.table, test_id=test_id, n_gears=box.n_gears, path=f)
         except FmtvprocError as exc:
-            warn(exc.message())
+            skipped.add(exc)
             continue
         if ev.empty:
             warn(f"{f}: no requested shift in test {test_id}")
@@ -58,22 +62,12 @@ def shifts(
         events.append(ev)
         used.append(f)
         tables.append(art)
+    skipped.report(used)
     if not events:
         raise NoResultError("no test with requested shifts", hint="give decoded drive-cycle tests (--test ID)")
     result = analyse(pd.concat(events, ignore_index=True), n_gears=box.n_gears)
-    folder = out or paths.stage_dir("params")
-    target = artifacts.write_table(
-        result.table, folder / "shift_schedule.parquet", schema="shift_schedule/1", units=UNITS,
-        sources=artifacts.source_entries(used), config={"transmission": box.name, "tests": sorted(set(
-            e.test.iloc[0] for e in events))},
-        meta={"latency_s": result.latency_s, "skipped": list(result.skipped),
-              "order_problems": list(result.order_problems), "speed_based": result.speed_based},
-        keys={"campaign": paths.name})
-    # the events themselves, for a load-dependent schedule table should the load test ask for one
-    artifacts.write_table(result.events, folder / "shift_events.parquet", schema="shift_events/1",
-                          units={"accel_kph_per_s": "km/h/s"}, sources=artifacts.source_entries(used),
-                          config={"transmission": box.name}, meta={"latency_s": result.latency_s},
-                          keys={"campaign": paths.name})
+    keys = {"campaign": one_campaign([t.config for t in tables], used).get("campaign") or given.name(folder)}
+    # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
     plots.shift_histograms(result, folder / "figures" / "shift_histograms.png")
     plots.shift_schedule(result.table, folder / "figures" / "shift_schedule.png")
     # study Figure 29: measured vs simulated gear over the correlation test (021909_0003 in the study)
@@ -84,6 +78,18 @@ def shifts(
     plots.gear_comparison(gears.time_s, gears.vehicle_speed_kph, gears.measured_gear, gears.simulated_gear,
                           f"{compare.config.get('test')}: gear, measured vs simulated with the extracted schedule "
                           f"({100 * agreement:.1f} % agree)", folder / "figures" / "gear_comparison.png")
+    target = artifacts.write_table(
+        result.table, folder / "shift_schedule.parquet", schema="shift_schedule/1", units=UNITS,
+        sources=artifacts.source_entries(used), config={"transmission": box.name, "tests": sorted(set(
+            e.test.iloc[0] for e in events))},
+        meta={"latency_s": result.latency_s, "skipped": list(result.skipped),
+              "order_problems": list(result.order_problems), "speed_based": result.speed_based},
+        keys=keys)
+    # the events themselves, for a load-dependent schedule table should the load test ask for one
+    artifacts.write_table(result.events, folder / "shift_events.parquet", schema="shift_events/1",
+                          units={"accel_kph_per_s": "km/h/s"}, sources=artifacts.source_entries(used),
+                          config={"transmission": box.name}, meta={"latency_s": result.latency_s},
+                          keys=keys)
     lines = [f"{len(result.events)} requested shifts in {len(used)} tests; request latency {result.latency_s:.3f} s "
              "(estimated)", "shift event  speed [km/h]  median  std   n"]
     for r in result.table.itertuples():

@@ -36,6 +36,9 @@ def synth(
     """Emulate the proving ground (truth truck, sensors, CAN bus, logger) and write a raw campaign in the
     DESIGN.md §2 formats with its truth.toml (for tests only)."""
     overrides = _effects(effect)
+    if not summary_only and out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise UsageError("exists and is not an empty folder", path=out_dir,
+                         hint="give a new or empty folder (synth never overwrites a campaign)")
     try:
         truth, recordings = build_campaign(seed, overrides, tests)
     except KeyError as exc:

@@ -17,6 +17,7 @@ from fmtvproc.cli.inputs import (
     ParamsOption,
     WorkersOption,
     correlated_inputs,
+    default_output,
     fitted_inputs,
 )
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
@@ -53,6 +54,11 @@ def variants(
     if draws is not None and draws < 0:
         raise UsageError(f"--draws must be 0 or more, got {draws}", hint="give 0 to skip the band")
     paths = campaign_paths(OPTIONS.campaign)
+    changed = [name for name, on in (("--study", study != "study_s7"), ("--cycle", bool(cycles)),
+                                     ("--draws", draws is not None), ("--no-fitted", not fitted),
+                                     ("--params", params is not None), ("--no-correlated", not correlated),
+                                     ("--gap", gap is not None)) if on]
+    folder = default_output(out, paths.stage_dir("sim"), ", ".join(changed) or None)
     cfg = load_variant_study(study)
     if draws is not None:
         cfg = V.with_draws(cfg, draws)
@@ -79,7 +85,6 @@ def variants(
                           float(base_row.distance_km), campaign=campaign,
                           schedules=printed, transmissions=boxes, workers=workers)
     notes += V.following_notes(table)
-    folder = out or paths.stage_dir("sim")
     inputs = [cfg.path, *(m.path for m in models.values()), *(c.path for c in drive_cycles.values()), *sources,
               *(s.path for s in printed.values())]
     src = artifacts.source_entries(dict.fromkeys(inputs))
@@ -87,6 +92,21 @@ def variants(
               "cycles": list(drive_cycles), "draws": cfg.draws if campaign else 0, "seed": cfg.seed,
               "fitted": fitted, "correlated": effects}
     points, iterations, curves = V.optimizer_tables(setups)
+    # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
+    figures = []
+    for cname in drive_cycles:
+        figures.append(plots.cumulative_fuel({s.variant.label: traces[(n, cname)] for n, s in setups.items()},
+                                             f"{cfg.name}: cumulative fuel over {cname}",
+                                             folder / "variants" / f"cumulative_fuel_{cname}.png"))
+    for n, s in setups.items():
+        if s.optimization is not None:
+            figures.append(plots.optimizer_curves(s.optimization.points, s.optimization.curves,
+                                                  f"{s.variant.label}: last sweep per shift point",
+                                                  folder / "variants" / f"optimizer_{n}.png"))
+    power = V.power_figures(cfg, setups, POWER_SPEEDS_KPH)
+    for n, t in power.items():
+        figures.append(plots.road_load_power(t, f"{setups[n].variant.label}: road load and top-gear wheel power",
+                                             folder / "variants" / f"road_load_power_{n}.png"))
     written = [
         artifacts.write_table(table, folder / "variants.parquet", schema="variants/1", sources=src, config=config,
                               meta={"notes": notes, "band_pct": list(V.BAND_PCT),
@@ -102,20 +122,6 @@ def variants(
         artifacts.write_table(draw_table, folder / "variants_draws.parquet", schema="variant_draws/1",
                               sources=src, config=config),
     ]
-    figures = []
-    for cname in drive_cycles:
-        figures.append(plots.cumulative_fuel({s.variant.label: traces[(n, cname)] for n, s in setups.items()},
-                                             f"{cfg.name}: cumulative fuel over {cname}",
-                                             folder / "variants" / f"cumulative_fuel_{cname}.png"))
-    for n, s in setups.items():
-        if s.optimization is not None:
-            figures.append(plots.optimizer_curves(s.optimization.points, s.optimization.curves,
-                                                  f"{s.variant.label}: last sweep per shift point",
-                                                  folder / "variants" / f"optimizer_{n}.png"))
-    power = V.power_figures(cfg, setups, POWER_SPEEDS_KPH)
-    for n, t in power.items():
-        figures.append(plots.road_load_power(t, f"{setups[n].variant.label}: road load and top-gear wheel power",
-                                             folder / "variants" / f"road_load_power_{n}.png"))
     for note in notes:
         warn(note)
     summary = {"study": cfg.name, "baseline": cfg.baseline, "correlated": effects,

@@ -36,6 +36,7 @@ class LapdaqRecord:
     meta: dict  # the '# key: value' lines
     start_utc: datetime | None
     path: Path
+    warnings: tuple[str, ...] = ()  # what was dropped or is missing, for decode to say
 
 
 def fold_deg(angle) -> np.ndarray:
@@ -108,7 +109,16 @@ def read_lapdaq(path: str | Path, track: Track | None = None, *, vane_offset_deg
     if missing:
         raise InputDataError(f"missing column(s) {', '.join(missing)}", path=path, line=header_line,
                              hint="export Time [s] and LapDist [m] at least")
-    body = "\n".join(lines[header_line - 1:])
+    warnings = []
+    n_fields = lines[header_line - 1].count(",") + 1
+    last = len(lines)
+    while last > header_line and not lines[last - 1].strip():
+        last -= 1
+    if last > header_line + 1 and lines[last - 1].count(",") + 1 < n_fields:  # a recorder stopped mid-line
+        warnings.append(f"line {last} is cut short ({lines[last - 1].count(',') + 1} of {n_fields} fields): "
+                        "dropped")
+        last -= 1
+    body = "\n".join(lines[header_line - 1:last])
     raw = pd.read_csv(io.StringIO(body), dtype=str, keep_default_na=False)
     raw.columns = [names[c] for c in raw.columns]
     values = raw.apply(pd.to_numeric, errors="coerce")
@@ -134,7 +144,12 @@ def read_lapdaq(path: str | Path, track: Track | None = None, *, vane_offset_deg
     out["lap_distance_m"] = values["LapDist"].to_numpy()
     if track is not None:
         out["grade_pct"] = track.grade_pct(out["lap_distance_m"].to_numpy())
-    return LapdaqRecord(table=out, meta=meta, start_utc=start_utc, path=path)
+    absent = [f"{c} ({what})" for c, what in (("FuelFlow", "the fuel meter: bsfc cannot use the test, economy takes "
+                                               "the ECU rate"), ("WindSpeed", "the anemometer"),
+                                              ("WindVane", "the wind vane")) if c not in values]
+    if absent:
+        warnings.append("no " + ", no ".join(absent) + " column")
+    return LapdaqRecord(table=out, meta=meta, start_utc=start_utc, path=path, warnings=tuple(warnings))
 
 
 def travelled_m(lap_distance_m, lap_length_m: float) -> np.ndarray:

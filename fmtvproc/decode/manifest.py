@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import datetime as dt
+import math
+import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,6 +13,32 @@ from fmtvproc.config.toml_node import read_toml
 from fmtvproc.errors import InputDataError
 
 KINDS = ("drive_cycle", "coastdown")
+# a test id names files (decoded/<id>.parquet, runs/<id>_runNN.parquet): letters, digits, '_', '-', '.', starting
+# with a letter or digit, at most 64 characters, so that it can never be a path, a glob or a hidden file
+TEST_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+TEST_ID_RULE = "letters, digits, '_', '-' and '.', starting with a letter or digit, at most 64 characters"
+
+
+def check_test_id(test_id: str, *, path: Path | None = None) -> str:
+    """``test_id`` if it is a valid test id (``TEST_ID``), else an InputDataError naming the rule."""
+    if not isinstance(test_id, str) or not TEST_ID.fullmatch(test_id):
+        raise InputDataError(f"test id {test_id!r} is not a valid id", path=path,
+                             hint=f"use {TEST_ID_RULE}")
+    return test_id
+
+
+def inside_folder(folder: Path, name: str, *, what: str, path: Path, allow_outside: bool = False) -> Path:
+    """``folder / name``, refused when the name leads outside the folder (an absolute path or '..'), unless
+    ``allow_outside``. The check is on the written name, so a symbolic link inside the folder is allowed."""
+    f = folder / name
+    if not allow_outside:
+        inside = os.path.normpath(os.path.join(os.path.abspath(folder), name))
+        if Path(name).is_absolute() or os.path.commonpath([inside, os.path.abspath(folder)]) != \
+                os.path.abspath(folder):
+            raise InputDataError(f"{what} '{name}' lies outside the campaign folder", path=path,
+                                 hint="copy or link the file into the campaign folder, or set "
+                                      "[campaign] files_outside = true")
+    return f
 
 
 @dataclass(frozen=True)
@@ -32,6 +61,7 @@ class Manifest:
     vane_offset_deg: float
     tests: tuple[TestEntry, ...]
     path: Path
+    files_outside: bool = False
 
     @property
     def folder(self) -> Path:
@@ -63,7 +93,14 @@ def load_manifest(path: str | Path) -> Manifest:
     if not isinstance(campaign, dict):
         raise InputDataError("no [campaign] table", path=path, hint="see DESIGN.md §2 for the manifest layout")
     installation = data.get("installation", {})
-    vane = float(installation.get("vane_offset_deg", 180.0)) if isinstance(installation, dict) else 180.0
+    vane = installation.get("vane_offset_deg", 180.0) if isinstance(installation, dict) else 180.0
+    if isinstance(vane, bool) or not isinstance(vane, int | float) or not math.isfinite(vane):
+        raise InputDataError(f"key 'installation.vane_offset_deg' must be a finite number of degrees, got {vane!r}",
+                             path=path, hint="give the anemometer vane's offset, e.g. vane_offset_deg = 180.0")
+    vane = float(vane)
+    outside = campaign.get("files_outside", False)
+    if not isinstance(outside, bool):
+        raise InputDataError(f"key 'campaign.files_outside' must be true or false, got {outside!r}", path=path)
     tests = []
     raw_tests = data.get("test")
     if not isinstance(raw_tests, list) or not raw_tests:
@@ -71,7 +108,9 @@ def load_manifest(path: str | Path) -> Manifest:
     seen = set()
     for i, t in enumerate(raw_tests):
         where = f"test[{i}]."
-        test_id = need(t, "id", where)
+        if not isinstance(t, dict):
+            raise InputDataError(f"test[{i}] is not a table", path=path, hint="list the tests as [[test]] tables")
+        test_id = check_test_id(need(t, "id", where), path=path)
         if test_id in seen:
             raise InputDataError(f"test id '{test_id}' appears twice", path=path, hint="give each test its own id")
         seen.add(test_id)
@@ -81,7 +120,8 @@ def load_manifest(path: str | Path) -> Manifest:
         files = {}
         for key in ("can_log", "lapdaq", "weather"):
             if key in t:
-                f = path.parent / need(t, key, where)
+                f = inside_folder(path.parent, need(t, key, where), what=f"{key} file of test {test_id}", path=path,
+                                  allow_outside=outside)
                 if not f.is_file():
                     raise InputDataError(f"{key} file '{t[key]}' of test {test_id} not found", path=path,
                                          hint="check the file name in the manifest")
@@ -93,10 +133,13 @@ def load_manifest(path: str | Path) -> Manifest:
         date = t.get("date")
         if date is not None and not isinstance(date, dt.date):
             raise InputDataError(f"key '{where}date' must be a TOML date like 2009-02-17", path=path)
-        tests.append(TestEntry(id=test_id, kind=kind, date=date, cycle=t.get("cycle"), **files))
+        cycle = t.get("cycle")
+        if cycle is not None and not isinstance(cycle, str):
+            raise InputDataError(f"key '{where}cycle' must be a cycle name, got {cycle!r}", path=path)
+        tests.append(TestEntry(id=test_id, kind=kind, date=date, cycle=cycle, **files))
     return Manifest(name=need(campaign, "name", "campaign."), vehicle=need(campaign, "vehicle", "campaign."),
                     dbc=need(campaign, "dbc", "campaign."), track=need(campaign, "track", "campaign."),
-                    vane_offset_deg=vane, tests=tuple(tests), path=path)
+                    vane_offset_deg=vane, tests=tuple(tests), path=path, files_outside=outside)
 
 
-__all__ = ["Manifest", "TestEntry", "load_manifest"]
+__all__ = ["TEST_ID", "TEST_ID_RULE", "Manifest", "TestEntry", "check_test_id", "inside_folder", "load_manifest"]

@@ -25,6 +25,15 @@ POOR_MATCH_KPH = 3.0
 MIN_GAP_S = 1.0
 REQUIRED = ("vehicle_speed_kph",)
 REQUIRED_PGN = {"vehicle_speed_kph": "65265 CCVS"}
+#: channels the later stages read, and who reads them: a test decoded without one is warned about at decode,
+#: not found out stage by stage
+STAGE_CHANNELS = {
+    "engine_speed_rpm": ("61444 EEC1", "bsfc, gap"),
+    "engine_torque_pct": ("61444 EEC1", "bsfc, gap"),
+    "gear_selected": ("61445 ETC2", "shifts"),
+    "gear_current": ("61445 ETC2", "shifts, gap"),
+    "fuel_rate_lph": ("65266 LFE", "economy (ECU fuel), gap"),
+}
 #: decoded but not written: SPN 899 torque mode is optional in DESIGN.md §3, and the artifact checker of
 #: shared/tools refuses its name (it looks physical without a unit suffix); its states go to the metadata
 NOT_IN_TABLE = frozenset({"torque_mode"})
@@ -203,6 +212,9 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
             sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
                                "states": {str(k): v for k, v in sorted(states.items())}}
     finish_table(table, sources, engine=engine, lapdaq=lapdaq, lap_length_m=lap_length_m)
+    for column, (pgn, readers) in STAGE_CHANNELS.items():
+        if column not in table or not np.isfinite(table[column].to_numpy(float)).any():
+            warnings.append(f"no frame carries {column} (PGN {pgn}): {readers} cannot use this test")
     if not np.isfinite(table["vehicle_speed_kph"].to_numpy()).any():
         raise NoResultError("vehicle_speed_kph has no valid sample in the test's time window", path=can_path,
                             hint="check the CAN log belongs to this LapDAQ record (start times)")

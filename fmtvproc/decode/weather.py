@@ -26,6 +26,9 @@ def read_weather(path: str | Path) -> pd.DataFrame:
     if missing:
         raise InputDataError(f"missing column(s) {', '.join(missing)}", path=path, line=1,
                              hint="the station file has Timestamp [UTC], AirTemp [degC], BaroPress [kPa], ...")
+    if raw.empty:
+        raise InputDataError("no station sample after the header", path=path, line=2,
+                             hint="give the station export of the test's day")
     out = pd.DataFrame()
     stamps = pd.to_datetime(raw["Timestamp [UTC]"], utc=True, errors="coerce", format="ISO8601")
     if stamps.isna().any():

@@ -1,0 +1,477 @@
+"""Campaign identity and data safety (issue 19): every stage reads the campaign's identity from its own tables,
+writes only into that campaign's build folder (or where --out says), never lets part of a campaign or a
+non-default option replace the pipeline's results, and answers bad input with one error line, never a traceback
+or a wrong number. Each test reproduces a case the issue found."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fmtvproc import artifacts
+from fmtvproc import report as R
+from fmtvproc.cli.main import run
+from fmtvproc.decode.manifest import load_manifest
+from fmtvproc.errors import InputDataError
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "sample_logs" / "fmtv_m1078_2009"
+CYCLE_TESTS = ["021709_0003", "021709_0005"]
+
+
+def _fmtvproc(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "fmtvproc.cli.main", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd)
+
+
+def _one_error_line(proc, *needles):
+    """Exit 2, one line on stderr starting 'error:' and holding every needle, no traceback."""
+    err = proc.stderr.strip()
+    assert proc.returncode == 2, (proc.returncode, err)
+    assert "Traceback" not in err and len(err.splitlines()) == 1 and err.startswith("error:"), err
+    for n in needles:
+        assert n in err, (n, err)
+    return err
+
+
+def _campaign(dest: Path, name: str, tests: list[str], *, rename: dict | None = None) -> Path:
+    """A copy of the sample campaign named ``name`` holding only ``tests`` (ids renamed by ``rename``), its raw
+    files copied, so the repository's sample is never touched."""
+    folder = dest / name
+    folder.mkdir(parents=True)
+    text = (SAMPLE / "manifest.toml").read_text()
+    head, *blocks = text.split("[[test]]")
+    keep = [b for b in blocks if re.search(r'id\s*=\s*"([^"]+)"', b)[1] in tests]
+    body = head.replace('name = "fmtv_m1078_2009"', f'name = "{name}"') + "".join("[[test]]" + b for b in keep)
+    for old, new in (rename or {}).items():
+        body = body.replace(f'id = "{old}"', f'id = "{new}"')
+    (folder / "manifest.toml").write_text(body)
+    for b in keep:
+        for f in re.findall(r'= "([^"]+\.(?:blf|gz|csv|log|txt|asc|trc)[^"]*)"', b):
+            if not (folder / f).exists():
+                shutil.copy(SAMPLE / f, folder / f)
+    return folder
+
+
+def _write_manifest(folder: Path, test_lines: str, campaign_extra: str = "") -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copy(SAMPLE / "021709_0003.blf", folder / "021709_0003.blf")
+    path = folder / "manifest.toml"
+    path.write_text('[campaign]\nname = "t"\nvehicle = "fmtv_m1078_a1r"\ndbc = "fmtv_j1939"\ntrack = "apg_oval"\n'
+                    f'{campaign_extra}\n[[test]]\n{test_lines}\n')
+    return path
+
+
+# --- ids and file names: nothing outside the campaign's folders ---------------------------------------------
+
+@pytest.mark.parametrize("bad_id", ["../../../../elsewhere/x", "*", "a/b", ".hidden", "", "x" * 65, "a b"])
+def test_a_test_id_that_could_be_a_path_or_a_glob_is_refused(tmp_path, bad_id):
+    path = _write_manifest(tmp_path / "c", f'id = {json.dumps(bad_id)}\nkind = "drive_cycle"\n'
+                                           'can_log = "021709_0003.blf"\ncycle = "ftp72"')
+    with pytest.raises(InputDataError, match="is not a valid id") as exc:
+        load_manifest(path)
+    assert "letters, digits" in exc.value.message()
+
+
+def test_valid_ids_load(tmp_path):
+    path = _write_manifest(tmp_path / "c", 'id = "A-1.b_2"\nkind = "drive_cycle"\ncan_log = "021709_0003.blf"')
+    assert load_manifest(path).tests[0].id == "A-1.b_2"
+
+
+@pytest.mark.parametrize("name", ["/tmp/021709_0003.blf", "../021709_0003.blf", "sub/../../021709_0003.blf"])
+def test_a_raw_file_outside_the_campaign_folder_is_refused_unless_allowed(tmp_path, name):
+    outside = tmp_path / "021709_0003.blf"
+    shutil.copy(SAMPLE / "021709_0003.blf", outside)
+    name = str(outside) if name.startswith("/") else name
+    test = f'id = "a"\nkind = "drive_cycle"\ncan_log = "{name}"'
+    for folder in ("c", "d"):
+        (tmp_path / folder / "sub").mkdir(parents=True)
+    with pytest.raises(InputDataError, match="lies outside the campaign folder"):
+        load_manifest(_write_manifest(tmp_path / "c", test))
+    allowed = load_manifest(_write_manifest(tmp_path / "d", test, "files_outside = true"))
+    assert allowed.tests[0].can_log.resolve() == outside.resolve()
+
+
+def test_a_link_inside_the_campaign_folder_is_a_file_of_the_campaign(tmp_path):
+    path = _write_manifest(tmp_path / "c", 'id = "a"\nkind = "drive_cycle"\ncan_log = "link.blf"')
+    (path.parent / "link.blf").symlink_to(SAMPLE / "021709_0003.blf")
+    assert load_manifest(path).tests[0].can_log.name == "link.blf"
+
+
+def test_the_report_hashes_no_file_outside_the_campaign(tmp_path, capsys):
+    path = _write_manifest(tmp_path / "c", 'id = "a"\nkind = "drive_cycle"\ncan_log = "/etc/hostname"')
+    build = tmp_path / "build"
+    _decoded_like(build / "decoded" / "a.parquet")
+    assert run(["report", str(build), "--manifest", str(path)]) == 2
+    assert "lies outside the campaign folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value, needle", [('"north"', "'north'"), ("nan", "nan"), ("inf", "inf")])
+def test_a_vane_offset_that_is_no_angle_is_refused(tmp_path, value, needle):
+    path = _write_manifest(tmp_path / "c", 'id = "a"\nkind = "drive_cycle"\ncan_log = "021709_0003.blf"',
+                           f"[installation]\nvane_offset_deg = {value}\n")
+    with pytest.raises(InputDataError, match="vane_offset_deg' must be a finite number") as exc:
+        load_manifest(path)
+    assert needle in exc.value.message()
+
+
+def test_clearing_a_tests_old_runs_touches_no_other_tests_runs(tmp_path):
+    """Old coast-down runs are found by exact name, never by a glob built from the id (an id '*' once deleted
+    every other test's runs)."""
+    from fmtvproc.cli.decode_cmd import _runs_of
+
+    names = ["a_run01.parquet", "a_run02.csv", "ab_run01.parquet", "a_run01.parquet.tmp", "a_runx.parquet",
+             "b_run01.parquet", "x.a_run01.parquet"]
+    for n in names:
+        (tmp_path / n).write_text("")
+    assert [p.name for p in _runs_of(tmp_path, "a")] == ["a_run01.parquet", "a_run02.csv"]
+    assert _runs_of(tmp_path, "*") == [] and _runs_of(tmp_path / "none", "a") == []
+
+
+# --- campaign identity --------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def two_campaigns(tmp_path_factory):
+    """Two campaigns side by side with the same test ids (the first with a coast-down test too), and a third whose
+    ids the default campaign's manifest does not know, each decoded into a build folder of its own (--out)."""
+    root = tmp_path_factory.mktemp("two")
+    out = {}
+    for name, tests, rename in (("truck_a", [*CYCLE_TESTS, "021709_0020"], None), ("truck_b", CYCLE_TESTS, None),
+                                ("other_ids", CYCLE_TESTS, {t: f"x-{t}" for t in CYCLE_TESTS})):
+        folder = _campaign(root / "raw", name, tests, rename=rename)
+        build = root / "build" / f"{name}_build"
+        assert run(["decode", str(folder / "manifest.toml"), "--out", str(build)]) == 0
+        out[name] = build
+    return out
+
+
+def test_decoded_tables_carry_their_manifests_identity(two_campaigns):
+    """``decode --out DIR`` writes the manifest's [campaign] name (not DIR's), and what later stages need of the
+    manifest: cycle, kind, date, vehicle, track and the manifest's hash."""
+    build = two_campaigns["other_ids"]
+    art = artifacts.read_table(build / "decoded" / "x-021709_0003.parquet")
+    cfg = art.config
+    manifest = build.parents[1] / "raw" / "other_ids" / "manifest.toml"
+    assert cfg["campaign"] == "other_ids" and cfg["test"] == "x-021709_0003"
+    assert (cfg["cycle"], cfg["kind"], cfg["date"]) == ("ftp72", "drive_cycle", "2009-02-17")
+    assert (cfg["vehicle"], cfg["track"]) == ("fmtv_m1078_a1r", "apg_oval")
+    assert cfg["manifest_sha256"] == artifacts.sha256_of(manifest)
+    assert art.table["campaign"].unique().tolist() == ["other_ids"]
+
+
+def test_gap_takes_each_tests_cycle_from_its_decoded_table(two_campaigns):
+    """Tests whose ids the default campaign's manifest does not name were once dropped ('the manifest names no
+    cycle'); the cycle now travels with the table."""
+    from fmtvproc.cli.gap_cmd import read_tests
+
+    files = sorted((two_campaigns["other_ids"] / "decoded").glob("*.parquet"))
+    tests, used, _, configs = read_tests(files, None)
+    assert [m.test for m in tests] == ["x-021709_0003", "x-021709_0005"]
+    assert {m.cycle.name for m in tests} == {"ftp72"} and used == files
+    assert {c["campaign"] for c in configs} == {"other_ids"}
+
+
+def test_a_stage_writes_into_the_build_folder_of_the_campaign_it_read(two_campaigns):
+    """Two campaigns with the same ids: economy given one campaign's tables (no --campaign) writes into that
+    campaign's build folder with its name, and the other campaign's results stay as they were."""
+    a, b = two_campaigns["truck_a"], two_campaigns["truck_b"]
+    assert run(["economy", *sorted(str(f) for f in (a / "decoded").glob("*.parquet"))]) == 0
+    before = (a / "params" / "fuel_economy.parquet").read_bytes()
+    assert run(["economy", str(b / "decoded" / "*.parquet")]) == 0
+    art_b = artifacts.read_table(b / "params" / "fuel_economy.parquet")
+    assert art_b.table["campaign"].unique().tolist() == ["truck_b"]
+    assert (a / "params" / "fuel_economy.parquet").read_bytes() == before
+    assert artifacts.read_table(a / "params" / "fuel_economy.parquet").table["campaign"].unique().tolist() == \
+        ["truck_a"]
+
+
+def test_tables_of_two_campaigns_are_refused(two_campaigns, tmp_path, capsys):
+    mixed = [two_campaigns["truck_a"] / "decoded" / "021709_0003.parquet",
+             two_campaigns["truck_b"] / "decoded" / "021709_0005.parquet"]
+    assert run(["economy", *map(str, mixed), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "of campaign 'truck_b'" in err and "'truck_a'" in err and not list(tmp_path.iterdir())
+
+
+def test_part_of_a_campaign_never_replaces_its_results(two_campaigns, tmp_path):
+    """``fmtvproc shifts <one decoded test>`` once replaced the campaign's whole shift schedule."""
+    build = two_campaigns["truck_a"]
+    one = build / "decoded" / "021709_0003.parquet"
+    proc = _fmtvproc("shifts", one)
+    _one_error_line(proc, "1 of the tables", str(build / "params"), "--out")
+    assert not (build / "params" / "shift_schedule.parquet").exists()
+    assert _fmtvproc("shifts", one, "--out", tmp_path / "one").returncode == 0
+    assert (tmp_path / "one" / "shift_schedule.parquet").is_file()
+    _one_error_line(_fmtvproc("shifts", build / "decoded" / "*.parquet", "--test", "021709_0003"), "--test")
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["bsfc", "--min-torque", "20"], "--min-torque"),
+    (["gap", "--no-fitted"], "--no-fitted"),
+    (["variants", "--draws", "0", "--no-fitted"], "--draws, --no-fitted"),
+    (["coastdown", "--use", "calmest"], "--use"),
+])
+def test_a_non_default_option_never_replaces_the_pipelines_result(two_campaigns, args, needle):
+    """Results of options the pipeline does not use go where --out says: make and batch would otherwise take
+    them as the campaign's current results."""
+    build = two_campaigns["truck_a"]
+    stage, *rest = args
+    inputs = [] if stage == "variants" else [build / ("runs" if stage == "coastdown" else "decoded") / "*.parquet"]
+    campaign = ["--campaign", str(build.parents[1] / "raw" / "truck_a")] if stage == "variants" else []
+    _one_error_line(_fmtvproc(*campaign, stage, *inputs, *rest), needle, "give --out")
+
+
+def test_shifts_needs_a_gearbox_when_the_table_names_no_vehicle(tmp_path):
+    """Tables decoded from bare CAN logs name no vehicle: shifts once fell back to the study's truck."""
+    build = tmp_path / "files"
+    assert run(["decode", str(SAMPLE / "021709_0003.blf"), "--dbc", "fmtv_j1939", "--out", str(build)]) == 0
+    proc = _fmtvproc("shifts", build / "decoded" / "021709_0003.parquet", "--out", tmp_path / "p")
+    _one_error_line(proc, "names no vehicle", "--transmission")
+    proc = _fmtvproc("gap", build / "decoded" / "021709_0003.parquet", "--out", tmp_path / "g", "--cycle", "ftp72",
+                     "--no-fitted")
+    _one_error_line(proc, "name no track", "--track")
+
+
+def test_coastdown_csv_runs_carry_their_vehicle_and_track(tmp_path):
+    """``fmtvproc coastdown runs/*.csv`` once needed --vehicle and --track although the campaign named both."""
+    from fmtvproc.cli.coastdown_cmd import read_run
+
+    folder = _campaign(tmp_path / "raw", "cd", ["021709_0020"])
+    build = tmp_path / "build"
+    assert run(["decode", str(folder / "manifest.toml"), "--out", str(build), "--csv"]) == 0
+    csv = sorted((build / "runs").glob("*.csv"))
+    assert csv
+    _, cfg = read_run(csv[0])
+    assert (cfg["vehicle"], cfg["track"], cfg["campaign"]) == ("fmtv_m1078_a1r", "apg_oval", "cd")
+
+
+# --- the report's Markdown is data, not markup --------------------------------------------------------------
+
+def test_summary_md_escapes_markup_from_ids_and_names():
+    evil = "<script>alert(1)</script><img src=x onerror=alert(2)>"
+    table = R.Table(title=f"Tests {evil}", columns=("test", "cycle"), rows=((evil, f"`{evil}`"),))
+    section = R.Section(key="k", title=evil, status="PRESENT", paragraphs=(f"test {evil}",), tables=(table,))
+    md = R.render_markdown(R.Report(title=f"fmtvproc report: {evil}", campaign="c", build_label="b", version="0",
+                                    sections=(section,)))
+    outside_code = re.sub(r"`[^`]*`", "", md)
+    assert "<script>" not in outside_code and "<img" not in outside_code
+    assert "&lt;script&gt;" in md and f"`{evil}`" in md  # a code span shows the text as it is, unrendered
+
+
+# --- bad input: one error line, never a traceback or a wrong number ------------------------------------------
+
+def _decoded_like(path: Path, n: int = 200, **changes) -> Path:
+    t = np.arange(n) * 0.1
+    table = pd.DataFrame({"time_s": t, "vehicle_speed_kph": 30 + 10 * np.sin(t / 5),
+                          "engine_speed_rpm": 1200 + 300 * np.sin(t / 7), "engine_torque_actual_pct": 40 + 0 * t,
+                          "engine_torque_rate_pct_per_s": 0 * t, "fuel_flow_kgph": 12 + 0 * t,
+                          "fuel_rate_lph": 14 + 0 * t})
+    for k, v in changes.items():
+        table[k] = v
+    if path.suffix == ".csv":
+        table.to_csv(path, index=False)
+    else:
+        artifacts.write_table(table, path, schema="decoded/1", config={"test": "x", "kind": "drive_cycle"})
+    return path
+
+
+@pytest.mark.parametrize("stage", ["bsfc", "economy", "gap"])
+@pytest.mark.parametrize("case, needle", [
+    ("backwards", "time_s goes from"),
+    ("one_row", "1 row(s)"),
+    ("text", "holds 'abc'"),
+])
+def test_broken_samples_are_one_error_naming_the_row(tmp_path, stage, case, needle):
+    n = 1 if case == "one_row" else 200
+    path = tmp_path / "decoded" / "x.csv"
+    path.parent.mkdir()
+    if case == "backwards":
+        t = np.arange(n) * 0.1
+        t[57] = 1.0
+        _decoded_like(path, n, time_s=t)
+    elif case == "text":
+        speed = (30 + np.zeros(n)).astype(object)
+        speed[12] = "abc"
+        _decoded_like(path, n, vehicle_speed_kph=speed)
+    else:
+        _decoded_like(path, n)
+    extra = ["--cycle", "ftp72", "--track", "apg_oval", "--no-fitted", "--params", tmp_path] if stage == "gap" else []
+    proc = _fmtvproc(stage, path, "--out", tmp_path / "out", *extra)
+    err = proc.stderr.strip()
+    assert "Traceback" not in err and needle in err, err
+    assert proc.returncode == 2 and err.splitlines()[-1].startswith("error:"), err
+    if case == "backwards":
+        assert "line 59" in err  # row 57 is the file's line 59 (the header is line 1)
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").rglob("*.parquet"))
+
+
+def test_economy_refuses_a_speed_it_cannot_integrate(tmp_path, capsys):
+    """All-NaN speed once gave 0 km and 'mi/gal NaN' with exit 0."""
+    path = _decoded_like(tmp_path / "decoded" / "x.parquet", vehicle_speed_kph=np.nan)
+    assert run(["economy", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "vehicle_speed_kph holds no value" in capsys.readouterr().err
+    half = np.where(np.arange(200) < 100, 30.0, np.nan)
+    path = _decoded_like(tmp_path / "decoded" / "x.parquet", vehicle_speed_kph=half)
+    assert run(["economy", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "missing in 50 % of the samples (first at t = 10.0 s)" in capsys.readouterr().err
+
+
+def test_a_weather_file_with_only_its_header_is_one_error(tmp_path):
+    from fmtvproc.decode.weather import read_weather
+
+    path = tmp_path / "w.csv"
+    path.write_text((SAMPLE / "weather_20090217.csv").read_text().splitlines()[0] + "\n")
+    with pytest.raises(InputDataError, match="no station sample after the header"):
+        read_weather(path)
+
+
+def test_synth_refuses_an_existing_campaign_before_any_work(tmp_path):
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "manifest.toml").write_text("")
+    buf = io.StringIO()
+    with contextlib.redirect_stderr(buf):
+        assert run(["synth", str(tmp_path / "c")]) == 2
+    assert "exists and is not an empty folder" in buf.getvalue()
+
+
+def test_a_figure_folder_that_cannot_be_written_is_one_error_and_no_target(two_campaigns, tmp_path):
+    """The figures are written before the tables make looks at: a figure that cannot be written (here its folder
+    is a file; a read-only or full disk ends the same way) stops the step with one error line and leaves no new
+    table behind that make would take as current."""
+    out = tmp_path / "p"
+    out.mkdir()
+    (out / "figures").write_text("not a folder")
+    proc = _fmtvproc("shifts", two_campaigns["truck_b"] / "decoded" / "*.parquet", "--out", out)
+    _one_error_line(proc, "shift_histograms.png", "cannot create the file")
+    assert not list(out.glob("*.parquet")) and not list(out.glob(".*"))
+
+
+def test_gap_on_a_table_without_speed_or_fuel_is_one_error(tmp_path):
+    """All-NaN data once ended in a ZeroDivisionError."""
+    common = ["--out", tmp_path / "g", "--cycle", "ftp72", "--track", "apg_oval", "--no-fitted", "--params", tmp_path]
+    path = _decoded_like(tmp_path / "decoded" / "x.parquet", vehicle_speed_kph=np.nan)
+    _one_error_line(_fmtvproc("gap", path, *common), "vehicle_speed_kph holds 0 values of 200 samples")
+    path = _decoded_like(tmp_path / "decoded" / "x.parquet", fuel_flow_kgph=np.nan, fuel_rate_lph=np.nan)
+    _one_error_line(_fmtvproc("gap", path, *common), "neither fuel_rate_lph (ECU) nor fuel_flow_kgph")
+
+
+def _lapdaq_text(columns: str = "Time [s],WindSpeed [Hz],WindVane [V],FuelFlow [kg/h],LapDist [m]") -> list[str]:
+    import gzip
+
+    lines = gzip.decompress((SAMPLE / "021709_0003_lapdaq.csv.gz").read_bytes()).decode().splitlines()
+    head = [i for i, line in enumerate(lines) if not line.startswith("#")][0]
+    keep = [lines[head].split(",").index(c) for c in columns.split(",")]
+    return lines[:head] + [",".join(row.split(",")[k] for k in keep) for row in lines[head:head + 101]]
+
+
+def test_a_lapdaq_file_cut_mid_line_loses_that_line_and_says_so(tmp_path):
+    from fmtvproc.decode.lapdaq import read_lapdaq
+
+    lines = _lapdaq_text()
+    lines[-1] = lines[-1].rsplit(",", 2)[0]  # the recorder stopped inside the last line
+    path = tmp_path / "l.csv"
+    path.write_text("\n".join(lines) + "\n")
+    rec = read_lapdaq(path)
+    assert len(rec.table) == 99 and np.isfinite(rec.table.to_numpy(float)).all()
+    assert rec.warnings == (f"line {len(lines)} is cut short (3 of 5 fields): dropped",)
+
+
+def test_a_lapdaq_file_without_the_fuel_meter_is_said_at_decode(tmp_path):
+    from fmtvproc.decode.lapdaq import read_lapdaq
+
+    path = tmp_path / "l.csv"
+    path.write_text("\n".join(_lapdaq_text("Time [s],WindSpeed [Hz],WindVane [V],LapDist [m]")) + "\n")
+    rec = read_lapdaq(path)
+    assert "fuel_flow_kgph" not in rec.table
+    assert len(rec.warnings) == 1 and rec.warnings[0].startswith("no FuelFlow (the fuel meter: bsfc cannot use")
+
+
+def test_a_dbc_without_a_message_the_stages_need_is_said_at_decode(tmp_path):
+    """A DBC without EEC1 once decoded without a word; the stages then each refused the test later."""
+    text = (REPO / "configs" / "dbc" / "fmtv_j1939.dbc").read_text()
+    start = text.index("BO_ 2364540158 EEC1:")
+    end = text.index("BO_ ", start + 4)
+    dbc = tmp_path / "no_eec1.dbc"
+    dbc.write_text(text[:start] + text[end:])
+    proc = _fmtvproc("decode", SAMPLE / "021709_0003.blf", "--dbc", dbc, "--out", tmp_path / "b")
+    assert proc.returncode == 0, proc.stderr
+    warned = [line for line in proc.stderr.splitlines() if "no frame carries" in line]
+    assert any("engine_speed_rpm (PGN 61444 EEC1): bsfc, gap cannot use this test" in w for w in warned), warned
+    assert not any("vehicle_speed_kph" in w or "fuel_rate_lph" in w for w in warned), warned
+
+
+@pytest.mark.parametrize("stamp", ["1" + "0" * 39 + ".000000", "12345678901234567890123456789012345.5",
+                                   "5000000000.000000"])
+def test_an_absurd_candump_timestamp_is_a_bad_line(tmp_path, stamp):
+    """33+ digit stamps once overflowed the bulk parser; a stamp past 2100 is no time either: a bad line, named,
+    or skipped and counted with --skip-bad."""
+    good = [f"({1.0 + 0.01 * i:.6f}) can0 18FEF100#FF0000FFFFFFFFFF" for i in range(50)]
+    path = tmp_path / "x.log"
+    path.write_text("\n".join([*good[:10], f"({stamp}) can0 18FEF100#FF0000FFFFFFFFFF", *good[10:]]) + "\n")
+    proc = _fmtvproc("decode", path, "--dbc", "fmtv_j1939", "--out", tmp_path / "b")
+    _one_error_line(proc, f"{path}:11: timestamp", "is not a time", "--skip-bad")
+    from fmtvproc.canlog.read import read_log
+
+    frames, report = read_log(path, skip_bad=True)
+    assert len(frames) == 50 and report.bad_lines_skipped == 1 and report.first_bad == 11
+
+
+@pytest.mark.parametrize("length", [1, 7, 12, 32, 63, 64])
+def test_signed_signals_of_any_length_read_as_twos_complement(length):
+    """A 63-bit signed signal once overflowed; the expected values are Python's own integer arithmetic."""
+    from types import SimpleNamespace
+
+    from fmtvproc import j1939
+
+    spec = SimpleNamespace(layout=SimpleNamespace(length_bits=length), is_float=False, is_signed=True, scale=0.5,
+                           offset=1.0, message="m", signal="s")
+    values = sorted({0, 1, (1 << (length - 1)) - 1, 1 << (length - 1), (1 << length) - 1})
+    expected = [0.5 * (v - (1 << length) if v >= 1 << (length - 1) else v) + 1.0 for v in values]
+    assert j1939.physical_values(np.array(values, dtype=np.uint64), spec).tolist() == expected
+
+
+def _trc(path: Path, header: list[str], rows: list[str]) -> Path:
+    path.write_text("\n".join([*header, *rows]) + "\n")
+    return path
+
+
+def test_trc_1_0_error_frames_are_counted_not_refused(tmp_path):
+    """PEAK's own TRC 1.0 description marks an error frame with ERROR in the data ('4  ERROR 00 19 08 08'); such a
+    line once made the whole file refused."""
+    from fmtvproc.canlog.read import read_log
+
+    rows = [f"{i + 1:6d}) {1000 + 10 * i:9d}  18FEF100  8  FF 00 10 FF FF FF FF FF" for i in range(20)]
+    rows.insert(5, "     6)      1049      0008  4  ERROR 00 19 08 08")
+    rows.insert(9, "    10)      1085      0100  3  RTR")
+    frames, report = read_log(_trc(tmp_path / "x.trc", [";##########", ";   C:\\TraceFile.trc"], rows))
+    assert len(frames) == 20 and report.error_frames == 1 and report.remote_frames == 1
+    assert report.bad_lines_skipped == 0
+
+
+@pytest.mark.parametrize("value, days", [("39878.6772258947;", 39878.6772258947), ("yesterday", None)])
+def test_trc_start_time_with_a_trailing_semicolon_reads_and_a_bad_one_is_noted(tmp_path, value, days):
+    """PEAK's 1.2 example writes '$STARTTIME=39878.6772258947;'; a value that is no number was dropped silently."""
+    import datetime as dt
+
+    from fmtvproc.canlog.read import read_log
+
+    rows = [f"{i + 1:6d})   {1000.5 + 10 * i:11.3f}  1  Rx   18FEF100  8  FF 00 10 FF FF FF FF FF" for i in range(5)]
+    path = _trc(tmp_path / "x.trc", [";$FILEVERSION=1.2", f";$STARTTIME={value}", ";   C:\\TraceFile.trc"], rows)
+    frames, report = read_log(path)
+    assert len(frames) == 5
+    if days is None:
+        assert report.start_time is None and report.notes == [
+            "$STARTTIME 'yesterday' is not a number of days: the file's start time is unknown"]
+    else:
+        assert report.notes == []
+        assert report.start_time == dt.datetime(1899, 12, 30) + dt.timedelta(days=days)

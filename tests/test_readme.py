@@ -1,0 +1,79 @@
+"""The README run as a new user runs it (issue 19): `make all`, then every command of its "Commands" block in
+order, leaves what `make all` wrote byte for byte as it was. Slow (a whole pipeline and every command, about ten
+minutes on 2 cores), so behind FMTVPROC_SLOW; CI runs it."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+FMTVPROC = Path(sys.executable).parent / "fmtvproc"
+MAKE = shutil.which("make")
+BUILD = "build/fmtv_m1078_2009"
+
+
+def readme_commands(text: str) -> list[str]:
+    """The fmtvproc commands of the README's "## Commands" block, in order, comments dropped."""
+    block = text.split("## Commands", 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+    out = []
+    for line in block.splitlines():
+        words = shlex.split(line, comments=True)
+        if words and words[0] == ".venv/bin/fmtvproc":
+            out.append(line.split(" #", 1)[0].strip())
+    return out
+
+
+def _digests(root: Path) -> dict[str, str]:
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_the_commands_block_is_found():
+    cmds = readme_commands((REPO / "README.md").read_text())
+    assert len(cmds) >= 20 and cmds[0] == ".venv/bin/fmtvproc --help"
+    assert any(c.startswith(".venv/bin/fmtvproc gap") for c in cmds)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="the README in order: set FMTVPROC_SLOW=1")
+@pytest.mark.skipif(MAKE is None, reason="GNU make not installed")
+def test_the_readme_in_order_keeps_make_alls_results(tmp_path):
+    """A copy of the repository's sources (git's files, no build), `make all` there with this environment's
+    fmtvproc, every README command in order (their /tmp outputs moved into the test's folder), then: no command
+    failed, every file make all wrote has the same bytes, and the README's aside outputs exist where it says."""
+    work = tmp_path / "repo"
+    files = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
+    for f in files:
+        if (REPO / f).is_file():
+            (work / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / f, work / f)
+    (work / ".venv" / "bin").mkdir(parents=True)
+    (work / ".venv" / "bin" / "fmtvproc").symlink_to(FMTVPROC)
+    env = {**os.environ, "FMTVPROC_CONFIGS": str(work / "configs")}
+    make = [MAKE, "-f", "pipelines/campaign.mk", f"FMTVPROC={FMTVPROC}", "-j2"]
+    first = subprocess.run(make, cwd=work, capture_output=True, text=True, env=env)
+    assert first.returncode == 0, first.stderr[-3000:]
+    made = _digests(work / BUILD)
+    aside = tmp_path / "aside"
+    aside.mkdir()
+    failed = []
+    for cmd in readme_commands((work / "README.md").read_text()):
+        line = cmd.replace("/tmp/", f"{aside}/")
+        proc = subprocess.run(line, shell=True, cwd=work, capture_output=True, text=True, env=env)
+        if proc.returncode != 0:
+            failed.append(f"{cmd}: exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}")
+    assert not failed, "\n".join(failed)
+    after = _digests(work / BUILD)
+    changed = sorted(k for k in made if after.get(k) != made[k])
+    assert not changed, f"the README's commands changed what make all wrote: {changed}"
+    for out in re.findall(r"--out /tmp/(\S+)", (work / "README.md").read_text()):
+        assert (aside / out).exists(), out
