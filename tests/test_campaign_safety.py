@@ -475,3 +475,59 @@ def test_trc_start_time_with_a_trailing_semicolon_reads_and_a_bad_one_is_noted(t
     else:
         assert report.notes == []
         assert report.start_time == dt.datetime(1899, 12, 30) + dt.timedelta(days=days)
+
+
+@pytest.fixture(scope="module")
+def clockwise_campaign(tmp_path_factory):
+    """The emulator's two coast-down days on an oval driven clockwise (a copy of the configs whose apg_oval says
+    so), decoded: (the sessions, the runs)."""
+    from fmtvproc.cli.coastdown_cmd import read_run
+
+    root = tmp_path_factory.mktemp("cw")
+    configs = root / "configs"
+    shutil.copytree(REPO / "configs", configs)
+    oval = configs / "tracks" / "apg_oval.toml"
+    oval.write_text(re.sub(r'lap_direction = \{ value = "counterclockwise"', 'lap_direction = { value = "clockwise"',
+                           oval.read_text()))
+    env = {**__import__("os").environ, "FMTVPROC_CONFIGS": str(configs)}
+    tests = ["--tests", "021709_0020", "--tests", "021809_0001"]
+    for args in (["synth", root / "camp", "--seed", "11", *tests], ["decode", root / "camp", "--out", root / "b"]):
+        proc = subprocess.run([sys.executable, "-m", "fmtvproc.cli.main", *map(str, args)], capture_output=True,
+                              text=True, env=env)
+        assert proc.returncode == 0, proc.stderr
+    sessions = [read_run(f)[0] for f in sorted((root / "b" / "decoded").glob("*.parquet"))]
+    runs = [read_run(f)[0] for f in sorted((root / "b" / "runs").glob("*.parquet"))]
+    return sessions, runs
+
+
+def test_an_oval_declared_the_wrong_way_round_is_reported(clockwise_campaign):
+    """A clockwise oval taken as counterclockwise once gave a confident angle factor of -0.73 ± 0.03 (truth +1)
+    without a word. Declared clockwise, the calibration is plausible and quiet; declared the wrong way, it says
+    that the headings are suspect."""
+    import dataclasses
+
+    from fmtvproc.coastdown.anemometer import ANGLE_FACTOR_PLAUSIBLE, calibrate
+    from fmtvproc.config import load_coastdown_settings, load_track
+
+    sessions, runs = clockwise_campaign
+    oval = load_track("apg_oval")
+    assert oval.lap_direction == "counterclockwise"  # the shipped config; the campaign was made clockwise
+    right = calibrate(runs, dataclasses.replace(oval, lap_direction="clockwise"), load_coastdown_settings(), sessions)
+    wrong = calibrate(runs, oval, load_coastdown_settings(), sessions)
+    lo, hi = ANGLE_FACTOR_PLAUSIBLE
+    assert lo <= right.calibration.angle_factor <= hi
+    assert not [n for n in right.notes if "lap_direction" in n], right.notes
+    assert [n for n in wrong.notes if "lap_direction" in n], (wrong.calibration, wrong.notes)
+
+
+def test_lap_direction_turns_the_curves_the_other_way():
+    import dataclasses
+
+    from fmtvproc.config import load_track
+
+    ccw = load_track("apg_oval")
+    cw = dataclasses.replace(ccw, lap_direction="clockwise")
+    p, c = ccw.point_distance_m, ccw.curve_length_m
+    mid_bc = p["B"] + c / 2
+    assert ccw.heading_deg([0.0, mid_bc, p["C"] + 1.0]).tolist() == pytest.approx([0.0, 270.0, 180.0])
+    assert cw.heading_deg([0.0, mid_bc, p["C"] + 1.0]).tolist() == pytest.approx([0.0, 90.0, 180.0])

@@ -35,10 +35,12 @@ needs_make = pytest.mark.skipif(MAKE is None, reason="GNU make not installed")
 
 
 def _copy_campaign(dest: Path, name: str = "camp", tests: list[str] | None = None) -> Path:
-    """A copy of the sample campaign (its own files, so touching them leaves the repo alone), optionally with only
-    some of its tests in the manifest."""
+    """A copy of the sample campaign named ``name`` (its own files, so touching them leaves the repo alone),
+    optionally with only some of its tests in the manifest."""
     folder = dest / name
     shutil.copytree(SAMPLE, folder)
+    manifest = folder / "manifest.toml"  # a campaign of its own: its manifest names it (the campaign column)
+    manifest.write_text(manifest.read_text().replace('name = "fmtv_m1078_2009"', f'name = "{name}"', 1))
     if tests is not None:
         text = (folder / "manifest.toml").read_text()
         head, *blocks = text.split("[[test]]")

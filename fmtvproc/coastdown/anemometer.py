@@ -39,6 +39,12 @@ HEADING_BIN_DEG = 45.0  # heading coverage is counted in bins of this width, cen
 MIN_BIN_POINTS = 50  # 5 s of 10 Hz data: a heading bin with fewer points does not count as covered
 SWEEP_OFF_AXIS_DEG = 30.0  # samples this far off the straights' axis are "curves": they observe the cross wind
 MIN_SWEEP_POINTS = 200  # per day, the curve samples needed to take the cross wind from the data
+#: [m/s] how far the wind fitted along the straights may differ from the station's (gusts, the station standing
+#: apart) before it is reported, unless its own uncertainty is larger
+ALONG_WIND_TOLERANCE_MPS = 1.0
+#: angle factors a vane in a truck's flow field can have: its flow turns the wind's angle, it does not reverse it
+#: (a negative factor) or scale it several-fold; outside this range the headings the fit was given are suspect
+ANGLE_FACTOR_PLAUSIBLE = (0.3, 3.0)
 TRIM_SD = 5.0  # samples whose residual lies beyond this many robust SDs (1.4826 MAD) are gross errors
 
 
@@ -253,9 +259,23 @@ def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
                      "deviations of its fit left out")
     se = _cluster_se(sol.jac, sol.fun, block, cat["v"].size)
     ks, ka, b, w = unpack(sol.x)
+    first = 3 if angle else 2
+    if angle and not ANGLE_FACTOR_PLAUSIBLE[0] <= ka <= ANGLE_FACTOR_PLAUSIBLE[1]:
+        notes.append(f"the anemometer angle factor came out {ka:.4g} ± {se[2]:.2g}, outside "
+                     f"{ANGLE_FACTOR_PLAUSIBLE[0]:g}-{ANGLE_FACTOR_PLAUSIBLE[1]:g}, which no vane gives: the headings "
+                     "are likely wrong; check the track's [layout] lap_direction and ab_compass_heading_deg")
     day_out = []
     for i, d in enumerate(days):
         st = station[i]
+        if st is not None:  # the along-track wind is the data's own: it must agree with the station's
+            along = np.array([np.sin(axis[i]), np.cos(axis[i])])
+            diff = float((w[i] - np.asarray(st)) @ along)
+            se_along = float(np.hypot(se[first + 2 * i] * along[0], se[first + 2 * i + 1] * along[1]))
+            allowed = max(3.0 * se_along, ALONG_WIND_TOLERANCE_MPS)
+            if abs(diff) > allowed:
+                notes.append(f"day {d}: the wind fitted along the straights differs from the station's by "
+                             f"{diff:+.2f} m/s (more than {allowed:.2f} m/s): check the track's lap_direction "
+                             "and ab_compass_heading_deg, and that the station stands by the track")
         counts, _, sweep = coverage[d]
         day_out.append(DayWind(day=d, wind_speed_mps=float(np.hypot(*w[i])),
                                wind_from_deg=float(np.degrees(np.arctan2(*w[i])) % 360),

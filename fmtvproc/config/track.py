@@ -30,6 +30,7 @@ class Track:
     coastdown_start_points: tuple[str, ...]
     provenance: MappingProxyType
     path: Path
+    lap_direction: str = "counterclockwise"  # seen from above: counterclockwise laps turn left through the curves
 
     @property
     def curve_length_m(self) -> float:
@@ -54,18 +55,20 @@ class Track:
         return distance, elevation
 
     def heading_deg(self, lap_distance_m) -> np.ndarray:
-        """Vehicle heading [deg] in the track frame at lap distance [m]: 0 along A->B, turning left through the
-        curves to 180 on C->D (driving order A-B-C-D). Add ``ab_compass_heading_deg`` for a compass heading."""
+        """Vehicle heading [deg, clockwise seen from above] in the track frame at lap distance [m]: 0 along A->B,
+        turning through the curves to 180 on C->D (driving order A-B-C-D): left (the heading falling) on a
+        counterclockwise lap, right on a clockwise one. Add ``ab_compass_heading_deg`` for a compass heading."""
         s = np.mod(np.asarray(lap_distance_m, float), self.lap_length_m)
         p = self.point_distance_m
         c = self.curve_length_m
+        turn = -1.0 if self.lap_direction == "counterclockwise" else 1.0
         h = np.zeros_like(s)
         on_bc = (s >= p["B"]) & (s < p["C"])
         on_cd = (s >= p["C"]) & (s < p["D"])
         on_da = s >= p["D"]
-        h[on_bc] = -180.0 * (s[on_bc] - p["B"]) / c
-        h[on_cd] = -180.0
-        h[on_da] = -180.0 - 180.0 * (s[on_da] - p["D"]) / c
+        h[on_bc] = turn * 180.0 * (s[on_bc] - p["B"]) / c
+        h[on_cd] = turn * 180.0
+        h[on_da] = turn * (180.0 + 180.0 * (s[on_da] - p["D"]) / c)
         return np.mod(h, 360.0)
 
     def elevation_m(self, lap_distance_m) -> np.ndarray:
@@ -82,6 +85,10 @@ class Track:
         return 100.0 * slopes[segment]
 
 
+#: which way the laps turn seen from above (the first is the default when a track does not say)
+LAP_DIRECTIONS = ("counterclockwise", "clockwise")
+
+
 def load_track(ref: str | Path, *, referenced_from: Path | None = None) -> Track:
     path = resolve("tracks", ref, referenced_from=referenced_from)
     root = Node.from_file(path)
@@ -93,6 +100,8 @@ def load_track(ref: str | Path, *, referenced_from: Path | None = None) -> Track
     radius = layout.number("curve_radius_m", positive=True)
     run_per_rise = layout.number("curve_slope_run_per_rise", min=1.0)
     ab_heading = layout.number("ab_compass_heading_deg", min=0.0, max=360.0)
+    direction = layout.string("lap_direction", choices=LAP_DIRECTIONS, optional=True, sourced=True,
+                              default=LAP_DIRECTIONS[0])
     cd = root.child("coastdown")
     starts = cd.strings("start_points")
     for p in starts:
@@ -102,4 +111,4 @@ def load_track(ref: str | Path, *, referenced_from: Path | None = None) -> Track
     return Track(name=name, description=description, verify=verify, straight_length_m=straight,
                  curve_radius_m=radius, curve_grade=1.0 / run_per_rise,
                  ab_compass_heading_deg=ab_heading, coastdown_start_points=starts,
-                 provenance=MappingProxyType(root.provenance), path=path)
+                 provenance=MappingProxyType(root.provenance), path=path, lap_direction=direction)
