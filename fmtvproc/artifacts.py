@@ -183,9 +183,23 @@ def _read_csv(path: Path, required: Iterable[str]) -> Artifact:
         units = units_for(table.columns)
     except ArtifactError as exc:
         raise InputDataError(exc.what, path=path, hint=exc.hint) from exc
+    _check_last_line(path, len(table.columns))
     _check_samples(table, path, first_line=2)
     return Artifact(table=table, schema="csv", units=units, sources=[{"file": path.name, "sha256": sha256_of(path)}],
                     config={}, meta={}, path=path)
+
+
+def _check_last_line(path: Path, n_columns: int) -> None:
+    """A CSV whose last line has fewer fields than its header was cut mid-row (pandas would fill the rest with
+    missing values): an InputDataError naming the line."""
+    lines = path.read_bytes().decode("utf-8", errors="replace").splitlines()
+    last = len(lines)
+    while last > 0 and (not lines[last - 1].strip() or lines[last - 1].lstrip().startswith("#")):
+        last -= 1
+    if last > 1 and lines[last - 1].count(",") + 1 < n_columns:
+        raise InputDataError(f"the last line holds {lines[last - 1].count(',') + 1} of the header's {n_columns} "
+                             "fields: the file is cut mid-row", path=path, line=last,
+                             hint="give the whole file, or remove the cut line")
 
 
 def _check_samples(table: pd.DataFrame, path: Path, *, first_line: int | None) -> None:

@@ -346,6 +346,12 @@ def fit_fuel_rate(filtered: pd.DataFrame) -> FitResult:
     torque = filtered["engine_torque_nm"].to_numpy(float)
     y = _response(filtered)
     x = _design(*_scaled(speed, torque))
+    rank = int(np.linalg.matrix_rank(x))
+    if rank < x.shape[1]:  # the rows cover too little of the map: the nine terms are not determined
+        raise NoResultError(f"the {len(filtered)} steady rows span too little of the engine map for the "
+                            f"{x.shape[1]} terms (rank {rank}: speeds {np.nanmin(speed):.0f}-{np.nanmax(speed):.0f} "
+                            f"rpm, torques {np.nanmin(torque):.0f}-{np.nanmax(torque):.0f} N·m)",
+                            hint="give drive-cycle tests that cover more engine speeds and torques")
     res = OLS(y, x).fit()
     # the rows are 10 Hz samples, strongly autocorrelated: the OLS covariance is optimistic; the Newey-West one
     # is what an uncertainty band on the map must use (variants stage)

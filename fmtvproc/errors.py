@@ -39,7 +39,9 @@ class FmtvprocError(Exception):
         if self.path is not None:
             where = f"{self.path}:{self.line}: " if self.line is not None else f"{self.path}: "
         hint = f" ({self.hint})" if self.hint else ""
-        return f"{where}{self.what}{hint}"
+        text = f"{where}{self.what}{hint}"
+        # one line whatever a library's text quoted in ``what`` holds (a parser's message may end in a newline)
+        return " ".join(text.split()) if "\n" in text or "\r" in text else text
 
 
 class UsageError(FmtvprocError):

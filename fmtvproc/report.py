@@ -18,7 +18,7 @@ import math
 import numbers
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -960,6 +960,22 @@ _SECTION_TABLES = {"road_load": ("roadload", "roadload_runs", "anemometer"), "co
                    "amt": ("variants", "variant_schedules")}
 
 
+def _options(inp: ReportInputs, key: str) -> str | None:
+    """What the section's artifacts were made with (their ``fmtvproc.config``: the stage's options and the configs
+    it read), so a result of other options than the pipeline's is never shown as if it were the pipeline's."""
+    found: dict = {}
+    for k in _SECTION_TABLES.get(key, ()):
+        art = inp.tables.get(k)
+        for name, value in (getattr(art, "config", None) or {}).items():
+            if value is None or isinstance(value, str | int | float | bool):
+                found.setdefault(name, value)
+            elif isinstance(value, list) and len(value) <= 8 and all(isinstance(v, str | int | float) for v in value):
+                found.setdefault(name, ", ".join(str(v) for v in value) or DASH)
+    if not found:
+        return None
+    return "Made with: " + "; ".join(f"{name} = {DASH if v is None else v}" for name, v in found.items()) + "."
+
+
 def build_report(inp: ReportInputs, study: StudyTables, version: str) -> Report:
     """The report's sections from the campaign's artifacts and the study's figures.
 
@@ -968,7 +984,9 @@ def build_report(inp: ReportInputs, study: StudyTables, version: str) -> Report:
     sections = []
     for key, builder in SECTIONS:
         try:
-            sections.append(builder(inp, study))
+            section = builder(inp, study)
+            made_with = _options(inp, key)
+            sections.append(replace(section, paragraphs=(*section.paragraphs, made_with)) if made_with else section)
         except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
             names = [f"{inp.build_label}/{TABLES[k][0]}" for k in _SECTION_TABLES.get(key, ()) if k in inp.tables]
             where = names[0] if len(names) == 1 else None

@@ -531,3 +531,46 @@ def test_lap_direction_turns_the_curves_the_other_way():
     mid_bc = p["B"] + c / 2
     assert ccw.heading_deg([0.0, mid_bc, p["C"] + 1.0]).tolist() == pytest.approx([0.0, 270.0, 180.0])
     assert cw.heading_deg([0.0, mid_bc, p["C"] + 1.0]).tolist() == pytest.approx([0.0, 90.0, 180.0])
+
+
+def test_a_csv_table_cut_mid_row_is_one_error_naming_the_line(tmp_path):
+    path = tmp_path / "t.csv"
+    path.write_text("time_s,vehicle_speed_kph,fuel_flow_kgph\n0,1,2\n0.1,1,2\n0.2,1\n\n")
+    with pytest.raises(InputDataError, match="the last line holds 2 of the header's 3 fields") as exc:
+        artifacts.read_table(path)
+    assert exc.value.line == 4
+
+
+def test_bsfc_refuses_steady_rows_that_cannot_determine_the_map(tmp_path, capsys):
+    """Rows at one speed and torque once 'fitted' the nine terms with a singular design (a numpy warning and a
+    map of nothing)."""
+    n = 2000
+    t = np.arange(n) * 0.1
+    noise = np.random.default_rng(1).standard_normal(n)
+    table = pd.DataFrame({"time_s": t, "vehicle_speed_kph": 40.0, "engine_speed_rpm": 1500.0,
+                          "engine_torque_pct": 40.0, "engine_torque_nm": 300.0, "fuel_flow_kgph": 12 + 0.01 * noise,
+                          "fuel_rate_lph": 14.0})
+    path = artifacts.write_table(table, tmp_path / "decoded" / "x.parquet", schema="decoded/1",
+                                 config={"test": "x", "kind": "drive_cycle"})
+    assert run(["bsfc", str(path), "--out", str(tmp_path / "p")]) == 1
+    err = capsys.readouterr().err
+    assert "span too little of the engine map for the 9 terms (rank 1" in err and "Warning" not in err
+
+
+def test_a_full_disk_is_one_error_and_leaves_no_file(two_campaigns, tmp_path, monkeypatch, capsys):
+    """Every write goes through a temporary file renamed into place; a disk that fills up mid-write (here
+    fsync fails with ENOSPC) ends the step with one error line, exit 2, and neither the target nor a temporary
+    file behind."""
+    import errno
+
+    from fmtvproc import atomic
+
+    def full(_fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(atomic.os, "fsync", full)
+    out = tmp_path / "p"
+    assert run(["economy", str(two_campaigns["truck_b"] / "decoded" / "*.parquet"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"error: {out / 'fuel_economy.parquet'}: cannot write the file: No space left")
+    assert not out.exists() or not any(out.iterdir())

@@ -119,7 +119,11 @@ def read_lapdaq(path: str | Path, track: Track | None = None, *, vane_offset_deg
                         "dropped")
         last -= 1
     body = "\n".join(lines[header_line - 1:last])
-    raw = pd.read_csv(io.StringIO(body), dtype=str, keep_default_na=False)
+    try:
+        raw = pd.read_csv(io.StringIO(body), dtype=str, keep_default_na=False)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, ValueError) as exc:
+        raise InputDataError(f"not a LapDAQ table ({' '.join(str(exc).split())})", path=path,
+                             hint="give the LapDAQ export unchanged") from exc
     raw.columns = [names[c] for c in raw.columns]
     values = raw.apply(pd.to_numeric, errors="coerce")
     bad = values.isna() & (raw != "")
