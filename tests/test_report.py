@@ -340,7 +340,8 @@ def test_study_values_have_sources_and_missing_sections_are_named(synthetic):
     assert f"not run (no build/{CAMPAIGN}/sim/<model>_<cycle>.parquet; run fmtvproc simulate)" in \
         re.sub(r"</?code>", "", page)
     md = (build / "report" / "summary.md").read_text(encoding="utf-8")
-    assert f"> not run (no build/{CAMPAIGN}/sim/<model>_<cycle>.parquet; run `fmtvproc simulate`)" in md
+    # outside a code span '<model>' would be an HTML tag to a Markdown renderer (and vanish): it is escaped
+    assert f"> not run (no build/{CAMPAIGN}/sim/&lt;model&gt;_&lt;cycle&gt;.parquet; run `fmtvproc simulate`)" in md
     assert "| f0 still air, standard conditions, campaign (selected) | N | 739.9 | 819.135 |" in md
 
 
@@ -476,3 +477,12 @@ def test_report_on_the_sample_campaign(sample_params, tmp_path):
     for stage in ("economy", "gap", "variants", "simulate"):
         assert f"run fmtvproc {stage})" in re.sub(r"</?code>", "", page), stage
     assert _row(page, "fmtv_m1078_2009/manifest.toml")[2] == "as recorded"
+
+
+def test_each_section_says_what_its_artifacts_were_made_with(synthetic):
+    """A result of other options than the pipeline's (written into the build folder with --out) must show as
+    such: each section ends with its artifacts' options (issue 19)."""
+    build, _ = synthetic
+    md = (build / "report" / "summary.md").read_text(encoding="utf-8")
+    gap = next(s for s in md.split("\n## ") if s.startswith("Correlation gap"))
+    assert "Made with: fitted = True; model = fmtv_allison_baseline; primary_cycle = ftp72." in gap

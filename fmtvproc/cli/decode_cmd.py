@@ -11,6 +11,7 @@ from typing import Annotated
 import typer
 
 from fmtvproc import artifacts, j1939
+from fmtvproc.atomic import atomic_write
 from fmtvproc.cli.output import OPTIONS, emit, warn
 from fmtvproc.config import load_engine, load_track, load_vehicle
 from fmtvproc.decode.lapdaq import read_lapdaq
@@ -42,9 +43,8 @@ def _runs_of(folder: Path, test_id: str) -> list[Path]:
 
 
 def _write_csv(table, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    table.to_csv(tmp, index=False, lineterminator="\n", float_format="%.6g")
-    tmp.replace(path)
+    text = table.to_csv(index=False, lineterminator="\n", float_format="%.6g")
+    atomic_write(path, lambda fh: fh.write(text.encode()), make_parents=True)
 
 
 def _report_reading(path: Path, report) -> None:
@@ -112,7 +112,7 @@ def decode(
                                      path=test.weather)
                 res.meta["weather_means"] = add_weather(res.table, window, start)
             report, n_frames = counts.report, counts.frames
-            res.meta["read"] = report.as_dict()
+            res.meta["read"] = {**report.as_dict(), "path": Path(report.path).name}  # the same bytes however given
             inputs_used = [p for p in (test.can_log, test.lapdaq, test.weather, db.path, manifest.path) if p]
             sources = artifacts.source_entries(inputs_used)
             # what every later stage needs of the manifest travels with the table, so that no stage reads
@@ -162,7 +162,7 @@ def decode(
             res = table_from_decoded(decoded_chunks(path, db, skip_bad=skip_bad, counts=counts), start_epoch_s=None,
                                      lapdaq=None, engine=engine, lap_length_m=1.0, period_s=period_s, can_path=path)
             report, n_frames = counts.report, counts.frames
-            res.meta["read"] = report.as_dict()
+            res.meta["read"] = {**report.as_dict(), "path": Path(report.path).name}  # the same bytes however given
             for w in res.warnings:
                 warn(f"{path.name}: {w}")
             _report_reading(path, report)
