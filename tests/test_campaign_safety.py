@@ -574,3 +574,28 @@ def test_a_full_disk_is_one_error_and_leaves_no_file(two_campaigns, tmp_path, mo
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"error: {out / 'fuel_economy.parquet'}: cannot write the file: No space left")
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_a_step_stopped_after_its_figures_is_redone(two_campaigns, tmp_path, monkeypatch):
+    """A step killed between its figures and its tables (here the first table write is interrupted) leaves its
+    tables older than the input that changed, so make and batch redo it; the tables were once written first and
+    a kill before the figures left current-looking tables with stale figures."""
+    import os
+    import time
+
+    from fmtvproc.cli import shifts_cmd
+
+    build = tmp_path / "b"
+    shutil.copytree(two_campaigns["truck_b"] / "decoded", build / "decoded")
+    assert run(["shifts"] + [str(build / "decoded" / "*.parquet")]) == 0
+    table = build / "params" / "shift_schedule.parquet"
+    later = time.time() + 5
+    os.utime(build / "decoded" / "021709_0003.parquet", (later, later))  # the input changed
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(shifts_cmd.artifacts, "write_table", killed)
+    assert run(["shifts", str(build / "decoded" / "*.parquet")]) == 130  # interrupted, as the CLI reports it
+    assert table.stat().st_mtime < (build / "decoded" / "021709_0003.parquet").stat().st_mtime
+    assert not [p for p in (build / "params").rglob("*") if p.name.startswith(".")]  # no temporary left
