@@ -49,7 +49,8 @@ def test_the_commands_block_is_found():
 def test_the_readme_in_order_keeps_make_alls_results(tmp_path):
     """A copy of the repository's sources (git's files, no build), `make all` there with this environment's
     fmtvproc, every README command in order (their /tmp outputs moved into the test's folder), then: no command
-    failed, every file make all wrote has the same bytes, and the README's aside outputs exist where it says."""
+    failed, every file make all wrote has the same bytes (the report too, once the files the README's simulate
+    and optimize-shifts added beside the pipeline's are gone), and the README's aside outputs exist."""
     work = tmp_path / "repo"
     files = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
     for f in files:
@@ -73,7 +74,18 @@ def test_the_readme_in_order_keeps_make_alls_results(tmp_path):
             failed.append(f"{cmd}: exit {proc.returncode}: {proc.stderr.strip().splitlines()[-1:]}")
     assert not failed, "\n".join(failed)
     after = _digests(work / BUILD)
-    changed = sorted(k for k in made if after.get(k) != made[k])
+    changed = sorted(k for k in made if after.get(k) != made[k] and not k.startswith("report/"))
     assert not changed, f"the README's commands changed what make all wrote: {changed}"
+    # the report describes the whole build folder, so it also lists what the README's simulate and
+    # optimize-shifts added beside the pipeline's files; without those files it is make all's report again
+    added = sorted(k for k in after if k not in made)
+    assert added and all(k.startswith("sim/") for k in added), added
+    for k in added:
+        (work / BUILD / k).unlink()
+    proc = subprocess.run([str(FMTVPROC), "report"], cwd=work, capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr
+    again = _digests(work / BUILD)
+    assert {k: again[k] for k in made if k.startswith("report/")} == \
+        {k: made[k] for k in made if k.startswith("report/")}
     for out in re.findall(r"--out /tmp/(\S+)", (work / "README.md").read_text()):
         assert (aside / out).exists(), out
