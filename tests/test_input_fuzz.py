@@ -1,7 +1,8 @@
-"""Damaged text inputs (issue 19): the manifest, the LapDAQ and weather CSVs, a CSV table given to the stages, and
-the TOML configs, truncated or with bytes changed at random, give either a result or the project's own error
-(one line naming the file), never an uncaught exception. The CAN log readers have the same fuzz in
-test_canlog.py. CI runs a fixed sequence of FMTVPROC_FUZZ_EXAMPLES examples per input (40 by default)."""
+"""Damaged text inputs (issue 19): the manifest, the LapDAQ and weather CSVs, a CSV table given to the stages,
+every kind of config (TOML, the cycles' CSV) and the DBC, truncated or with bytes changed at random, give either
+a result or the project's own error (one line naming the file), never an uncaught exception. The CAN log readers
+have the same fuzz in test_canlog.py. CI runs a fixed sequence of FMTVPROC_FUZZ_EXAMPLES examples per input (40
+by default)."""
 
 from __future__ import annotations
 
@@ -104,17 +105,27 @@ def _stage_table(path: Path):
     B.combine_tests([("x", art.table)])
 
 
-def _vehicle(path: Path):
-    from fmtvproc.config import load_vehicle
+def _config(kind: str):
+    def read(path: Path):
+        from fmtvproc.config import load
 
-    load_vehicle(path)
+        load(kind, path)
+    return read
 
 
-def _track(path: Path):
-    from fmtvproc.config import load_track
+def _dbc(path: Path):
+    from fmtvproc import j1939
 
-    load_track(path)
+    j1939.load_database(str(path))
 
+
+#: one shipped file of every config kind, and the DBC
+CONFIGS = {"vehicles": "vehicles/fmtv_m1078_a1r.toml", "engines": "engines/cat_c7.toml",
+           "transmissions": "transmissions/allison_3700sp.toml", "shift_schedules": "shift_schedules/zf_base_fd.toml",
+           "tracks": "tracks/apg_oval.toml", "fuels": "fuels/df2.toml", "fuel_maps": "fuel_maps/cat_c7_willans.toml",
+           "coastdown": "coastdown/j2263.toml", "variants": "variants/study_s7.toml",
+           "report": "report/study_tables.toml", "cycles": "cycles/ftp72.csv",
+           "models": "models/fmtv_allison_baseline.toml"}
 
 INPUTS = {
     "manifest": (".toml", lambda: (SAMPLE / "manifest.toml").read_bytes(), _manifest),
@@ -122,8 +133,9 @@ INPUTS = {
     "weather": (".csv", lambda: "\n".join((SAMPLE / "weather_20090217.csv").read_text().splitlines()[:40]).encode(),
                 _weather),
     "stage_table": (".csv", _decoded_csv, _stage_table),
-    "vehicle": (".toml", lambda: (REPO / "configs" / "vehicles" / "fmtv_m1078_a1r.toml").read_bytes(), _vehicle),
-    "track": (".toml", lambda: (REPO / "configs" / "tracks" / "apg_oval.toml").read_bytes(), _track),
+    **{f"config_{kind}": (Path(rel).suffix, lambda rel=rel: (REPO / "configs" / rel).read_bytes(), _config(kind))
+       for kind, rel in CONFIGS.items()},
+    "dbc": (".dbc", lambda: (REPO / "configs" / "dbc" / "fmtv_j1939.dbc").read_bytes(), _dbc),
 }
 _ORIGINALS: dict[str, bytes] = {}
 
@@ -145,3 +157,18 @@ def test_damaged_inputs_give_a_result_or_one_error(name, change):
     if name not in _ORIGINALS:
         _ORIGINALS[name] = original()
     _run(suffix, _damaged(_ORIGINALS[name], change), read)
+
+
+def test_a_cycle_with_a_byte_that_is_not_utf8_is_one_error(tmp_path):
+    """Found by this fuzz: a damaged cycle CSV once ended in a UnicodeDecodeError."""
+    from fmtvproc.config import load_cycle
+    from fmtvproc.errors import ConfigError
+
+    raw = bytearray((REPO / "configs" / "cycles" / "ftp72.csv").read_bytes())
+    raw[int(0.015625 * len(raw))] = 0x80
+    path = tmp_path / "c.csv"
+    path.write_bytes(bytes(raw))
+    try:
+        load_cycle(path)
+    except ConfigError as exc:
+        assert "\n" not in exc.message()

@@ -45,7 +45,8 @@ def load_cycle(ref: str | Path) -> DriveCycle:
                           hint="a cycle has columns time_s and speed_mph (or speed_kph)")
     time = pd.to_numeric(table["time_s"], errors="coerce").to_numpy(dtype=float)
     speed = pd.to_numeric(table[speed_col], errors="coerce").to_numpy(dtype=float) * units[speed_col]
-    header_lines = 1 + sum(1 for line in path.read_text(encoding="utf-8").splitlines() if line.startswith("#"))
+    text = path.read_text(encoding="utf-8", errors="replace")  # pandas read it; the lines only count the header
+    header_lines = 1 + sum(1 for line in text.splitlines() if line.startswith("#"))
     bad = np.flatnonzero(~np.isfinite(time) | ~np.isfinite(speed) | (speed < 0))
     if bad.size:
         raise ConfigError("row has a missing, non-numeric or negative value", path=path,
