@@ -9,7 +9,7 @@ import typer
 
 from fmtvproc import artifacts, plots
 from fmtvproc import bsfc as B
-from fmtvproc.cli.inputs import one_campaign, stage_inputs
+from fmtvproc.cli.inputs import changed_options, stage_inputs
 from fmtvproc.cli.output import OPTIONS, FileErrors, emit, warn
 from fmtvproc.errors import FmtvprocError
 from fmtvproc.paths import campaign_paths
@@ -35,11 +35,10 @@ def bsfc(
     figures (study §4.4, Appendix 1; docs/bsfc.md)."""
     paths = campaign_paths(OPTIONS.campaign)
     given = stage_inputs(inputs, paths)
-    changed = [name for name, value, default in (
-        ("--torque-rate-max", torque_rate_max, B.TORQUE_RATE_MAX_PCT_PER_S), ("--min-torque", min_torque,
-         B.MIN_TORQUE_PCT), ("--max-speed", max_speed, B.MAX_SPEED_KPH), ("--meter-lag", meter_lag, None))
-        if value != default]
-    folder = given.output(out, "params", option=", ".join(changed) or None)
+    folder = given.output(out, "params", option=changed_options(
+        ("--torque-rate-max", torque_rate_max != B.TORQUE_RATE_MAX_PCT_PER_S),
+        ("--min-torque", min_torque != B.MIN_TORQUE_PCT), ("--max-speed", max_speed != B.MAX_SPEED_KPH),
+        ("--meter-lag", meter_lag is not None)))
     tables, used, configs, skipped = [], [], [], FileErrors()
     for f in given.files:
         try:
@@ -48,15 +47,13 @@ def bsfc(
                 continue
             B.combine_tests([(art.config.get("test", f.stem), art.table)])  # checks the channels, names the file
         except FmtvprocError as exc:  # one bad file does not stop the others
-            if exc.path is None:
-                exc.path = str(f)
-            skipped.add(exc)
+            skipped.add(exc, f)
             continue
         tables.append((art.config.get("test", f.stem), art.table))
         used.append(f)
         configs.append(art.config)
     skipped.report(used)
-    campaign = one_campaign(configs, used).get("campaign") or given.name(folder)
+    campaign = given.campaign(configs, used, folder)
     filt, fit, table = B.analyse(tables, meter_lag_s=meter_lag, torque_rate_max_pct_per_s=torque_rate_max,
                                  min_torque_pct=min_torque, max_speed_kph=max_speed)
     for w in fit.warnings:

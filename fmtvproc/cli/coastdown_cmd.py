@@ -11,7 +11,7 @@ import numpy as np
 import typer
 
 from fmtvproc import artifacts
-from fmtvproc.cli.inputs import inputs_of, one_campaign
+from fmtvproc.cli.inputs import changed_options, inputs_of
 from fmtvproc.cli.output import OPTIONS, emit, warn
 from fmtvproc.coastdown import stage as S
 from fmtvproc.coastdown.fit import VehicleMass
@@ -95,10 +95,9 @@ def coastdown(
     if not files:
         raise UsageError("no coast-down run file found", hint="run fmtvproc decode on the campaign, or give run files")
     given = inputs_of(files, "runs")
-    changed = [name for name, value, default in (("--vehicle", vehicle, None), ("--track", track, None),
-                                                 ("--settings", settings, "j2263"), ("--use", use, S.CAMPAIGN),
-                                                 ("--calibration-data", calibration_data, None)) if value != default]
-    target_dir = given.output(out, "params", option=", ".join(changed) or None)
+    target_dir = given.output(out, "params", option=changed_options(
+        ("--vehicle", vehicle is not None), ("--track", track is not None), ("--settings", settings != "j2263"),
+        ("--use", use != S.CAMPAIGN), ("--calibration-data", calibration_data is not None)))
     runs, run_files, unreadable, configs = [], [], {}, []
     for f in files:
         try:
@@ -109,7 +108,7 @@ def coastdown(
         except FmtvprocError as exc:  # one bad file does not stop the others
             warn(exc.message())
             unreadable[f.name] = exc.what
-    campaign = one_campaign(configs, run_files).get("campaign") or given.name(target_dir)
+    campaign = given.campaign(configs, run_files, target_dir)
     cfg = next((c for c in configs if c.get("vehicle")), {})
     vehicle_ref = vehicle or cfg.get("vehicle")
     track_ref = track or cfg.get("track")

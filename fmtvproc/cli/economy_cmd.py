@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from fmtvproc import artifacts
-from fmtvproc.cli.inputs import one_campaign, stage_inputs
+from fmtvproc.cli.inputs import stage_inputs
 from fmtvproc.cli.output import OPTIONS, FileErrors, emit
 from fmtvproc.config import load_fuel
 from fmtvproc.economy import campaign_economy, economy_of_test
@@ -41,7 +41,7 @@ def economy(
         except FmtvprocError as exc:  # one bad file does not stop the others
             skipped.add(exc)
     skipped.report(used)
-    campaign = one_campaign(configs, used).get("campaign") or given.name(folder)
+    campaign = given.campaign(configs, used, folder)
     table, summary = campaign_economy(rows)
     target = artifacts.write_table(table, folder / "fuel_economy.parquet",
                                    schema="fuel_economy/1", sources=artifacts.source_entries(used),

@@ -14,7 +14,15 @@ import typer
 from fmtvproc import artifacts, plots
 from fmtvproc import gap as G
 from fmtvproc.atomic import atomic_write
-from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption, fitted_inputs, one_campaign, stage_inputs
+from fmtvproc.cli.inputs import (
+    FittedOption,
+    ParamsOption,
+    WorkersOption,
+    changed_options,
+    fitted_inputs,
+    one_campaign,
+    stage_inputs,
+)
 from fmtvproc.cli.output import OPTIONS, FileErrors, emit, progress, warn
 from fmtvproc.config import load_cycle, load_track
 from fmtvproc.errors import FmtvprocError, InputDataError, NoResultError, UsageError
@@ -96,9 +104,7 @@ def read_tests(files: list[Path], cycle: str | None) -> tuple[list, list[Path], 
                                      hint="give --cycle (tables decoded from bare CAN logs name none)")
             m, n = G.from_decoded(art.table, test_id, load_cycle(cname))
         except FmtvprocError as exc:
-            if exc.path is None:
-                exc.path = str(f)
-            skipped.add(exc)
+            skipped.add(exc, f)
             continue
         tests.append(m)
         notes += n
@@ -131,9 +137,9 @@ def gap(
         raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
     paths = campaign_paths(OPTIONS.campaign)
     given = stage_inputs(inputs, paths)
-    changed = [name for name, on in (("--no-fitted", not fitted), ("--model", model != "fmtv_allison_baseline"),
-                                     ("--track", track is not None), ("--params", params is not None)) if on]
-    folder = given.output(out, "gap", option=", ".join(changed) or None)
+    folder = given.output(out, "gap", option=changed_options(
+        ("--no-fitted", not fitted), ("--model", model != "fmtv_allison_baseline"), ("--track", track is not None),
+        ("--params", params is not None)))
     sim_model = load_sim_model(model)
     tests, used, notes, configs = read_tests(given.files, cycle)
     identity = one_campaign(configs, used)

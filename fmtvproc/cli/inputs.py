@@ -49,9 +49,10 @@ class StageInputs:
     build: Path | None  # the folder above decoded/ (or runs/); None when the tables are elsewhere or mixed
     whole: bool  # the build folder's every table was given
 
-    def name(self, output: Path) -> str:
-        """The campaign's name where its tables do not carry it: its build folder's (or the output's parent's)."""
-        return (self.build or Path(os.path.abspath(output)).parent).name
+    def campaign(self, configs: list[dict], used: list[Path], output: Path) -> str:
+        """The campaign of the tables used (:func:`one_campaign`), or where they do not carry it, their build
+        folder's name (or the output's parent's)."""
+        return one_campaign(configs, used).get("campaign") or (self.build or Path(os.path.abspath(output)).parent).name
 
     def output(self, out: Path | None, stage: str, *, option: str | None = None) -> Path:
         """``out``, else the build folder's ``stage`` folder; refused (UsageError) when the folder is unknown, or
@@ -68,6 +69,12 @@ class StageInputs:
                              f"replace those of the whole campaign in {target}",
                              hint="give --out DIR to write them elsewhere")
         return default_output(None, target, option)
+
+
+def changed_options(*given: tuple[str, bool]) -> str | None:
+    """The options that change a stage's result, from (option, given-other-than-the-pipeline's) pairs, as one
+    text for :meth:`StageInputs.output` and :func:`default_output` (None: the pipeline's own options)."""
+    return ", ".join(name for name, changed in given if changed) or None
 
 
 def default_output(out: Path | None, target: Path, option: str | None) -> Path:

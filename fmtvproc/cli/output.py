@@ -40,7 +40,10 @@ class FileErrors:
     def __init__(self) -> None:
         self.errors: list = []
 
-    def add(self, exc) -> None:
+    def add(self, exc, path=None) -> None:
+        """Keep ``exc``, naming ``path`` (the file being read) when the error itself names none."""
+        if exc.path is None and path is not None:
+            exc.path = str(path)
         self.errors.append(exc)
 
     def report(self, used: list) -> None:

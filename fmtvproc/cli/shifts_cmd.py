@@ -9,7 +9,7 @@ import pandas as pd
 import typer
 
 from fmtvproc import artifacts, plots
-from fmtvproc.cli.inputs import one_campaign, stage_inputs
+from fmtvproc.cli.inputs import stage_inputs
 from fmtvproc.cli.output import OPTIONS, FileErrors, emit, warn
 from fmtvproc.config import load_transmission, load_vehicle
 from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
@@ -41,7 +41,7 @@ def shifts(
         try:
             art = artifacts.read_table(f, schema="decoded")
         except FmtvprocError as exc:
-            skipped.add(exc)
+            skipped.add(exc, f)
             continue
         test_id = art.config.get("test", f.stem)
         if (test and test_id not in test) or art.config.get("kind", "drive_cycle") != "drive_cycle":
@@ -54,7 +54,7 @@ def shifts(
         try:
             ev = request_events(art.table, test_id=test_id, n_gears=box.n_gears, path=f)
         except FmtvprocError as exc:
-            skipped.add(exc)
+            skipped.add(exc, f)
             continue
         if ev.empty:
             warn(f"{f}: no requested shift in test {test_id}")
@@ -66,7 +66,7 @@ def shifts(
     if not events:
         raise NoResultError("no test with requested shifts", hint="give decoded drive-cycle tests (--test ID)")
     result = analyse(pd.concat(events, ignore_index=True), n_gears=box.n_gears)
-    keys = {"campaign": one_campaign([t.config for t in tables], used).get("campaign") or given.name(folder)}
+    keys = {"campaign": given.campaign([t.config for t in tables], used, folder)}
     # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
     plots.shift_histograms(result, folder / "figures" / "shift_histograms.png")
     plots.shift_schedule(result.table, folder / "figures" / "shift_schedule.png")

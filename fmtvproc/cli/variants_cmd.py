@@ -16,6 +16,7 @@ from fmtvproc.cli.inputs import (
     FittedOption,
     ParamsOption,
     WorkersOption,
+    changed_options,
     correlated_inputs,
     default_output,
     fitted_inputs,
@@ -54,11 +55,10 @@ def variants(
     if draws is not None and draws < 0:
         raise UsageError(f"--draws must be 0 or more, got {draws}", hint="give 0 to skip the band")
     paths = campaign_paths(OPTIONS.campaign)
-    changed = [name for name, on in (("--study", study != "study_s7"), ("--cycle", bool(cycles)),
-                                     ("--draws", draws is not None), ("--no-fitted", not fitted),
-                                     ("--params", params is not None), ("--no-correlated", not correlated),
-                                     ("--gap", gap is not None)) if on]
-    folder = default_output(out, paths.stage_dir("sim"), ", ".join(changed) or None)
+    folder = default_output(out, paths.stage_dir("sim"), changed_options(
+        ("--study", study != "study_s7"), ("--cycle", bool(cycles)), ("--draws", draws is not None),
+        ("--no-fitted", not fitted), ("--params", params is not None), ("--no-correlated", not correlated),
+        ("--gap", gap is not None)))
     cfg = load_variant_study(study)
     if draws is not None:
         cfg = V.with_draws(cfg, draws)
