@@ -92,6 +92,15 @@ class GapSettings:
     # model-truth tuning seeds a spurious second member lowers it by 0.3-1.6 %)
     joint_penalty: float = 0.02
     win_rate_min: float = 0.90
+    # the joint members' intervals also span their fits beside a rolling resistance scale of the campaign and one
+    # of each test: the correction of the rolling resistance to a test's temperature is a model (study §4.5), and
+    # tyres differ from day to day (on the independent truck it pulled the accessory 0-26 % low)
+    rolling_spread: bool = True
+    # [fraction] the model's inputs the joint members' intervals carry (95 % half-widths): the test mass (weighed;
+    # a vehicle scale's tolerance) and the driveline efficiencies (the study's "estimated based upon other
+    # transmissions ... engineering judgment", §3)
+    mass_uncertainty: float = 0.005
+    efficiency_uncertainty: float = 0.01
     bootstrap: int = 200
     seed: int = 9
     max_rounds: int = 6
@@ -621,7 +630,55 @@ def _interval(sc: Screened) -> dict:
 ENGINE_SPEED_LOSS_NM = 10.0
 
 
-def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSettings, rpm_by_key: np.ndarray):
+def rolling_columns(tests: list[Measured], model_of: Callable, base_runs: list) -> np.ndarray:
+    """Per test, the engine torque of 1 % more rolling resistance (f0 + f1·v at its conditions) on its own
+    samples and zero on the others' (samples of the tests one after the other x tests)."""
+    n = [len(m.table) for m in tests]
+    out = np.zeros((sum(n), len(tests)))
+    start = 0
+    for j, (m, runs) in enumerate(zip(tests, base_runs, strict=True)):
+        p = model_of(m)
+        v = m.table["vehicle_speed_kph"].to_numpy(float)
+        per_newton = _shapes(p, m, runs.kinematic, n[j])["force-like"]
+        out[start:start + n[j], j] = 0.01 * (p.road_load_f0_n + p.road_load_f1_n_per_kph * v) * per_newton
+        start += n[j]
+    return out
+
+
+def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, torque_by_key, mass_kg,
+                          settings: GapSettings) -> np.ndarray:
+    """The joint members' 95 % intervals (slopes, members x 2) with what the model is known not to hold:
+    - the union with their refits beside the campaign's rolling resistance scale and beside each test's (the
+      temperature correction of the rolling resistance is a model, tyres differ from day to day);
+    - the model's inputs off by their stated uncertainty (``GapSettings``), added in quadrature to each side:
+      the driveline efficiency scales the model's torque, the test mass moves it as the payload's signature
+      does (which loads the tyres as well: a slight overstatement)."""
+    intervals = ch.intervals.copy()
+    if not ch.members:
+        return intervals
+    if nuis is not None:
+        nuis = nuis[:, np.any(nuis != 0, axis=0) & np.all(np.isfinite(nuis), axis=0)]
+        for cols in (nuis.sum(1, keepdims=True), nuis) if nuis.shape[1] else ():
+            alt = J.refit(sens, r, block, ch.members, cols, settings.hac_lags)
+            intervals[:, 0] = np.minimum(intervals[:, 0], alt[:, 0])
+            intervals[:, 1] = np.maximum(intervals[:, 1], alt[:, 1])
+    moved = []
+    if torque_by_key is not None and np.all(np.isfinite(torque_by_key[keys])):
+        moved.append(J.shift(sens, ch.members, settings.efficiency_uncertainty * torque_by_key[keys]))
+    mass = next((sc for sc in group if sc.candidate.name == "payload"), None)
+    if mass is not None:
+        per_kg = mass.pooled.s[np.searchsorted(mass.pooled.key, keys)] / mass.candidate.reference
+        moved.append(J.shift(sens, ch.members, settings.mass_uncertainty * mass_kg * per_kg))
+    if moved:
+        extra = np.sqrt(np.sum(np.square(moved), axis=0))
+        intervals[:, 0] = ch.slopes - np.hypot(ch.slopes - intervals[:, 0], extra)
+        intervals[:, 1] = ch.slopes + np.hypot(intervals[:, 1] - ch.slopes, extra)
+    return intervals
+
+
+def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSettings, rpm_by_key: np.ndarray,
+                 nuisance_by_key: np.ndarray | None = None, torque_by_key: np.ndarray | None = None,
+                 mass_kg: float = 0.0):
     """The candidates of one measure fitted together (``fmtvproc.gap_joint.choose``): the chosen set as one
     trial of effects at their joint amplitudes, each with its bootstrap inclusion rate and interval; rows for
     every candidate of the group. They compete with a shape no candidate has, a torque growing with the engine
@@ -645,6 +702,7 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
     sens = np.column_stack(cols)
     if not np.all(np.isfinite(sens)):
         sens, outside = sens[:, :outside], None
+    nuis = None if nuisance_by_key is None else nuisance_by_key[keys]
 
     def allowed(c, slope):
         if c == outside:
@@ -656,6 +714,7 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
                   penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed,
                   inclusion_min=settings.win_rate_min)
     members = {c: i for i, c in enumerate(ch.members)}
+    intervals = _model_form_intervals(ch, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings)
     if outside is not None:
         k = members.get(outside)
         rows.append(_blank_row(rnd, "engine_speed_loss", group[0].candidate.measure,
@@ -674,7 +733,7 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
             i = members[c]
             slope = float(ch.slopes[i])
             joint = replace(sc, slope=slope, amplitude=slope * sc.candidate.reference, z=float(ch.z[i]))
-            lo, hi = (ch.intervals[i] * sc.candidate.reference).tolist()
+            lo, hi = (intervals[i] * sc.candidate.reference).tolist()
             rows.append(_row(rnd, joint, float(ch.inclusion[c]), ok, joint_holdout_gain=ch.holdout_gain))
             trial_rows.append(len(rows) - 1)
             effects.append(Accepted(sc.candidate.name, sc.candidate.measure, _params(joint),
@@ -720,6 +779,9 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         screened = [sc for sc in got if sc is not None]
         wins = win_rates([sc for sc in screened if sc.candidate.measure not in JOINT_MEASURES], settings)
         rpm_by_key = np.concatenate([m.table["engine_speed_rpm"].to_numpy(float) for m in tests])
+        nuisance = rolling_columns(tests, model_of, base_runs) if settings.rolling_spread else None
+        torque_by_key = np.concatenate([_aligned(runs.kinematic, "engine_torque_nm", len(m.table))
+                                        for m, runs in zip(tests, base_runs, strict=True)])
         trials = []  # (effects to add together, their rows)
         for sc in screened:
             if sc.candidate.measure in JOINT_MEASURES:
@@ -734,7 +796,8 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         for measure_name in JOINT_MEASURES:
             group = [sc for sc in screened if sc.candidate.measure == measure_name]
             if group:
-                trial = _joint_trial(group, rnd, rows, settings, rpm_by_key)
+                trial = _joint_trial(group, rnd, rows, settings, rpm_by_key, nuisance, torque_by_key,
+                                     base_p.mass_kg)
                 if trial is not None:
                     trials.append(trial)
         if progress:

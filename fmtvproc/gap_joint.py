@@ -16,7 +16,9 @@ sensitivity a column) and the sets are compared by held-out blocks:
 - a block bootstrap repeats the choice on resampled blocks: a member's inclusion rate is how often the chosen
   set of a resample contains it (a member included too rarely is dropped for the best set without it); its
   95 % interval spans the resamples' 2.5-97.5 % percentiles of its joint
-  slope and the HAC normal interval.
+  slope and the HAC normal interval;
+- what the model is known not to hold exactly widens them (the caller's choice, ``refit`` and ``shift``): the
+  members refitted beside nuisance columns, and moved by an input off by its stated uncertainty.
 
 The fits use per-block sums (SᵀS, Sᵀr, rᵀr), so a fold, a set or a resample costs a few small solves.
 Pure computation.
@@ -145,6 +147,24 @@ def _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed):
             gt = np.tensordot(w, g, 1)[np.ix_(chosen, chosen)]
             draws.append(_solve(gt, np.tensordot(w, h, 1)[list(chosen)]))
     return inclusion / max(bootstrap, 1), draws
+
+
+def refit(s: np.ndarray, r: np.ndarray, block: np.ndarray, members: tuple[int, ...], nuisance: np.ndarray,
+          lags: int) -> np.ndarray:
+    """The members' 95 % HAC intervals (members x 2) when fitted beside the ``nuisance`` columns (n x q)."""
+    x = np.column_stack([s[:, list(members)], nuisance])
+    b, z = _hac_z(x, r, block, list(range(x.shape[1])), lags)
+    b, z = b[:len(members)], z[:len(members)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        half = np.where(z != 0, 1.96 * np.abs(b / z), 0.0)
+    return np.column_stack([b - half, b + half])
+
+
+def shift(s: np.ndarray, members: tuple[int, ...], column: np.ndarray) -> np.ndarray:
+    """How far the members' joint slopes move when the residual moves by ``column`` (an input of the model
+    off by its stated uncertainty)."""
+    x = s[:, list(members)]
+    return _solve(x.T @ x, x.T @ column)
 
 
 def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: float, lags: int,

@@ -179,6 +179,51 @@ def test_joint_choice_names_both_of_two_collinear_effects_and_neither_when_absen
     assert covered >= 0.85 * 2 * pair, (covered, pair)  # each slope's interval
 
 
+def test_intervals_refitted_beside_each_tests_offset_cover_what_the_offsets_pull_away():
+    """The torque residual of a real truck carries each test's own rolling resistance error (the temperature
+    correction is a model, tyres differ from day to day; on the independent truck it pulled the accessory 0-26 %
+    low). Here three tests of 6700 samples each get an offset of their own along a positive, gear-stepped force
+    shape (drawn from N(-0.4, 0.25) per test: one-sided, as the truck's), and a candidate correlated with that
+    shape has slope 1. 40 replications: the candidate is chosen in >= 90 %; its interval from the choice alone
+    covers 1 in fewer than half, widened by its refits beside a campaign-wide and a per-test offset (as
+    ``gap`` does) in >= 85 %."""
+    rng = np.random.default_rng(5)
+    n_test = 6700
+    n = 3 * n_test
+    t = np.arange(n) / 10.0
+    force = 1.0 + 0.6 * (np.sin(t / 40.0) > 0) + 0.3 * np.sin(t / 9.0)  # gear steps and speed
+    s1 = 0.7 * force + 0.5 * np.sin(t / 13.0)
+    which = np.arange(n) // n_test
+    nuis = np.column_stack([force * (which == j) for j in range(3)])
+    block = np.arange(n) // 300
+    chosen = covered = covered_alone = 0
+    for _ in range(40):
+        r = s1 + nuis @ rng.normal(-0.4, 0.25, 3) + _ar1(rng, n, 0.95, 0.15)
+        got = J.choose(s1[:, None], r, block, allowed=lambda c, b: True, z_min=5.0, lags=150, penalty=0.01,
+                       bootstrap=100, seed=int(rng.integers(1 << 30)))
+        if got.members != (0,):
+            continue
+        chosen += 1
+        lo, hi = got.intervals[0]
+        covered_alone += lo <= 1.0 <= hi
+        for cols in (nuis.sum(1, keepdims=True), nuis):
+            alt = J.refit(s1[:, None], r, block, (0,), cols, lags=150)[0]
+            lo, hi = min(lo, alt[0]), max(hi, alt[1])
+        covered += lo <= 1.0 <= hi
+    assert chosen >= 36 and covered >= 0.85 * chosen, (chosen, covered)
+    assert covered_alone < chosen / 2, covered_alone
+
+
+def test_an_input_off_by_its_uncertainty_moves_a_member_by_its_share():
+    """``shift``: a residual moved along one member's own signature moves that member by exactly the amount and
+    the other not at all; moved along a mix, each by its share (least squares is linear)."""
+    rng = np.random.default_rng(2)
+    s = rng.normal(size=(500, 2))
+    np.testing.assert_allclose(J.shift(s, (0, 1), 0.3 * s[:, 0]), [0.3, 0.0], atol=1e-12)
+    np.testing.assert_allclose(J.shift(s, (0, 1), 0.3 * s[:, 0] - 2.0 * s[:, 1]), [0.3, -2.0], atol=1e-12)
+    np.testing.assert_allclose(J.shift(s, (1,), s[:, 1]), [1.0], atol=1e-12)
+
+
 def test_model_and_truth_lock_up_differ_only_by_the_physical_speed():
     """The lock-up candidate moves the converter gears' lock-up to a speed [km/h], bounded physically, not a
     scale of the model's own sensitivity."""
