@@ -141,6 +141,13 @@ class Candidate:
     grid: dict = field(default_factory=dict)
     description: str = ""
     param_bounds: dict = field(default_factory=dict)
+    # gridded parameters taken as they are, never refined between their values (``screen``)
+    discrete: tuple[str, ...] = ()
+
+    def reference_at(self, nonlinear: dict) -> float:
+        """The amplitude the sensitivity is taken at: the reference, on the side the grid's ``side`` says (an
+        effect whose response is not odd in its amplitude, such as a wind against or with the truck)."""
+        return self.reference * nonlinear.get("side", 1.0)
 
     def grid_points(self) -> list[dict]:
         """Every combination of the gridded values."""
@@ -167,8 +174,11 @@ def library(track: Track) -> tuple[Candidate, ...]:
         Candidate("grade", "torque", "curve_grade", 1.0 / 400.0, (0.0, 1.0 / 30.0),
                   lambda a, ctx: E.Grade(replace(track, curve_grade=a), ctx["start_lap_m"]),
                   description="the oval's curve climb (rise per run), from the track's layout"),
-        Candidate("head_wind", "torque", "speed_kph", 10.0, (-40.0, 40.0), lambda a, ctx: E.HeadWind(a),
-                  description="a steady wind along the direction of travel"),
+        Candidate("head_wind", "torque", "speed_kph", 10.0, (-40.0, 40.0), lambda a, ctx, side: E.HeadWind(a),
+                  grid={"side": (-1.0, 1.0)}, discrete=("side",),
+                  description="a steady wind along the direction of travel (its sensitivity taken at 10 km/h "
+                              "against the truck and at 10 km/h with it: the drag grows with the relative speed "
+                              "squared, so a tail wind is not a head wind of opposite sign)"),
         Candidate("accessory", "torque", "power_kw", 5.0, (0.0, 40.0), lambda a, ctx: E.Accessory(a),
                   description="a constant accessory power off the engine"),
         Candidate("payload", "torque", "mass_kg", 1000.0, (-2000.0, 6000.0), lambda a, ctx: E.Payload(a),
@@ -433,7 +443,8 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
     res, sens, masks = [], [], []
     for m, base in zip(tests, base_runs, strict=True):
         p0 = model_of(m)
-        p1 = E.apply_all(p0, [cand.make(cand.reference, {"start_lap_m": m.start_lap_m, "params": p0}, **nl)])
+        p1 = E.apply_all(p0, [cand.make(cand.reference_at(nl), {"start_lap_m": m.start_lap_m, "params": p0},
+                                        **nl)])
         runs = _runs_for(cand.measure, p1, m, base, driver, dt_s)
         y0, mk = measure(cand.measure, m, base, density)
         y1, _ = measure(cand.measure, m, runs, density)
@@ -451,7 +462,7 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
     ss0 = float(pl.r[ho] @ pl.r[ho])
     e = pl.r[ho] - a_tr * pl.s[ho]
     gain = 1.0 - float(e @ e) / ss0 if ss0 > 0 else 0.0
-    amp = a * cand.reference
+    amp = a * cand.reference_at(nl)
     share = math.nan
     ok = cand.in_bounds(amp, a, nl)
     if cand.measure == "overrun_fuel":
@@ -474,7 +485,7 @@ def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs
             scored[tuple(nl.items())] = got
     if not scored:
         return None
-    for key in cand.grid:
+    for key in (k for k in cand.grid if k not in cand.discrete):
         for _ in range(2):  # refine along each gridded parameter: halfway to each neighbour of the best, twice
             best = dict(max(scored.values(), key=lambda x: x[0])[1].nonlinear)
             known = sorted({dict(k)[key] for k in scored if all(dict(k)[o] == best[o] for o in best if o != key)})
@@ -523,7 +534,7 @@ def win_rates(screened: list[Screened], settings: GapSettings) -> dict[str, floa
 
 
 def _params(sc: Screened) -> dict:
-    out = {k: float(v) for k, v in sc.nonlinear.items()}
+    out = {k: float(v) for k, v in sc.nonlinear.items() if k not in sc.candidate.discrete}
     if sc.candidate.amplitude != "scale":
         out[sc.candidate.amplitude] = float(sc.amplitude)
     return out
@@ -619,7 +630,7 @@ def _row(rnd: int, sc: Screened, win: float, ok: bool, **extra) -> dict:
 
 def _interval(sc: Screened) -> dict:
     """95 % interval of a single candidate's amplitude from its HAC standard error (scale: of the slope)."""
-    scale = sc.candidate.reference if sc.candidate.amplitude != "scale" else 1.0
+    scale = abs(sc.candidate.reference_at(sc.nonlinear)) if sc.candidate.amplitude != "scale" else 1.0
     centre = sc.amplitude if sc.candidate.amplitude != "scale" else sc.slope
     half = 1.96 * sc.se * scale
     return {sc.candidate.amplitude: [centre - half, centre + half]}
@@ -708,7 +719,7 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
         if c == outside:
             return slope > 0.0
         cand = group[c].candidate
-        return cand.in_bounds(slope * cand.reference, slope, group[c].nonlinear)
+        return cand.in_bounds(slope * cand.reference_at(group[c].nonlinear), slope, group[c].nonlinear)
 
     ch = J.choose(sens, r, block, allowed=allowed, z_min=settings.z_min, lags=settings.hac_lags,
                   penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed,
@@ -732,8 +743,9 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
         if c in members:
             i = members[c]
             slope = float(ch.slopes[i])
-            joint = replace(sc, slope=slope, amplitude=slope * sc.candidate.reference, z=float(ch.z[i]))
-            lo, hi = (intervals[i] * sc.candidate.reference).tolist()
+            ref = sc.candidate.reference_at(sc.nonlinear)
+            joint = replace(sc, slope=slope, amplitude=slope * ref, z=float(ch.z[i]))
+            lo, hi = sorted((intervals[i] * ref).tolist())
             rows.append(_row(rnd, joint, float(ch.inclusion[c]), ok, joint_holdout_gain=ch.holdout_gain))
             trial_rows.append(len(rows) - 1)
             effects.append(Accepted(sc.candidate.name, sc.candidate.measure, _params(joint),
