@@ -42,6 +42,12 @@ on it. Acceptance, all of:
    the effect's own measure where it acts (its systematic part) shrinks on the held-out blocks by at least
    ``holdout_floor`` too: an effect that makes its own measure worse is never accepted.
 
+The torque candidates compete for one residual and are chosen together (``fmtvproc.gap_joint``; criteria 1-4
+apply to the chosen set's joint fit, the bootstrap's to how often a member is in the chosen set). Their 95 %
+intervals carry a model-form term (``_model_form_intervals``): refits beside the campaign's and each test's
+rolling-resistance scale, and the driveline efficiency and test mass off by their stated uncertainty; a member
+whose interval holds zero (the per-test refit aside) is not named.
+
 Pure computation: no files, no printing.
 """
 
@@ -657,7 +663,7 @@ def rolling_columns(tests: list[Measured], model_of: Callable, base_runs: list) 
 
 
 def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, torque_by_key, mass_kg,
-                          settings: GapSettings) -> np.ndarray:
+                          settings: GapSettings, per_test: bool = True) -> np.ndarray:
     """The joint members' 95 % intervals (slopes, members x 2) with what the model is known not to hold:
     - the union with their refits beside the campaign's rolling resistance scale and beside each test's (the
       temperature correction of the rolling resistance is a model, tyres differ from day to day);
@@ -669,7 +675,8 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
         return intervals
     if nuis is not None:
         nuis = nuis[:, np.any(nuis != 0, axis=0) & np.all(np.isfinite(nuis), axis=0)]
-        for cols in (nuis.sum(1, keepdims=True), nuis) if nuis.shape[1] else ():
+        for cols in ((nuis.sum(1, keepdims=True), nuis) if per_test else (nuis.sum(1, keepdims=True),)) \
+                if nuis.shape[1] else ():
             alt = J.refit(sens, r, block, ch.members, cols, settings.hac_lags)
             intervals[:, 0] = np.minimum(intervals[:, 0], alt[:, 0])
             intervals[:, 1] = np.maximum(intervals[:, 1], alt[:, 1])
@@ -715,17 +722,31 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
         sens, outside = sens[:, :outside], None
     nuis = None if nuisance_by_key is None else nuisance_by_key[keys]
 
+    unsure: set[int] = set()  # members whose interval with the model-form term holds zero
+
     def allowed(c, slope):
         if c == outside:
             return slope > 0.0
         cand = group[c].candidate
-        return cand.in_bounds(slope * cand.reference_at(group[c].nonlinear), slope, group[c].nonlinear)
+        return c not in unsure and cand.in_bounds(slope * cand.reference_at(group[c].nonlinear), slope,
+                                                  group[c].nonlinear)
 
-    ch = J.choose(sens, r, block, allowed=allowed, z_min=settings.z_min, lags=settings.hac_lags,
-                  penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed,
-                  inclusion_min=settings.win_rate_min)
-    members = {c: i for i, c in enumerate(ch.members)}
+    for _ in range(len(group)):
+        # an effect the model's known shortcomings could make or unmake is not named: its interval with the
+        # model-form term must leave out zero, else the choice is made again without it
+        ch = J.choose(sens, r, block, allowed=allowed, z_min=settings.z_min, lags=settings.hac_lags,
+                      penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed,
+                      inclusion_min=settings.win_rate_min)
+        intervals = _model_form_intervals(ch, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
+                                          per_test=False)
+        # the least sure of them first: the one whose interval reaches furthest past zero for its size
+        holds_zero = {c: min(hi, -lo) / (hi - lo) for c, (lo, hi) in zip(ch.members, intervals, strict=True)
+                      if c != outside and lo <= 0.0 <= hi}
+        if not holds_zero:
+            break
+        unsure.add(max(holds_zero, key=holds_zero.get))
     intervals = _model_form_intervals(ch, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings)
+    members = {c: i for i, c in enumerate(ch.members)}
     if outside is not None:
         k = members.get(outside)
         rows.append(_blank_row(rnd, "engine_speed_loss", group[0].candidate.measure,
