@@ -30,6 +30,18 @@ def test_config_check_passes_on_shipped_configs(capsys):
     assert summary["errors"] == [] and len(summary["ok"]) >= 10
 
 
+def test_a_configs_folder_that_is_not_there_or_empty_is_an_error(tmp_path, monkeypatch):
+    """FMTVPROC_CONFIGS naming no folder, or a folder without configs: one error line naming it, exit 2 (it used
+    to pass silently, checking nothing)."""
+    import os
+
+    for folder in (tmp_path / "nowhere", tmp_path):
+        proc = _fmtvproc("config", "check", env={**os.environ, "FMTVPROC_CONFIGS": str(folder)})
+        assert proc.returncode == 2, proc.stdout
+        assert proc.stderr.startswith(f"error: {folder}: ") and len(proc.stderr.strip().splitlines()) == 1
+        assert "Traceback" not in proc.stderr
+
+
 def test_bad_input_is_one_error_line_and_exit_2(tmp_path):
     bad = tmp_path / "v.toml"
     bad.write_text('name = "x"\n')

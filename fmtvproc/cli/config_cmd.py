@@ -32,6 +32,9 @@ def check(kinds: Annotated[list[str] | None, typer.Argument(help=f"kinds to chec
             provenance = getattr(obj, "provenance", {})
             assumed = sum(1 for o in provenance.values() if o.kind == "assumed")
             rows.append({"kind": kind, "name": name, "values": len(provenance), "assumed": assumed})
+    if not rows and not errors:
+        raise ConfigError(f"no configs of the kinds {', '.join(kinds)} found", path=cfg.configs_root(),
+                          hint="configs sit in <kind>/<name>.toml under that folder (FMTVPROC_CONFIGS, or configs/)")
     lines = [f"ok  {r['kind']:<16} {r['name']:<28} {r['values']:>3} values, {r['assumed']} assumed" for r in rows]
     emit({"ok": rows, "errors": [e.message() for e in errors]}, lines)
     if errors:

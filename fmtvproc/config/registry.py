@@ -16,9 +16,16 @@ KINDS = ("vehicles", "engines", "transmissions", "shift_schedules", "tracks", "f
 
 
 def configs_root() -> Path:
-    """The configs folder: ``$FMTVPROC_CONFIGS`` or ``configs/`` beside the package."""
+    """The configs folder: ``$FMTVPROC_CONFIGS`` or ``configs/`` beside the package. A ``FMTVPROC_CONFIGS`` that
+    names no folder is an error (never the shipped configs in its place, never "no configs" silently)."""
     env = os.environ.get("FMTVPROC_CONFIGS")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "configs"
+    if not env:
+        return Path(__file__).resolve().parents[2] / "configs"
+    root = Path(env)
+    if not root.is_dir():
+        raise ConfigError("FMTVPROC_CONFIGS names no folder", path=root,
+                          hint="point it at a folder holding <kind>/<name>.toml (as configs/ does), or unset it")
+    return root
 
 
 def available(kind: str) -> list[str]:
