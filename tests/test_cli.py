@@ -67,4 +67,22 @@ def test_usage_error_exit_2():
 def test_show_lists_assumed_values(capsys):
     assert run(["config", "show", "engines", "cat_c7", "--assumed"]) == 0
     out = capsys.readouterr().out
-    assert "calibration.reference_torque_nm: assumed:" in out and "wot.speed_rpm" not in out
+    assert "calibration.reference_torque_nm = 1169.0  (assumed:" in out and "wot.speed_rpm" not in out
+
+
+def test_show_gives_every_value_with_its_source(capsys, study):
+    """`config show` prints each value as the file holds it beside its origin (the study's figures: a test weight
+    of 8402 kg, §5.2.2; the first WOT speeds of Figure 4), arrays by their first items and length, and the same
+    as JSON; array-of-tables keys (``variant[2].gears``) find their value too."""
+    assert run(["config", "show", "vehicles", "fmtv_m1078_a1r"]) == 0
+    out = capsys.readouterr().out
+    assert "linear mass of 8402 kg" in study._text()  # the figure the value must be
+    assert "  mass.test_mass_kg = 8402.0  (source: study §5.2.2" in out
+    assert run(["config", "show", "engines", "cat_c7"]) == 0
+    wot = study.wot_table()
+    first = ", ".join(str(int(row[0])) for row in wot[:6])
+    assert f"wot.speed_rpm = [{first}, … ({len(wot)} values)]" in capsys.readouterr().out
+    assert run(["--json", "config", "show", "variants", "study_s7"]) == 0
+    values = json.loads(capsys.readouterr().out)["values"]
+    assert all(v["value"] is not None for v in values.values()), [k for k, v in values.items() if v["value"] is None]
+    assert values["variant[2].gears"]["origin"] == "source"

@@ -8,6 +8,7 @@ import typer
 
 from fmtvproc import config as cfg
 from fmtvproc.cli.output import emit
+from fmtvproc.config.toml_node import read_toml
 from fmtvproc.errors import ConfigError, UsageError
 
 app = typer.Typer(help="Validate configs and show the source of every value (study figure, or assumed and why).",
@@ -53,6 +54,34 @@ def show(kind: Annotated[str, typer.Argument(help=f"one of {', '.join(cfg.KINDS[
     if kind not in cfg.KINDS or kind == "cycles":
         raise UsageError(f"unknown config kind '{kind}'", hint=f"use one of {', '.join(cfg.KINDS[:-1])}")
     obj = cfg.load(kind, name)
-    items = [(key, origin) for key, origin in obj.provenance.items() if not assumed_only or origin.kind == "assumed"]
-    emit({"name": obj.name, "path": str(obj.path), "values": {k: str(o) for k, o in items}},
-         [f"{obj.name} ({obj.path})"] + [f"  {key}: {origin}" for key, origin in items])
+    raw, _ = read_toml(obj.path)
+    items = [(key, _value_at(raw, key), origin) for key, origin in obj.provenance.items()
+             if not assumed_only or origin.kind == "assumed"]
+    emit({"name": obj.name, "path": str(obj.path),
+          "values": {k: {"value": v, "origin": o.kind, "text": o.text} for k, v, o in items}},
+         [f"{obj.name} ({obj.path})"] + [f"  {key} = {_shown(value)}  ({origin})" for key, value, origin in items])
+
+
+def _value_at(raw: dict, key: str):
+    """The value a dotted key of the file holds as written (``{value = X, ...}`` gives X)."""
+    node = raw
+    for part in key.split("."):
+        name, _, index = part.partition("[")  # an array of tables: variant[2]
+        if not isinstance(node, dict) or name not in node:
+            return None
+        node = node[name]
+        if index:
+            i = int(index.rstrip("]"))
+            if not isinstance(node, list) or i >= len(node):
+                return None
+            node = node[i]
+    return node.get("value") if isinstance(node, dict) and "value" in node else node
+
+
+def _shown(value, items: int = 6) -> str:
+    """A value on one line: a long array by its first items and its length."""
+    if isinstance(value, list) and len(value) > items:
+        return "[" + ", ".join(map(str, value[:items])) + f", … ({len(value)} values)]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {_shown(v)}" for k, v in value.items()) + "}"
+    return str(value)
