@@ -58,6 +58,17 @@ def test_debug_shows_the_traceback(tmp_path):
     assert proc.returncode != 0 and "Traceback" in proc.stderr
 
 
+def test_an_error_under_json_is_json_on_stdout_too(tmp_path):
+    """With --json the error is also one JSON object on stdout (what a script parses); stderr keeps its line."""
+    bad = tmp_path / "v.toml"
+    bad.write_text('name = "x"\n')
+    proc = _fmtvproc("--json", "config", "show", "vehicles", str(bad))
+    assert proc.returncode == 2
+    got = json.loads(proc.stdout)
+    assert got["exit_code"] == 2 and got["error"].startswith(f"{bad}: key 'description': missing key")
+    assert proc.stderr == f"error: {got['error']}\n"
+
+
 def test_usage_error_exit_2():
     proc = _fmtvproc("config", "show")
     assert proc.returncode == 2

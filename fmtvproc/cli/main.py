@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from typing import Annotated
 
@@ -75,6 +76,8 @@ def run(argv: list[str] | None = None) -> int:
         if OPTIONS.debug or "--debug" in argv:
             raise
         sys.stderr.write(f"error: {exc.message()}\n")
+        if OPTIONS.json:  # a script reading the JSON summary reads the error there too
+            sys.stdout.write(json.dumps({"error": exc.message(), "exit_code": exc.exit_code}) + "\n")
         return exc.exit_code
     except SystemExit as exc:
         code = exc.code
