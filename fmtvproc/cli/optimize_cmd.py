@@ -18,6 +18,14 @@ from fmtvproc.paths import campaign_paths
 from fmtvproc.sim.model import load_sim_model
 
 
+def output_stem(model: str, cycle: str, axle_ratio_overall: float | None) -> str:
+    """The optimizer's file names: model and cycle, and the axle ratio when ``--axle`` replaced the model's (a model
+    named for its final drive, ``…_base_fd``, optimized on another axle must not be filed under its name alone)."""
+    if axle_ratio_overall is None:
+        return f"{model}_{cycle}"
+    return f"{model}_axle_{axle_ratio_overall:g}".replace(".", "p") + f"_{cycle}"
+
+
 def schedule_toml(name: str, transmission: str, axle_ratio_overall: float, table, source: str) -> str:
     """A shift-schedule config (configs/shift_schedules format) for a schedule the optimizer found."""
     lines = [f"# Written by fmtvproc optimize-shifts: {source}.", f'name = "{name}"',
@@ -93,7 +101,7 @@ def optimize_shifts(
     progress(f"{sim_model.name}: {len(start_sched.points())} shift points over {drive_cycle.name} from {start_text}")
     result = optimize(evaluator, start_sched, settings, progress=progress)
     folder = out or paths.stage_dir("sim")
-    stem = f"{sim_model.name}_{drive_cycle.name}"
+    stem = output_stem(sim_model.name, drive_cycle.name, axle)
     sources = artifacts.source_entries([sim_model.path, drive_cycle.path, *sources])
     axle_used = axle or sim_model.axle_ratio_overall or sim_model.parts.vehicle.axle_ratio_overall
     config = {"model": sim_model.name, "cycle": drive_cycle.name, "start": start, "fitted": fitted,
