@@ -247,3 +247,20 @@ def test_simulate_command_writes_trace_and_summary(tmp_path, capsys, check_artif
     status, output = check_artifact(out)
     assert status == 0, output
     assert run(["simulate", "--method", "sideways"]) == 2
+
+
+def test_a_kinematic_run_says_where_the_trace_asked_more_than_the_engine_has(tmp_path, capsys):
+    """Kinematic US06 (the speed imposed): the summary used to read "0 samples outside … (303 s at full pedal)" as
+    if the trace had been followed; it says the speed is imposed and for how long the trace asked more than the
+    full load. The dynamic run keeps its following figures."""
+    from fmtvproc.cli.main import run
+
+    assert run(["simulate", "--model", "fmtv_allison_baseline", "--cycle", "us06", "--method", "kinematic",
+                "--out", str(tmp_path / "k.parquet")]) == 0
+    out = capsys.readouterr().out
+    assert "the speed is the trace's, imposed" in out and "samples outside" not in out
+    seconds = float(out.split("for ")[1].split(" s the trace asks more than the engine's full load")[0])
+    assert seconds > 60.0  # US06's hard accelerations are beyond a 7.2 l medium truck's full load
+    assert run(["simulate", "--model", "fmtv_allison_baseline", "--cycle", "ftp72",
+                "--out", str(tmp_path / "d.parquet")]) == 0
+    assert "samples outside ±2 mph/±1 s" in capsys.readouterr().out

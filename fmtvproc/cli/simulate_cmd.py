@@ -52,7 +52,10 @@ def simulate(
         f"{summary['distance_km']:.3f} km, {summary['fuel_economy_mpg']:.2f} mi/gal",
         f"trace following: rms {summary['rms_error_kph']:.2f} km/h, max {summary['max_abs_error_kph']:.2f} km/h; "
         f"{summary['outside_tolerance_not_power_limited']} of {summary['samples']} samples outside ±2 mph/±1 s "
-        f"where not power-limited ({summary['power_limited_s']:.1f} s at full pedal)",
+        f"where not power-limited ({summary['power_limited_s']:.1f} s at full pedal)" if method == "dynamic" else
+        f"kinematic: the speed is the trace's, imposed; for {summary['power_limited_s']:.1f} s the trace asks more "
+        "than the engine's full load, and the model's engine gives it anyway (the dynamic run shows what the truck "
+        "can do there)",
         f"energy: engine {balance['engine'] / 1e6:.2f} MJ = road load {balance['road_load'] / 1e6:.2f} + brakes "
         f"{balance['brake'] / 1e6:.2f} + driveline {(balance['gearbox_loss'] + balance['axle_loss']) / 1e6:.2f} + "
         f"converter/clutch {(balance['converter_loss'] + balance['clutch_loss']) / 1e6:.2f} + other "
