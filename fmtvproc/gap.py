@@ -675,11 +675,11 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
         return intervals
     if nuis is not None:
         nuis = nuis[:, np.any(nuis != 0, axis=0) & np.all(np.isfinite(nuis), axis=0)]
-        for cols in ((nuis.sum(1, keepdims=True), nuis) if per_test else (nuis.sum(1, keepdims=True),)) \
-                if nuis.shape[1] else ():
-            alt = J.refit(sens, r, block, ch.members, cols, settings.hac_lags)
-            intervals[:, 0] = np.minimum(intervals[:, 0], alt[:, 0])
-            intervals[:, 1] = np.maximum(intervals[:, 1], alt[:, 1])
+    specs = [] if nuis is None or not nuis.shape[1] else [nuis.sum(1, keepdims=True)] + ([nuis] if per_test else [])
+    for cols in specs:  # the campaign's rolling resistance scale, and each test's
+        alt = J.refit(sens, r, block, ch.members, cols, settings.hac_lags)
+        intervals[:, 0] = np.minimum(intervals[:, 0], alt[:, 0])
+        intervals[:, 1] = np.maximum(intervals[:, 1], alt[:, 1])
     moved = []
     if torque_by_key is not None and np.all(np.isfinite(torque_by_key[keys])):
         moved.append(J.shift(sens, ch.members, settings.efficiency_uncertainty * torque_by_key[keys]))

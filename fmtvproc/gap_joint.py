@@ -154,7 +154,11 @@ def refit(s: np.ndarray, r: np.ndarray, block: np.ndarray, members: tuple[int, .
     """The members' 95 % HAC intervals (members x 2) when fitted beside the ``nuisance`` columns (n x q)."""
     x = np.column_stack([s[:, list(members)], nuisance])
     b, z = _hac_z(x, r, block, list(range(x.shape[1])), lags)
-    b, z = b[:len(members)], z[:len(members)]
+    return _hac_interval(b[:len(members)], z[:len(members)])
+
+
+def _hac_interval(b: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """The 95 % normal intervals (k x 2) of slopes ``b`` whose HAC z are ``z``."""
     with np.errstate(divide="ignore", invalid="ignore"):
         half = np.where(z != 0, 1.96 * np.abs(b / z), 0.0)
     return np.column_stack([b - half, b + half])
@@ -194,9 +198,7 @@ def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: f
     if chosen:
         # the wider of the bootstrap's percentiles and the HAC normal interval: with a few dozen blocks the
         # percentiles alone cover too little (tests/test_independent.py)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            half = np.where(z != 0, 1.96 * np.abs(b / z), 0.0)
-        intervals[:, 0], intervals[:, 1] = b - half, b + half
+        intervals = _hac_interval(b, z)
         if draws:
             pct = np.percentile(np.array(draws), [2.5, 97.5], axis=0).T
             intervals[:, 0] = np.minimum(intervals[:, 0], pct[:, 0])
