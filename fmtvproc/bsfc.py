@@ -58,12 +58,9 @@ from itertools import product
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import minimize_scalar
-from scipy.signal import lfilter
-from scipy.spatial import Delaunay
-from statsmodels.regression.linear_model import OLS
 
 from fmtvproc.errors import InputDataError, NoResultError
+from fmtvproc.lag import first_order_lag
 
 #: derivative rounding, decimals (the study's "3rd order" rounding, read as ROUND(x, 3); module docstring)
 DERIVATIVE_DECIMALS = 3
@@ -230,16 +227,10 @@ def add_derivatives(table: pd.DataFrame, decimals: int = DERIVATIVE_DECIMALS) ->
     return out
 
 
-def _first_order_lag(x: np.ndarray, time_constant_s: float, dt_s: float) -> np.ndarray:
-    """The meter model y[i] = a y[i-1] + (1 - a) x[i], a = exp(-dt/tau), started settled (y[0] = x[0])."""
-    if time_constant_s <= 0.0:
-        return x.copy()
-    a = math.exp(-dt_s / time_constant_s)
-    return lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])[0]
-
-
 def _lag_fit(time_s, meter, ecu) -> tuple[float, float, float] | None:
     """(time constant [s], gain, R²) of the meter on the lagged ECU fuel rate, or None with too few rows."""
+    from scipy.optimize import minimize_scalar
+
     t, y, x = (np.asarray(v, float) for v in (time_s, meter, ecu))
     ok = np.isfinite(t) & np.isfinite(y) & np.isfinite(x)
     if ok.sum() < METER_LAG_MIN_ROWS:
@@ -249,7 +240,7 @@ def _lag_fit(time_s, meter, ecu) -> tuple[float, float, float] | None:
     x = np.interp(t, t[ok], x[ok])
 
     def fit(tau):
-        z = _first_order_lag(x, tau, dt)[ok]
+        z = first_order_lag(x, dt, tau)[ok]
         design = np.column_stack([z, np.ones_like(z)])
         coef, *_ = np.linalg.lstsq(design, y[ok], rcond=None)
         return float(np.sum((y[ok] - design @ coef) ** 2)), coef
@@ -339,6 +330,8 @@ def fit_fuel_rate(filtered: pd.DataFrame) -> FitResult:
     Coefficients are reported for the scaled regressors and, transformed exactly, for the raw N [rpm] and
     T [N·m]; S [kg/h] is the residual standard error. A warning is added when the scaled design's condition
     number exceeds ``CONDITION_WARN`` (collinear terms: coefficients individually unreliable)."""
+    from statsmodels.regression.linear_model import OLS  # statsmodels and scipy.stats: for the fit only
+
     if len(filtered) <= 2 * len(TERMS):
         raise NoResultError(f"only {len(filtered)} steady rows left after filtering, too few for 9 terms",
                             hint="relax the filter thresholds or give more drive-cycle tests")
@@ -400,6 +393,8 @@ def build_map(fit: FitResult, filtered: pd.DataFrame, idle_coef, *, speed_grid_r
               torque_grid_nm=TORQUE_GRID_NM) -> pd.DataFrame:
     """The map in long format: engine_speed_rpm, engine_torque_nm, fuel_kgph, bsfc_gpkwh, cell (one of
     ``CELL_FLAGS``), sorted by speed then torque (rules in the module docstring)."""
+    from scipy.spatial import Delaunay
+
     s = np.asarray(speed_grid_rpm, float)
     q = np.asarray(torque_grid_nm, float)
     ns, nt = np.meshgrid(s, q, indexing="ij")

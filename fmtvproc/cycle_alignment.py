@@ -21,8 +21,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import fft
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
-from scipy.signal import fftconvolve
 
 from fmtvproc.constants import KPH_PER_MPH
 
@@ -63,6 +63,17 @@ def _on_grid(time_s: np.ndarray, speed_kph: np.ndarray) -> tuple[float, np.ndarr
     return t0, np.interp(grid, t, v)
 
 
+def _convolve_valid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.convolve(a, b, "valid")`` (``a`` the longer) by FFT, the steps of ``scipy.signal.fftconvolve``
+    (bit-identical to it), without importing scipy.signal."""
+    full = a.size + b.size - 1
+    size = fft.next_fast_len(full, True)
+    out = fft.irfft(fft.rfft(a, size) * fft.rfft(b, size), size)[:full]
+    valid = a.size - b.size + 1
+    start = (full - valid) // 2
+    return out[start:start + valid].copy()
+
+
 def align(time_s, speed_kph, cycle_time_s, cycle_speed_kph, *, max_offset_s: float | None = None) -> Alignment:
     """The cycle's start in the log (module docstring). ``max_offset_s`` bounds the search (default: the whole
     log); shifts may be negative by up to 10 % of the cycle (a log that started late)."""
@@ -75,11 +86,11 @@ def align(time_s, speed_kph, cycle_time_s, cycle_speed_kph, *, max_offset_s: flo
     vm = np.concatenate([np.zeros(pad), v, np.zeros(pad + n)])
     mask = np.concatenate([np.zeros(pad), np.ones(m), np.zeros(pad + n)])
     rev = c[::-1]
-    cross = fftconvolve(vm, rev, mode="valid")  # sum v c at each shift
-    cc = fftconvolve(mask, rev * rev, mode="valid")  # sum over overlap of c²
+    cross = _convolve_valid(vm, rev)  # sum v c at each shift
+    cc = _convolve_valid(mask, rev * rev)  # sum over overlap of c²
     window = np.ones(n)
-    vv = fftconvolve(vm * vm, window, mode="valid")
-    count = fftconvolve(mask, window, mode="valid")
+    vv = _convolve_valid(vm * vm, window)
+    count = _convolve_valid(mask, window)
     count = np.round(count)
     with np.errstate(invalid="ignore", divide="ignore"):
         ssd = (vv - 2.0 * cross + cc) / count

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+from scipy.special import stdtrit
 
 from fmtvproc.config.fuel import Fuel
 from fmtvproc.errors import InputDataError, NoResultError
@@ -77,7 +77,7 @@ def grubbs(values: np.ndarray, alpha: float = GRUBBS_ALPHA) -> dict:
     s = x.std(ddof=1)
     i = int(np.argmax(np.abs(x - x.mean())))
     g = float(abs(x[i] - x.mean()) / s) if s > 0 else 0.0
-    t = stats.t.ppf(1 - alpha / (2 * n), n - 2)
+    t = stdtrit(n - 2, 1 - alpha / (2 * n))  # the t quantile (scipy.stats.t.ppf calls it)
     critical = float((n - 1) / math.sqrt(n) * math.sqrt(t * t / (n - 2 + t * t)))
     return {"n": n, "statistic": g, "critical": critical, "index": i, "outlier": bool(g > critical), "alpha": alpha}
 

@@ -68,10 +68,11 @@ from fmtvproc.config.track import Track
 from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
 from fmtvproc.cycle_alignment import Alignment, align
 from fmtvproc.errors import InputDataError
+from fmtvproc.lag import first_order_lag
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.kernel import LOCKED
 from fmtvproc.sim.params import SimParams, air_density_kgpm3
-from fmtvproc.sim.simulate import Driver, meter_lag, simulate_cycle
+from fmtvproc.sim.simulate import Driver, simulate_cycle
 
 #: [1/°C] K_m = 1 + 0.0081 (T - 20) (study §4.5): the road load is fitted at 20 °C
 MECH_TEMP_COEFF_PER_C = 0.0081
@@ -266,7 +267,7 @@ def ecu_meter(m: Measured, density: float, time_constant_s: float, n: int) -> np
     if not np.isfinite(ecu).any():
         return np.full(n, np.nan)
     filled = pd.Series(ecu).interpolate(limit_direction="both").to_numpy()
-    out = meter_lag(filled, SAMPLE_S, time_constant_s)
+    out = first_order_lag(filled, SAMPLE_S, time_constant_s)
     out[~np.isfinite(ecu)] = np.nan
     return np.concatenate([out, np.full(max(0, n - out.size), np.nan)])
 

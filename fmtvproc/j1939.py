@@ -39,14 +39,17 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cantools
 import numpy as np
 
 from fmtvproc.canlog.frames import FrameArrays
 from fmtvproc.config.registry import configs_root
 from fmtvproc.errors import ConfigError, UsageError
 from fmtvproc.units import CANONICAL_UNITS
+
+if TYPE_CHECKING:  # cantools (and python-can, asammdf under it) load with the first DBC read
+    import cantools
 
 # --------------------------------------------------------------------------------------------------------------
 # Constants (SAE J1939-21 data link layer, J1939-71 application layer, DESIGN.md §3)
@@ -298,6 +301,8 @@ def load_database(ref: str | os.PathLike) -> J1939Database:
     Raises ConfigError naming the file when it is missing or cantools cannot parse it (strict mode: overlapping
     signals or signals outside their message are errors).
     """
+    import cantools
+
     path = resolve_dbc(ref)
     try:
         db = cantools.database.load_file(str(path), strict=True)
@@ -679,6 +684,8 @@ class DecodedSignals(Mapping[str, SignalSeries]):
 def _as_database(db) -> J1939Database:
     if isinstance(db, J1939Database):
         return db
+    import cantools
+
     if isinstance(db, cantools.database.can.Database):
         return prepare_database(db)
     raise TypeError(f"expected a J1939Database or a cantools CAN database, got {type(db).__name__}")

@@ -16,8 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from statsmodels.regression.linear_model import OLS
-from statsmodels.tools.tools import add_constant
 
 from fmtvproc.config.shift_schedule import order_problems
 from fmtvproc.errors import InputDataError, NoResultError
@@ -92,6 +90,9 @@ def _load_regression(group: pd.DataFrame) -> dict:
     """Per load variable, a straight-line fit of the corrected shift speed on it: slope [km/h per %], p-value, and
     the effect [km/h] over its 10-90 % range in these events (one variable at a time: torque and pedal are nearly
     collinear at a shift, a joint fit would split one effect into two large opposite slopes)."""
+    from statsmodels.regression.linear_model import OLS  # statsmodels and scipy.stats: for this fit only
+    from statsmodels.tools.tools import add_constant
+
     out = {}
     for col in ("engine_torque_pct", "accel_pedal_pct"):
         x = group[col].to_numpy(dtype=float)

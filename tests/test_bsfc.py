@@ -14,6 +14,7 @@ from fmtvproc import bsfc as B
 from fmtvproc.config import load_engine
 from fmtvproc.config.fuel_map import FuelMap, load_fuel_map
 from fmtvproc.errors import FmtvprocError
+from fmtvproc.lag import first_order_lag
 from fmtvproc.synth.truth import fuel_map, sample_truth
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009"
@@ -155,7 +156,7 @@ def test_lag_estimate_and_compensation_on_a_known_signal():
     n = 6000
     t = np.arange(n) * 0.1
     ecu = np.repeat(rng.uniform(2.0, 40.0, n // 50), 50)
-    meter = 0.85 * B._first_order_lag(ecu, 2.3, 0.1) + 0.1
+    meter = 0.85 * first_order_lag(ecu, 0.1, 2.3) + 0.1
     table = pd.DataFrame({"test": "a", "time_s": t, "fuel_flow_kgph": meter, "fuel_rate_lph": ecu})
     lag = B.estimate_meter_lag(table)
     assert lag.time_constant_s == pytest.approx(2.3, rel=1e-3) and lag.gain["a"] == pytest.approx(0.85, rel=1e-3)

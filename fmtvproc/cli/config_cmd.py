@@ -11,7 +11,8 @@ from fmtvproc.cli.output import emit
 from fmtvproc.config.toml_node import read_toml
 from fmtvproc.errors import ConfigError, UsageError
 
-app = typer.Typer(help="Validate configs and show the source of every value (study figure, or assumed and why).",
+app = typer.Typer(add_completion=False,
+                  help="Validate configs and show the source of every value (study figure, or assumed and why).",
                   no_args_is_help=True)
 
 

@@ -7,16 +7,16 @@ import glob
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from fmtvproc import artifacts
 from fmtvproc.cli.output import warn
-from fmtvproc.config import load_transmission
 from fmtvproc.errors import UsageError
 from fmtvproc.paths import CampaignPaths
-from fmtvproc.sim.fitted import CampaignParams, read_campaign_params, read_correlation, schedule_from_artifact
+
+if TYPE_CHECKING:
+    from fmtvproc.sim.fitted import CampaignParams
 
 FittedOption = Annotated[bool, typer.Option("--fitted/--no-fitted", help="use the campaign's fitted road load, "
                                             "fuel map and measured schedule (params/) instead of the configs'")]
@@ -123,6 +123,10 @@ def one_campaign(configs: list[dict], files: list[Path]) -> dict:
 def fitted_inputs(params_dir: Path, fitted: bool) -> tuple[CampaignParams | None, dict, list[Path]]:
     """The campaign's fitted road load and fuel map (when ``fitted``) and its measured schedules by
     transmission name, with the files read. A missing measured schedule is a warning, not an error."""
+    from fmtvproc import artifacts
+    from fmtvproc.config import load_transmission
+    from fmtvproc.sim.fitted import read_campaign_params, schedule_from_artifact
+
     campaign = read_campaign_params(params_dir) if fitted else None
     sources = list(campaign.sources) if campaign else []
     measured = {}
@@ -142,6 +146,8 @@ def fitted_inputs(params_dir: Path, fitted: bool) -> tuple[CampaignParams | None
 def correlated_inputs(campaign: CampaignParams | None, gap_dir: Path, correlated: bool) -> CampaignParams | None:
     """The fitted parameters with the gap stage's accepted vehicle effects when ``correlated`` (a missing gap
     result is a warning: the fitted model runs uncorrelated)."""
+    from fmtvproc.sim.fitted import read_correlation
+
     if not correlated or campaign is None:
         return campaign
     path = gap_dir / "accepted.parquet"

@@ -1,50 +1,95 @@
-"""The ``fmtvproc`` command: global options, the command list, and the one place errors are caught."""
+"""The ``fmtvproc`` command: global options, the command list, and the one place errors are caught.
+
+The commands load lazily: ``fmtvproc --help`` lists them from their docstrings, read from the source without
+importing it, and a command imports its module (and so pandas, scipy, numba, ...) only when it is the one run."""
 
 from __future__ import annotations
 
+import ast
+import importlib
+import importlib.util
+import inspect
 import json
 import sys
 from typing import Annotated
 
 import typer
+from typer.core import TyperCommand, TyperGroup
 
 from fmtvproc import __version__
-from fmtvproc.cli import (
-    batch_cmd,
-    bsfc_cmd,
-    coastdown_cmd,
-    config_cmd,
-    decode_cmd,
-    economy_cmd,
-    fdr_cmd,
-    gap_cmd,
-    optimize_cmd,
-    report_cmd,
-    shifts_cmd,
-    simulate_cmd,
-    synth_cmd,
-    variants_cmd,
-)
 from fmtvproc.cli.output import OPTIONS
 from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError
 
-app = typer.Typer(name="fmtvproc", no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False,
+#: command name -> (module, the function, or the typer app of a command group), in the order of the listing
+COMMANDS = {
+    "batch": ("fmtvproc.cli.batch_cmd", "batch"),
+    "bsfc": ("fmtvproc.cli.bsfc_cmd", "bsfc"),
+    "coastdown": ("fmtvproc.cli.coastdown_cmd", "coastdown"),
+    "config": ("fmtvproc.cli.config_cmd", "app"),
+    "decode": ("fmtvproc.cli.decode_cmd", "decode"),
+    "economy": ("fmtvproc.cli.economy_cmd", "economy"),
+    "fdr": ("fmtvproc.cli.fdr_cmd", "fdr"),
+    "gap": ("fmtvproc.cli.gap_cmd", "gap"),
+    "optimize-shifts": ("fmtvproc.cli.optimize_cmd", "optimize_shifts"),
+    "report": ("fmtvproc.cli.report_cmd", "report"),
+    "shifts": ("fmtvproc.cli.shifts_cmd", "shifts"),
+    "simulate": ("fmtvproc.cli.simulate_cmd", "simulate"),
+    "synth": ("fmtvproc.cli.synth_cmd", "synth"),
+    "variants": ("fmtvproc.cli.variants_cmd", "variants"),
+}
+
+
+def command_help(module: str, attr: str) -> str:
+    """The help ``fmtvproc --help`` lists for a command: its function's docstring, or its typer app's ``help=``,
+    read from the module's source (importing it would import what the command needs)."""
+    tree = ast.parse(open(importlib.util.find_spec(module).origin, encoding="utf-8").read())
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and node.name == attr:
+            return inspect.cleandoc(ast.get_docstring(node) or "")
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == attr for t in node.targets):
+            help_kw = [k.value for k in getattr(node.value, "keywords", []) if k.arg == "help"]
+            return ast.literal_eval(help_kw[0]) if help_kw else ""
+    raise LookupError(f"{module} has no {attr}")
+
+
+def load_command(name: str):
+    """The click command of ``name``, built from its module (imported now)."""
+    module, attr = COMMANDS[name]
+    obj = getattr(importlib.import_module(module), attr)
+    if isinstance(obj, typer.Typer):
+        command = typer.main.get_command(obj)
+    else:
+        single = typer.Typer(add_completion=False)
+        single.command(name)(obj)
+        command = typer.main.get_command(single)
+    command.name = name
+    return command
+
+
+class LazyGroup(TyperGroup):
+    """The top-level group: a command is imported when it is resolved to be run (or its help shown); the listing
+    uses :func:`command_help` placeholders."""
+
+    def list_commands(self, ctx) -> list[str]:
+        return list(COMMANDS)
+
+    def get_command(self, ctx, cmd_name: str):
+        if cmd_name in self.commands:
+            return self.commands[cmd_name]
+        if cmd_name in COMMANDS:  # listed, not run: a placeholder carrying the help only
+            return TyperCommand(cmd_name, help=command_help(*COMMANDS[cmd_name]))
+        return None
+
+    def resolve_command(self, ctx, args):
+        if args and args[0] in COMMANDS and args[0] not in self.commands:
+            self.commands[args[0]] = load_command(args[0])
+        return super().resolve_command(ctx, args)
+
+
+app = typer.Typer(name="fmtvproc", cls=LazyGroup, no_args_is_help=True, add_completion=False,
+                  pretty_exceptions_enable=False,
                   help="Proving-ground campaign processing: decode logs, fit road load, fuel map and shift "
                        "schedule, simulate and correlate. Errors: exit 2 bad input, 1 no result.")
-app.add_typer(config_cmd.app, name="config")
-app.command("batch")(batch_cmd.batch)
-app.command("bsfc")(bsfc_cmd.bsfc)
-app.command("coastdown")(coastdown_cmd.coastdown)
-app.command("decode")(decode_cmd.decode)
-app.command("economy")(economy_cmd.economy)
-app.command("fdr")(fdr_cmd.fdr)
-app.command("gap")(gap_cmd.gap)
-app.command("optimize-shifts")(optimize_cmd.optimize_shifts)
-app.command("report")(report_cmd.report)
-app.command("shifts")(shifts_cmd.shifts)
-app.command("simulate")(simulate_cmd.simulate)
-app.command("synth")(synth_cmd.synth)
-app.command("variants")(variants_cmd.variants)
 
 
 def _version(value: bool):

@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import statsmodels.api as sm
 
 from fmtvproc.coastdown.corrections import aero_factor, mechanical_factor
 from fmtvproc.coastdown.run import PreparedRun
@@ -159,9 +158,11 @@ def scaled_condition(x: np.ndarray) -> float:
 
 
 def _ols(rows: dict, terms: tuple[str, ...], lag: int) -> tuple[dict, dict, dict, float]:
+    from statsmodels.regression.linear_model import OLS  # not statsmodels.api: it imports all statsmodels (1.3 s)
+
     x = _columns(rows, terms)
     norms = np.linalg.norm(x, axis=0)
-    res = sm.OLS(rows["y"], x / norms).fit(cov_type="HAC", cov_kwds={"maxlags": lag})
+    res = OLS(rows["y"], x / norms).fit(cov_type="HAC", cov_kwds={"maxlags": lag})
     params = np.asarray(res.params) / norms
     cov = np.asarray(res.cov_params()) / np.outer(norms, norms)
     se = np.sqrt(np.clip(np.diag(cov), 0.0, None))

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
-from scipy import stats
+from scipy.special import stdtrit
 
 from fmtvproc.coastdown import check as C
 from fmtvproc.coastdown.anemometer import CalibrationResult, calibrate
@@ -173,7 +173,7 @@ def _precision_pct(values: list[float]) -> float:
     v = np.asarray([x for x in values if np.isfinite(x)])
     if v.size < 2 or v.mean() == 0:
         return float("nan")
-    return float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size) / abs(v.mean()) * 100.0)
+    return float(stdtrit(v.size - 1, 0.975) * v.std(ddof=1) / np.sqrt(v.size) / abs(v.mean()) * 100.0)
 
 
 def _run_force_n(f: Fit, cond: DayConditions, vehicle: VehicleMass, rho: float, v_kph: float) -> float:

@@ -1,32 +1,50 @@
-"""Configs in TOML, loaded into validated, immutable objects (see configs/README.md for the file convention)."""
+"""Configs in TOML, loaded into validated, immutable objects (see configs/README.md for the file convention).
 
-from fmtvproc.config.coastdown import CoastdownSettings, load_coastdown_settings
-from fmtvproc.config.cycle import DriveCycle, load_cycle
-from fmtvproc.config.engine import EngineConfig, load_engine
-from fmtvproc.config.fuel import Fuel, load_fuel
-from fmtvproc.config.fuel_map import FuelMap, load_fuel_map
-from fmtvproc.config.model import VehicleModel, check_schedule_fits, load_model
+The names below load their module on first use (PEP 562), so ``fmtvproc.config.registry`` or ``KINDS`` do not
+import pandas and numpy; ``from fmtvproc.config import load_cycle`` works as before."""
+
+import importlib
+
 from fmtvproc.config.registry import KINDS, available, configs_root, resolve
-from fmtvproc.config.report import StudyTables, load_study_tables
-from fmtvproc.config.shift_schedule import ShiftSchedule, load_shift_schedule, order_problems
-from fmtvproc.config.track import Track, load_track
-from fmtvproc.config.transmission import TransmissionConfig, load_transmission
-from fmtvproc.config.variants import VariantStudy, load_variant_study
-from fmtvproc.config.vehicle import VehicleConfig, load_vehicle
 
-LOADERS = {
-    "vehicles": load_vehicle,
-    "engines": load_engine,
-    "transmissions": load_transmission,
-    "shift_schedules": load_shift_schedule,
-    "tracks": load_track,
-    "fuels": load_fuel,
-    "fuel_maps": load_fuel_map,
-    "coastdown": load_coastdown_settings,
-    "variants": load_variant_study,
-    "report": load_study_tables,
-    "cycles": load_cycle,
+#: public name -> the module of this package that defines it
+_WHERE = {
+    "CoastdownSettings": "coastdown", "load_coastdown_settings": "coastdown",
+    "DriveCycle": "cycle", "load_cycle": "cycle",
+    "EngineConfig": "engine", "load_engine": "engine",
+    "Fuel": "fuel", "load_fuel": "fuel",
+    "FuelMap": "fuel_map", "load_fuel_map": "fuel_map",
+    "VehicleModel": "model", "check_schedule_fits": "model", "load_model": "model",
+    "StudyTables": "report", "load_study_tables": "report",
+    "ShiftSchedule": "shift_schedule", "load_shift_schedule": "shift_schedule", "order_problems": "shift_schedule",
+    "Track": "track", "load_track": "track",
+    "TransmissionConfig": "transmission", "load_transmission": "transmission",
+    "VariantStudy": "variants", "load_variant_study": "variants",
+    "VehicleConfig": "vehicle", "load_vehicle": "vehicle",
 }
+
+#: config kind -> the name of its loader
+LOADERS = {
+    "vehicles": "load_vehicle",
+    "engines": "load_engine",
+    "transmissions": "load_transmission",
+    "shift_schedules": "load_shift_schedule",
+    "tracks": "load_track",
+    "fuels": "load_fuel",
+    "fuel_maps": "load_fuel_map",
+    "coastdown": "load_coastdown_settings",
+    "variants": "load_variant_study",
+    "report": "load_study_tables",
+    "cycles": "load_cycle",
+}
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'fmtvproc.config' has no attribute '{name}'")
+    value = getattr(importlib.import_module(f"fmtvproc.config.{_WHERE[name]}"), name)
+    globals()[name] = value
+    return value
 
 
 def load(kind: str, ref):
@@ -35,7 +53,7 @@ def load(kind: str, ref):
         from fmtvproc.sim.model import load_sim_model
 
         return load_sim_model(ref)
-    return LOADERS[kind](ref)
+    return __getattr__(LOADERS[kind])(ref)
 
 
 __all__ = [

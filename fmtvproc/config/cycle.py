@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from fmtvproc.config.registry import resolve
 from fmtvproc.constants import KPH_PER_MPH
@@ -33,6 +32,8 @@ class DriveCycle:
 
 
 def load_cycle(ref: str | Path) -> DriveCycle:
+    import pandas as pd  # the CSV reader: imported by the commands that read a cycle, not by every config's
+
     path = resolve("cycles", ref)
     try:
         table = pd.read_csv(path, comment="#")

@@ -16,7 +16,6 @@ from types import MappingProxyType
 
 import numpy as np
 
-from fmtvproc.artifacts import read_table
 from fmtvproc.config.registry import resolve
 from fmtvproc.config.toml_node import Node, Origin, _line_of
 from fmtvproc.errors import ConfigError, InputDataError
@@ -147,6 +146,8 @@ def _load_toml(path: Path) -> FuelMap:
 
 
 def _load_artifact(path: Path) -> FuelMap:
+    from fmtvproc.artifacts import read_table  # pandas and pyarrow, only for an artifact
+
     return fuel_map_from_artifact(read_table(path, schema="bsfc_map", required=ARTIFACT_COLUMNS))
 
 

@@ -14,8 +14,7 @@ from fmtvproc.config.registry import resolve
 from fmtvproc.config.toml_node import Node
 from fmtvproc.config.transmission import TransmissionConfig
 from fmtvproc.sim.effects import apply_all, parse_effect
-from fmtvproc.sim.params import SimParams, build_params
-from fmtvproc.sim.simulate import OUTPUT_PERIOD_S, Driver
+from fmtvproc.sim.params import OUTPUT_PERIOD_S, Driver, SimParams, build_params
 
 
 @dataclass(frozen=True, eq=False)

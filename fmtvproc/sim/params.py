@@ -32,6 +32,22 @@ BRAKE_CAPACITY_G = 0.6
 #: [rpm] idle-governor proportional band: full fuel this far below idle speed (assumed).
 IDLE_GOVERNOR_BAND_RPM = 50.0
 
+#: [s] output sample period of a simulated trace (DESIGN.md §4: 10 Hz)
+OUTPUT_PERIOD_S = 0.1
+
+
+@dataclass(frozen=True)
+class Driver:
+    """Driver PID on speed error. Units (ours; the study's GT-Drive units are not stated, study §6.3): ``kp``
+    [% pedal per km/h], ``ki`` [% pedal per (km/h·s)], ``kd`` [% pedal·s per km/h]; positive output is pedal,
+    negative is service brake (-100 % = full brake). ``lookahead_s`` [s]: how far ahead on the trace it aims
+    (negative: how far it lags behind, a reaction delay)."""
+
+    kp: float = 40.0
+    ki: float = 0.4
+    kd: float = 0.0
+    lookahead_s: float = 0.5
+
 
 def air_density_kgpm3(temp_c: float, baro_kpa: float) -> float:
     """Dry-air density [kg/m³] at temperature [°C] and pressure [kPa] (ideal gas)."""

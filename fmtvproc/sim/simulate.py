@@ -12,31 +12,23 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy.signal import lfilter
 
 from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.constants import G_MPS2, KPH_PER_MPH
+from fmtvproc.lag import first_order_lag
 from fmtvproc.sim import kernel as K
-from fmtvproc.sim.params import IDLE_GOVERNOR_BAND_RPM, LOCKUP_DURATION_S, LOCKUP_HYSTERESIS_KPH, SimParams
+from fmtvproc.sim.params import (
+    IDLE_GOVERNOR_BAND_RPM,
+    LOCKUP_DURATION_S,
+    LOCKUP_HYSTERESIS_KPH,
+    OUTPUT_PERIOD_S,
+    Driver,
+    SimParams,
+)
 
-#: [s] output sample period (DESIGN.md §4: 10 Hz)
-OUTPUT_PERIOD_S = 0.1
 #: [km/h] EPA driver tolerance: ±2 mph within ±1 s of the schedule (40 CFR 86.115-78)
 EPA_SPEED_TOLERANCE_KPH = 2.0 * KPH_PER_MPH
 EPA_TIME_TOLERANCE_S = 1.0
-
-
-@dataclass(frozen=True)
-class Driver:
-    """Driver PID on speed error. Units (ours; the study's GT-Drive units are not stated, study §6.3): ``kp``
-    [% pedal per km/h], ``ki`` [% pedal per (km/h·s)], ``kd`` [% pedal·s per km/h]; positive output is pedal,
-    negative is service brake (-100 % = full brake). ``lookahead_s`` [s]: how far ahead on the trace it aims
-    (negative: how far it lags behind, a reaction delay)."""
-
-    kp: float = 40.0
-    ki: float = 0.4
-    kd: float = 0.0
-    lookahead_s: float = 0.5
 
 
 def pack_scalars(p: SimParams, driver: Driver, dt_s: float, *, neutral: bool = False,
@@ -91,18 +83,6 @@ def target_trace(cycle: DriveCycle, dt_s: float) -> np.ndarray:
     return np.interp(np.arange(n) * dt_s, cycle.time_s, cycle.speed_kph)
 
 
-def meter_lag(values: np.ndarray, period_s: float, time_constant_s: float) -> np.ndarray:
-    """First-order lag with exact discretization of a sampled signal (fuel flow meter, study §4.4)."""
-    if time_constant_s <= 0.0:
-        return values.copy()
-    a = math.exp(-period_s / time_constant_s)
-    x = np.asarray(values, float)
-    if x.size == 0:
-        return x.copy()
-    # y[i] = a y[i-1] + (1 - a) x[i], starting from y[-1] = x[0]
-    return lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])[0]
-
-
 def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:
     """The solver output as a DESIGN.md §4 table (canonical names and units) plus model channels."""
     torque = raw[:, K.C_TORQUE]
@@ -119,7 +99,7 @@ def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:
         "friction_torque_pct": 100.0 * friction / p.reference_torque_nm,
         "accel_pedal_pct": raw[:, K.C_PEDAL],
         "fuel_rate_lph": fuel_kgph / p.fuel_density_kg_per_l,
-        "fuel_flow_kgph": meter_lag(fuel_kgph, OUTPUT_PERIOD_S, p.fuel_meter_lag_s),
+        "fuel_flow_kgph": first_order_lag(fuel_kgph, OUTPUT_PERIOD_S, p.fuel_meter_lag_s),
         "gear_selected": raw[:, K.C_GEAR].astype(np.int64),
         "gear_current": raw[:, K.C_GEAR].astype(np.int64),
         "tc_lockup": raw[:, K.C_LOCKUP].astype(np.int64),
