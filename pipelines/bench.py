@@ -137,6 +137,98 @@ def bench_decode_end_to_end(n_frames: int = 1_000_000, repeats: int = 3) -> None
             path.unlink()
 
 
+
+def once_s(fn) -> float:
+    """One timed call, no warm-up: for the slow reference paths (tens of seconds, nothing to warm)."""
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def _asammdf_decode(path: Path, dbc_path: Path) -> int:
+    """What an asammdf user writes: extract the CAN bus logging with the DBC, then one DataFrame."""
+    from asammdf import MDF
+
+    with MDF(str(path)) as mdf:
+        decoded = mdf.extract_bus_logging({"CAN": [(str(dbc_path), 0)]})
+        return len(decoded.to_dataframe())
+
+
+def sample_traffic(campaign: str = "fmtv_m1078_2009") -> tuple[object, int]:
+    """The sample campaign's CAN logs (every test, as the truck's bus carried them: the ids the DBC decodes and
+    the ones it lacks) joined into one recording, each test after the one before it; and the test count."""
+    from fmtvproc.canlog.frames import FrameArrays
+    from fmtvproc.canlog.read import read_log
+    from fmtvproc.decode.manifest import load_manifest
+    from fmtvproc.paths import campaign_paths
+
+    manifest = load_manifest(campaign_paths(campaign).raw_dir / "manifest.toml")
+    parts, end = [], 0.0
+    for test in manifest.tests:
+        if test.can_log is None:
+            continue
+        frames = read_log(test.can_log)[0]
+        t = frames.timestamp_s - frames.timestamp_s[0] + end
+        parts.append(FrameArrays(t, frames.can_id, frames.extended, frames.dlc, frames.data, False))
+        end = float(t[-1]) + 1.0
+    return FrameArrays.concat(parts), len(parts)
+
+
+def bench_decode_real_traffic(repeats: int = 3) -> list[str]:
+    """Issue 24: decode on the campaign's own traffic, end to end. The sample campaign's logs joined, written as
+    candump -L, BLF and MF4; per format our API (read_log + j1939.decode) against python-can's reader with a
+    cantools decode per frame (candump, BLF) and against asammdf's extract_bus_logging + to_dataframe (MF4); and
+    the CLI (fmtvproc decode FILE: the 10 Hz time base and the Parquet write, a process of its own) against the
+    API. Medians of ``repeats`` for ours, one run for the references (30 s each)."""
+    from fmtvproc import j1939
+    from fmtvproc.canlog.read import read_log, write_log
+
+    jdb = j1939.load_database("fmtv_j1939")
+    frames, tests = sample_traffic()
+    n = len(frames)
+    lines = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, name, reference in (("candump -L", "traffic.log", "python-can"),
+                                       ("Vector BLF", "traffic.blf", "python-can"),
+                                       ("ASAM MF4", "traffic.mf4", "asammdf")):
+            path = Path(tmp) / name
+            write_log(path, frames)
+            api = median_s(lambda p=path: j1939.decode(read_log(p)[0], jdb), repeats)
+            out = Path(tmp) / "out"
+            cli = median_s(lambda p=path, o=out: subprocess.run(
+                [str(Path(sys.executable).parent / "fmtvproc"), "decode", str(p), "--dbc", "fmtv_j1939",
+                 "--out", str(o)], check=True, capture_output=True), repeats)
+            if reference == "python-can":
+                ref = once_s(lambda p=path: _reference_decode(p, "LogReader", jdb))
+            else:
+                ref = once_s(lambda p=path: _asammdf_decode(p, j1939.resolve_dbc("fmtv_j1939")))
+            how = " + cantools per frame" if reference == "python-can" else " extract_bus_logging + to_dataframe"
+            lines.append(f"decode the sample campaign's traffic ({tests} tests, {n / 1e6:.2f} M frames, "
+                         f"{path.stat().st_size / 1e6:.0f} MB {label}): API {api:.2f} s "
+                         f"({n / api / 1e6:.2f} M frames/s) vs {reference}{how} {ref:.1f} s: ratio {ref / api:.1f}x; "
+                         f"CLI to Parquet {cli:.2f} s: {cli / api:.2f}x the API")
+            print(lines[-1], flush=True)
+            path.unlink()
+    return lines
+
+
+def bench_start_up(repeats: int = 5) -> str:
+    """Issue 24: what a process pays before it works. ``fmtvproc --help`` and ``config check``, and each stage's
+    own start-up (its ``--help``: the command's module and what it imports), against Python itself starting."""
+    exe = str(Path(sys.executable).parent / "fmtvproc")
+
+    def run(*args):
+        return median_s(lambda: subprocess.run([exe, *args], check=True, capture_output=True), repeats)
+
+    python = median_s(lambda: subprocess.run([sys.executable, "-c", "pass"], check=True), repeats)
+    stages = {c: run(c, "--help") for c in ("decode", "coastdown", "bsfc", "shifts", "economy", "simulate", "gap",
+                                             "variants", "report")}
+    slowest = max(stages, key=stages.get)
+    return (f"start-up (medians of {repeats}): fmtvproc --help {run('--help'):.2f} s, config check "
+            f"{run('config', 'check'):.2f} s; a stage's own start-up {min(stages.values()):.2f}-"
+            f"{stages[slowest]:.2f} s ({slowest} the slowest; "
+            + ", ".join(f"{c} {t:.2f}" for c, t in stages.items()) + f"); python -c pass {python:.2f} s")
+
 def bench_coastdown(n_runs: int = 50) -> dict:
     """Issue 6: 50 coast-down runs (the sample's 20, repeated) through the whole stage — calibration on the
     runs' whole tests (5 of them), filters,
@@ -299,6 +391,11 @@ def bench_pipeline(repeats: int = 3) -> dict:
 
 
 def main() -> None:
+    load = os.getloadavg()
+    print(f"machine: {os.cpu_count()} cores, load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1/5/15 min) "
+          "at the start", flush=True)
+    print(bench_start_up(), flush=True)
+    bench_decode_real_traffic()
     w = bench_artifact_write()
     print(f"artifact write, {w['rows']} rows x 16 cols: {w['write_ms']:.1f} ms median of {REPEATS} "
           f"(atomic + metadata) vs plain pyarrow {w['plain_write_ms']:.1f} ms: ratio "
@@ -333,7 +430,11 @@ def main() -> None:
           f"{pl['batch_s']:.1f} s (ratio {pl['one_s'] / pl['batch_s']:.2f}x), medians of 3; make with nothing to "
           f"do {pl['current_s']:.2f} s, after touching one test's file {pl['touched_s']:.1f} s (a process per "
           f"step pays ~2 s of imports: the gain is in what is not rerun)")
+    print("the same decode on synthetic frames (random ids, most of which the DBC lacks, so the decoder skips them "
+          "cheaply: a second line, not the campaign's traffic):")
     bench_decode_end_to_end()
+    load = os.getloadavg()
+    print(f"machine load average at the end {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f}")
 
 
 if __name__ == "__main__":

@@ -200,3 +200,21 @@ def test_bad_input_gives_clear_errors(decoded):
 
     with pytest.raises(FmtvprocError, match="no decoded table"):
         bsfc(inputs=[str(decoded[0] / "nothing" / "*.parquet")], out=None)
+
+
+def test_the_compiled_meter_lag_is_scipys_first_order_filter_bit_for_bit():
+    """fmtvproc.lag replaced scipy.signal.lfilter (issue 24: scipy.signal cost 0.8 s of every command's start-up)
+    with the same arithmetic; the sample campaign's artifacts stayed byte-identical. Checked here against lfilter
+    itself on signals with zeros, steps and spikes, and lags from a tenth of a sample to 300 samples."""
+    import math
+
+    from scipy.signal import lfilter
+
+    rng = np.random.default_rng(24)
+    for n in (1, 2, 17, 50_000):
+        x = rng.gamma(2.0, 10.0, n) * rng.integers(0, 2, n) + np.where(rng.random(n) < 0.01, 500.0, 0.0)
+        for tau in (0.01, 0.7, 2.3, 30.0):
+            a = math.exp(-0.1 / tau)
+            expected = lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])[0]
+            assert np.array_equal(first_order_lag(x, 0.1, tau), expected), (n, tau)
+    assert np.array_equal(first_order_lag(x, 0.1, 0.0), x) and first_order_lag(np.array([]), 0.1, 1.0).size == 0

@@ -97,3 +97,39 @@ def test_show_gives_every_value_with_its_source(capsys, study):
     values = json.loads(capsys.readouterr().out)["values"]
     assert all(v["value"] is not None for v in values.values()), [k for k, v in values.items() if v["value"] is None]
     assert values["variant[2].gears"]["origin"] == "source"
+
+
+#: what a command imports only when it needs it (each costs 0.2-1.3 s of start-up on the 2-core machine)
+HEAVY = ("pandas", "pyarrow", "scipy", "numba", "matplotlib", "statsmodels", "cantools", "can", "asammdf", "dask")
+
+
+def _imported_after(*args: str) -> set[str]:
+    """The HEAVY packages in sys.modules after ``fmtvproc ARGS`` ran in a fresh interpreter."""
+    code = ("import sys\nfrom fmtvproc.cli.main import run\nrun(sys.argv[1:])\n"
+            f"print('imported:', *(m for m in {HEAVY!r} if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return set(proc.stdout.strip().splitlines()[-1].split()[1:])
+
+
+def test_help_and_config_check_import_none_of_the_stack():
+    """Issue 24: ``--help`` lists the commands without importing them (it took 3 s, 8 s on a loaded machine);
+    ``config check`` needs no solver, fitting or plotting library (it needs numpy for the arrays, pandas for
+    the cycle CSVs)."""
+    assert _imported_after("--help") == set()
+    assert _imported_after("config", "check") <= {"pandas", "pyarrow"}
+
+
+def test_the_listing_is_each_commands_own_help():
+    """The listing reads each command's help from its source (main.command_help); it must be the help the
+    command itself shows once loaded, so the two cannot drift apart."""
+    import typer
+
+    from fmtvproc.cli import main as M
+
+    for name, (module, attr) in M.COMMANDS.items():
+        loaded = M.load_command(name)
+        assert loaded.help == M.command_help(module, attr), name
+        assert isinstance(loaded, typer.core.TyperGroup) == (attr == "app"), name
+    assert _fmtvproc("economy", "--help").returncode == 0
+    assert "No such command" in _fmtvproc("ecnomy").stderr

@@ -124,6 +124,22 @@ def test_cycle_start_is_found_within_half_a_second():
     assert errors.max() <= 0.5, errors.max()
 
 
+def test_the_alignments_fft_convolution_is_scipys_fftconvolve_bit_for_bit():
+    """cycle_alignment computes its sums by FFT without scipy.signal (issue 24: 0.8 s of start-up); the steps are
+    fftconvolve's, so the offsets found are unchanged. Checked against fftconvolve on the alignment's shapes
+    (a cycle against a longer padded log, and equal lengths)."""
+    from scipy.signal import fftconvolve
+
+    from fmtvproc.cycle_alignment import _convolve_valid
+
+    rng = np.random.default_rng(24)
+    for m, n in ((100, 10), (13_720, 13_720), (31_234, 7_777)):
+        log = np.concatenate([np.zeros(n // 2), rng.random(m) * 90.0, np.zeros(n // 2 + n)])
+        cycle = (rng.random(n) * 90.0)[::-1]
+        for a, b in ((log, cycle), (log * log, np.ones(n)), ((log > 0).astype(float), cycle * cycle)):
+            assert np.array_equal(_convolve_valid(a, b), fftconvolve(a, b, mode="valid")), (m, n)
+
+
 def test_a_test_that_does_not_follow_its_cycle_is_flagged_and_kept_out_of_the_dynamic_comparison():
     """An FTP-72 log declared as HWFET: the alignment says it does not follow (well under 85 % inside the
     driver's tolerance); the gap leaves it out of the speed measure and of the dynamic fuel comparison."""

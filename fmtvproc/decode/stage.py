@@ -148,9 +148,10 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
     def feed(chunk):
         for key, s in chunk:
             column = meta_of[key].column or key
-            if column in NOT_IN_TABLE:
-                for value in s.values[np.isfinite(s.values)]:
-                    states[int(value)] = states.get(int(value), 0) + 1
+            if column in NOT_IN_TABLE:  # counted, not resampled (np.unique: a loop per sample took 0.4 s of 3 M frames)
+                values, counts = np.unique(s.values[np.isfinite(s.values)].astype(np.int64), return_counts=True)
+                for value, count in zip(values.tolist(), counts.tolist(), strict=True):
+                    states[value] = states.get(value, 0) + count
                 continue
             if key not in resamplers:
                 resamplers[key] = _GridResampler(period_s, meta_of[key].is_state)
