@@ -429,7 +429,7 @@ def main() -> None:
           f"{pl['make_s']:.1f} s (ratio {pl['one_s'] / pl['make_s']:.2f}x) vs fmtvproc batch, 2 workers, "
           f"{pl['batch_s']:.1f} s (ratio {pl['one_s'] / pl['batch_s']:.2f}x), medians of 3; make with nothing to "
           f"do {pl['current_s']:.2f} s, after touching one test's file {pl['touched_s']:.1f} s (a process per "
-          f"step pays ~2 s of imports: the gain is in what is not rerun)")
+          f"step pays its start-up, the line above: the gain is in what is not rerun)")
     print("the same decode on synthetic frames (random ids, most of which the DBC lacks, so the decoder skips them "
           "cheaply: a second line, not the campaign's traffic):")
     bench_decode_end_to_end()
