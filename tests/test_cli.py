@@ -133,3 +133,16 @@ def test_the_listing_is_each_commands_own_help():
         assert isinstance(loaded, typer.core.TyperGroup) == (attr == "app"), name
     assert _fmtvproc("economy", "--help").returncode == 0
     assert "No such command" in _fmtvproc("ecnomy").stderr
+
+
+def test_no_flag_shows_a_value_type_in_the_help(capsys):
+    """Issue 23: typer printed ``--json <bool>``, ``--fitted/--no-fitted <bool>`` as if the flags took a value;
+    every command's help (and the group's) lists them without one, and still types the options that take one."""
+    from fmtvproc.cli.main import COMMANDS
+
+    for args in ([], *([name] for name in COMMANDS), ["config", "check"], ["config", "show"]):
+        assert run([*args, "--help"]) == 0
+        text = capsys.readouterr().out
+        assert "--help" in text and "<bool>" not in text, args
+    run(["gap", "--help"])
+    assert "<int>" in capsys.readouterr().out  # --workers still says what it takes

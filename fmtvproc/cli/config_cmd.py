@@ -7,16 +7,17 @@ from typing import Annotated
 import typer
 
 from fmtvproc import config as cfg
+from fmtvproc.cli.flags import FlagCommand, FlagGroup
 from fmtvproc.cli.output import emit
 from fmtvproc.config.toml_node import read_toml
 from fmtvproc.errors import ConfigError, UsageError
 
-app = typer.Typer(add_completion=False,
+app = typer.Typer(cls=FlagGroup, add_completion=False,
                   help="Validate configs and show the source of every value (study figure, or assumed and why).",
                   no_args_is_help=True)
 
 
-@app.command("check")
+@app.command("check", cls=FlagCommand)
 def check(kinds: Annotated[list[str] | None, typer.Argument(help=f"kinds to check: {', '.join(cfg.KINDS)}")] = None):
     """Load every config (of the given kinds) and report any error; exit 2 if one fails."""
     kinds = kinds or list(cfg.KINDS)
@@ -47,7 +48,7 @@ def check(kinds: Annotated[list[str] | None, typer.Argument(help=f"kinds to chec
         raise first
 
 
-@app.command("show")
+@app.command("show", cls=FlagCommand)
 def show(kind: Annotated[str, typer.Argument(help=f"one of {', '.join(cfg.KINDS[:-1])}")],
          name: Annotated[str, typer.Argument(help="config name or path to a .toml file")],
          assumed_only: Annotated[bool, typer.Option("--assumed", help="list only the assumed values")] = False):

@@ -14,9 +14,9 @@ import sys
 from typing import Annotated
 
 import typer
-from typer.core import TyperCommand, TyperGroup
 
 from fmtvproc import __version__
+from fmtvproc.cli.flags import FlagCommand, FlagGroup
 from fmtvproc.cli.output import OPTIONS
 from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError
 
@@ -60,13 +60,13 @@ def load_command(name: str):
         command = typer.main.get_command(obj)
     else:
         single = typer.Typer(add_completion=False)
-        single.command(name)(obj)
+        single.command(name, cls=FlagCommand)(obj)
         command = typer.main.get_command(single)
     command.name = name
     return command
 
 
-class LazyGroup(TyperGroup):
+class LazyGroup(FlagGroup):
     """The top-level group: a command is imported when it is resolved to be run (or its help shown); the listing
     uses :func:`command_help` placeholders."""
 
@@ -77,7 +77,7 @@ class LazyGroup(TyperGroup):
         if cmd_name in self.commands:
             return self.commands[cmd_name]
         if cmd_name in COMMANDS:  # listed, not run: a placeholder carrying the help only
-            return TyperCommand(cmd_name, help=command_help(*COMMANDS[cmd_name]))
+            return FlagCommand(cmd_name, help=command_help(*COMMANDS[cmd_name]))
         return None
 
     def resolve_command(self, ctx, args):
