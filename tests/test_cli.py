@@ -146,3 +146,20 @@ def test_no_flag_shows_a_value_type_in_the_help(capsys):
         assert "--help" in text and "<bool>" not in text, args
     run(["gap", "--help"])
     assert "<int>" in capsys.readouterr().out  # --workers still says what it takes
+
+
+def test_shell_completion_completes_commands_and_a_commands_options():
+    """Issue 23: tab completion (typer's, through bash's protocol); the command is loaded for its options only."""
+    import os
+
+    def complete(words: str) -> list[str]:
+        env = {**os.environ, "_FMTVPROC_COMPLETE": "complete_bash", "COMP_WORDS": words,
+               "COMP_CWORD": str(len(words.split()) - 1)}
+        proc = subprocess.run([sys.executable, "-c", "from fmtvproc.cli.main import console; console()"],
+                              capture_output=True, text=True, env=env)
+        assert proc.returncode == 0, proc.stderr
+        return proc.stdout.split()
+
+    assert complete("fmtvproc ga") == ["gap"]
+    assert complete("fmtvproc config s") == ["show"]
+    assert "--workers" in complete("fmtvproc gap --wo")

@@ -86,7 +86,7 @@ class LazyGroup(FlagGroup):
         return super().resolve_command(ctx, args)
 
 
-app = typer.Typer(name="fmtvproc", cls=LazyGroup, no_args_is_help=True, add_completion=False,
+app = typer.Typer(name="fmtvproc", cls=LazyGroup, no_args_is_help=True, add_completion=True,
                   pretty_exceptions_enable=False,
                   help="Proving-ground campaign processing: decode logs, fit road load, fuel map and shift "
                        "schedule, simulate and correlate. Errors: exit 2 bad input, 1 no result.")
