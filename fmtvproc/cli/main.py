@@ -11,6 +11,7 @@ import importlib.util
 import inspect
 import json
 import sys
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -20,7 +21,7 @@ from fmtvproc.cli.flags import FlagCommand, FlagGroup
 from fmtvproc.cli.output import OPTIONS
 from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError
 
-#: command name -> (module, the function, or the typer app of a command group), in the order of the listing
+#: command name -> (module, the function, or the typer app of a command group), in the listing's order
 COMMANDS = {
     "batch": ("fmtvproc.cli.batch_cmd", "batch"),
     "bsfc": ("fmtvproc.cli.bsfc_cmd", "bsfc"),
@@ -42,7 +43,7 @@ COMMANDS = {
 def command_help(module: str, attr: str) -> str:
     """The help ``fmtvproc --help`` lists for a command: its function's docstring, or its typer app's ``help=``,
     read from the module's source (importing it would import what the command needs)."""
-    tree = ast.parse(open(importlib.util.find_spec(module).origin, encoding="utf-8").read())
+    tree = ast.parse(Path(importlib.util.find_spec(module).origin).read_text(encoding="utf-8"))
     for node in tree.body:
         if isinstance(node, ast.FunctionDef) and node.name == attr:
             return inspect.cleandoc(ast.get_docstring(node) or "")
