@@ -150,6 +150,9 @@ class Candidate:
     param_bounds: dict = field(default_factory=dict)
     # gridded parameters taken as they are, never refined between their values (``screen``)
     discrete: tuple[str, ...] = ()
+    # the quantity the data identify, where it is not the amplitude: nonlinear -> (name, value per unit of
+    # amplitude); the interval is stated on it (the amplitude of a law whose form is the model's is not)
+    identified: Callable | None = None
 
     def reference_at(self, nonlinear: dict) -> float:
         """The amplitude the sensitivity is taken at: the reference, on the side the grid's ``side`` says (an
@@ -192,8 +195,11 @@ def library(track: Track) -> tuple[Candidate, ...]:
                   description="mass missing from (or extra in) the model"),
         Candidate("rr_warmup", "torque", "amplitude", 0.2, (0.0, 1.0),
                   lambda a, ctx, distance_constant_m: E.RollingResistanceWarmup(a, distance_constant_m),
-                  grid={"distance_constant_m": (500.0, 1000.0, 2000.0, 4000.0)},
-                  description="cold tyres: f0, f1 raised, decaying over distance"),
+                  grid={"distance_constant_m": (500.0, 1000.0, 2000.0, 4000.0, 8000.0)},
+                  identified=lambda nl: ("mean_rise_10km",
+                                         E.RollingResistanceWarmup(1.0, nl["distance_constant_m"]).mean_rise()),
+                  description="cold tyres: f0, f1 raised, decaying over distance; stated as the mean rise over "
+                              "the first 10 km driven"),
         Candidate("speed_limiter", "speed", "scale", 1.0, (0.0, math.inf),
                   lambda a, ctx, limit_kph: E.SpeedLimiter(limit_kph),
                   grid={"limit_kph": tuple(np.arange(76.0, 95.01, 2.0))}, param_bounds={"limit_kph": (40.0, 130.0)},
@@ -442,6 +448,8 @@ class Screened:
     in_bounds: bool
     pooled: Pooled
     fuel_share_pct: float = math.nan  # overrun: the fuel the fitted effect adds, % of the measured fuel
+    # a joint measure's candidate: every gridded value screened (this one among them), for the joint choice
+    alternatives: tuple = field(default=(), repr=False)
 
 
 
@@ -504,7 +512,10 @@ def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs
                         got = _screen_at(cand, point, model_of, tests, base_runs, driver, dt_s, density, settings)
                         if got is not None:
                             scored[tuple(point.items())] = got
-    return max(scored.values(), key=lambda x: x[0])[1]
+    best = max(scored.values(), key=lambda x: x[0])[1]
+    if cand.measure in JOINT_MEASURES and len(scored) > 1:
+        return replace(best, alternatives=tuple(sc for _, sc in scored.values()))
+    return best
 
 
 def win_rates(screened: list[Screened], settings: GapSettings) -> dict[str, float]:
@@ -544,7 +555,18 @@ def _params(sc: Screened) -> dict:
     out = {k: float(v) for k, v in sc.nonlinear.items() if k not in sc.candidate.discrete}
     if sc.candidate.amplitude != "scale":
         out[sc.candidate.amplitude] = float(sc.amplitude)
+    if sc.candidate.identified is not None:
+        name, per_unit = sc.candidate.identified(sc.nonlinear)
+        out[name] = float(sc.amplitude * per_unit)
     return out
+
+
+def _stated(cand: Candidate, nonlinear: dict, lo: float, hi: float) -> dict:
+    """The 95 % interval ``lo``-``hi`` of the amplitude, stated on the quantity the data identify."""
+    if cand.identified is None:
+        return {cand.amplitude: [lo, hi]}
+    name, per_unit = cand.identified(nonlinear)
+    return {name: sorted([lo * per_unit, hi * per_unit])}
 
 
 def fitted_effect(sc: Screened, model_p: SimParams, m: Measured):
@@ -640,7 +662,7 @@ def _interval(sc: Screened) -> dict:
     scale = abs(sc.candidate.reference_at(sc.nonlinear)) if sc.candidate.amplitude != "scale" else 1.0
     centre = sc.amplitude if sc.candidate.amplitude != "scale" else sc.slope
     half = 1.96 * sc.se * scale
-    return {sc.candidate.amplitude: [centre - half, centre + half]}
+    return _stated(sc.candidate, sc.nonlinear, centre - half, centre + half)
 
 
 #: [N·m] the reference of the outside-the-library shape the torque candidates compete with: a loss growing with
@@ -703,41 +725,44 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
     every candidate of the group. They compete with a shape no candidate has, a torque growing with the engine
     speed squared: where the residual prefers it, it is reported (a row "engine_speed_loss", outside the
     library, never accepted) instead of giving its part to the wind or the accessories."""
-    keys = group[0].pooled.key
-    for sc in group[1:]:
+    col_sc = [alt for sc in group for alt in (sc.alternatives or (sc,))]  # a column per candidate and value
+    owner = np.array([c for c, sc in enumerate(group) for _ in (sc.alternatives or (sc,))])
+    keys = col_sc[0].pooled.key
+    for sc in col_sc[1:]:
         keys = np.intersect1d(keys, sc.pooled.key)
     if keys.size < 100:
         for sc in group:
             rows.append(_row(rnd, sc, 0.0, False))
         return None
     cols, r, block = [], None, None
-    for sc in group:
+    for sc in col_sc:
         pos = np.searchsorted(sc.pooled.key, keys)
         cols.append(sc.pooled.s[pos])
         if r is None:
             r, block = sc.pooled.r[pos], sc.pooled.block[pos]
     outside = len(cols)
     cols.append(ENGINE_SPEED_LOSS_NM * (rpm_by_key[keys] / 2000.0) ** 2)
+    groups = np.append(owner, len(group))
     sens = np.column_stack(cols)
     if not np.all(np.isfinite(sens)):
-        sens, outside = sens[:, :outside], None
+        sens, outside, groups = sens[:, :outside], None, groups[:outside]
     nuis = None if nuisance_by_key is None else nuisance_by_key[keys]
 
-    unsure: set[int] = set()  # members whose interval with the model-form term holds zero
+    unsure: set[int] = set()  # columns whose interval with the model-form term holds zero
 
     def allowed(c, slope):
         if c == outside:
             return slope > 0.0
-        cand = group[c].candidate
-        return c not in unsure and cand.in_bounds(slope * cand.reference_at(group[c].nonlinear), slope,
-                                                  group[c].nonlinear)
+        cand = col_sc[c].candidate
+        return c not in unsure and cand.in_bounds(slope * cand.reference_at(col_sc[c].nonlinear), slope,
+                                                  col_sc[c].nonlinear)
 
-    for _ in range(len(group)):
+    for _ in range(len(col_sc)):
         # an effect the model's known shortcomings could make or unmake is not named: its interval with the
         # model-form term must leave out zero, else the choice is made again without it
         ch = J.choose(sens, r, block, allowed=allowed, z_min=settings.z_min, lags=settings.hac_lags,
                       penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed,
-                      inclusion_min=settings.win_rate_min)
+                      inclusion_min=settings.win_rate_min, groups=groups)
         intervals = _model_form_intervals(ch, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
                                           per_test=False)
         # the least sure of them first: the one whose interval reaches furthest past zero for its size
@@ -760,21 +785,25 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
     order = sorted(members, key=lambda c: -abs(ch.z[members[c]]))  # the strongest member first
     ok = bool(members) and ch.holdout_gain >= settings.holdout_floor and \
         all(ch.inclusion[c] >= settings.win_rate_min for c in members)
+    chosen_col = {int(owner[c]): c for c in members}  # candidate -> its chosen column
     effects, trial_rows = [], []
-    for c, sc in sorted(enumerate(group), key=lambda x: order.index(x[0]) if x[0] in members else len(group)):
-        if c in members:
+    rank = {int(owner[c]): i for i, c in enumerate(order)}
+    for g, sc in sorted(enumerate(group), key=lambda x: rank.get(x[0], len(group))):
+        inclusion = float(ch.inclusion[np.flatnonzero(owner == g)[0]])
+        if g in chosen_col:
+            c = chosen_col[g]
             i = members[c]
+            at = col_sc[c]
             slope = float(ch.slopes[i])
-            ref = sc.candidate.reference_at(sc.nonlinear)
-            joint = replace(sc, slope=slope, amplitude=slope * ref, z=float(ch.z[i]))
+            ref = at.candidate.reference_at(at.nonlinear)
+            joint = replace(at, slope=slope, amplitude=slope * ref, z=float(ch.z[i]), alternatives=())
             lo, hi = sorted((intervals[i] * ref).tolist())
-            rows.append(_row(rnd, joint, float(ch.inclusion[c]), ok, joint_holdout_gain=ch.holdout_gain))
+            rows.append(_row(rnd, joint, inclusion, ok, joint_holdout_gain=ch.holdout_gain))
             trial_rows.append(len(rows) - 1)
-            effects.append(Accepted(sc.candidate.name, sc.candidate.measure, _params(joint),
-                                    {sc.candidate.amplitude: [lo, hi]}, float(ch.inclusion[c]), rnd, math.nan,
-                                    joint))
+            effects.append(Accepted(at.candidate.name, at.candidate.measure, _params(joint),
+                                    _stated(at.candidate, at.nonlinear, lo, hi), inclusion, rnd, math.nan, joint))
         else:
-            rows.append(_row(rnd, sc, float(ch.inclusion[c]), False, joint_holdout_gain=ch.holdout_gain))
+            rows.append(_row(rnd, sc, inclusion, False, joint_holdout_gain=ch.holdout_gain))
     return (effects, trial_rows, ch.holdout_gain) if ok else None
 
 

@@ -18,7 +18,10 @@ sensitivity a column) and the sets are compared by held-out blocks:
   95 % interval spans the resamples' 2.5-97.5 % percentiles of its joint
   slope and the HAC normal interval;
 - what the model is known not to hold exactly widens them (the caller's choice, ``refit`` and ``shift``): the
-  members refitted beside nuisance columns, and moved by an input off by its stated uncertainty.
+  members refitted beside nuisance columns, and moved by an input off by its stated uncertainty;
+- a candidate with a nonlinear parameter (the distance over which cold tyres warm up, the wind's side) may come
+  as several columns, one per value: they form a group, a set holds at most one column of a group, and the
+  parameter is chosen with the set (fitted on its own, a candidate's best value soaks up its rivals' part).
 
 The fits use per-block sums (SᵀS, Sᵀr, rᵀr), so a fold, a set or a resample costs a few small solves.
 Pure computation.
@@ -41,7 +44,7 @@ class JointChoice:
     members: tuple[int, ...]  # columns of the chosen set
     slopes: np.ndarray  # joint least-squares slopes of the members
     z: np.ndarray  # their HAC z
-    inclusion: np.ndarray  # per column: share of bootstrap resamples whose chosen set contains it
+    inclusion: np.ndarray  # per column: share of bootstrap resamples whose chosen set holds a column of its group
     intervals: np.ndarray  # per member: 2.5 and 97.5 % bootstrap percentiles of its slope (members x 2)
     holdout_gain: float  # 1 - held-out SS of the set / held-out SS of the residual
     scores: dict  # set -> penalized held-out score
@@ -133,16 +136,16 @@ def _significant(chosen, sets, scores, s, r, block, allowed, z_min, lags):
     return chosen, sets
 
 
-def _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed):
-    """Bootstrap over blocks: each column's inclusion rate in the chosen set, and the chosen members' slopes."""
+def _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed, groups):
+    """Bootstrap over blocks: each column's inclusion rate (of its group) in the chosen set, and the chosen
+    members' slopes."""
     rng = np.random.default_rng(seed)
     inclusion = np.zeros(g.shape[1])
     draws = []
     for _ in range(bootstrap):
         w = np.bincount(rng.integers(0, ids.size, ids.size), minlength=ids.size).astype(float)
         pick, _ = _best(sets, _fold_sums(g, h, rr, fold, w), penalty)
-        for c in pick:
-            inclusion[c] += 1.0
+        inclusion[np.isin(groups, groups[list(pick)])] += 1.0
         if chosen:
             gt = np.tensordot(w, g, 1)[np.ix_(chosen, chosen)]
             draws.append(_solve(gt, np.tensordot(w, h, 1)[list(chosen)]))
@@ -172,26 +175,32 @@ def shift(s: np.ndarray, members: tuple[int, ...], column: np.ndarray) -> np.nda
 
 
 def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: float, lags: int,
-           penalty: float, bootstrap: int, seed: int, inclusion_min: float = 0.0) -> JointChoice:
+           penalty: float, bootstrap: int, seed: int, inclusion_min: float = 0.0,
+           groups: np.ndarray | None = None) -> JointChoice:
     """The set of columns of ``s`` (n x k sensitivities) that best explains ``r`` (module docstring).
     ``allowed(col, slope)`` says whether a column's joint slope is physically bounded; a member the bootstrap
-    includes less often than ``inclusion_min`` is dropped, and the best set without it is taken."""
+    includes less often than ``inclusion_min`` is dropped (every column of its group), and the best set without
+    it is taken. ``groups`` (k) names each column's candidate (default: one each); a set holds one column of a
+    group at most."""
     k = s.shape[1]
+    groups = np.arange(k) if groups is None else np.asarray(groups)
     ids, g, h, rr = block_sums(s, r, block)
     fold = np.arange(ids.size) % FOLDS
     cols = list(range(k))
-    sets = [()] + [t for n in range(1, min(MAX_SET, k) + 1) for t in itertools.combinations(cols, n)]
+    n_groups = np.unique(groups).size
+    sets = [()] + [t for n in range(1, min(MAX_SET, n_groups) + 1) for t in itertools.combinations(cols, n)
+                   if np.unique(groups[list(t)]).size == n]
     sums = _fold_sums(g, h, rr, fold, np.ones(ids.size))
     chosen, scores = _best(sets, sums, penalty)
     chosen, sets = _significant(chosen, sets, scores, s, r, block, allowed, z_min, lags)
-    inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed)
+    inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed, groups)
     for _ in range(k):  # until every member is included often enough
-        low = {c for c in chosen if inclusion[c] < inclusion_min}
+        low = {int(groups[c]) for c in chosen if inclusion[c] < inclusion_min}
         if not low:
             break
-        sets = [t for t in sets if not low & set(t)]
+        sets = [t for t in sets if not low & {int(groups[c]) for c in t}]
         chosen, sets = _significant(min(sets, key=scores.get), sets, scores, s, r, block, allowed, z_min, lags)
-        inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed)
+        inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed, groups)
     b, z = _hac_z(s, r, block, list(chosen), lags) if chosen else (np.array([]), np.array([]))
     held, base = _score(chosen, sums)
     intervals = np.zeros((len(chosen), 2))

@@ -85,6 +85,7 @@ def _hidden(effect: str, rng, track: Track, base: SimParams):
     if effect == "rr_warmup":
         d = float(rng.uniform(1000.0, 3000.0))
         truth["distance_constant_m"] = d
+        truth["mean_rise_10km"] = E.RollingResistanceWarmup(value, d).mean_rise()
         return truth, lambda lap: E.RollingResistanceWarmup(value, d)
     if effect == "tc_lockup":
         return truth, lambda lap: lockup_later(base, value)

@@ -254,3 +254,68 @@ def test_model_and_truth_lock_up_differ_only_by_the_physical_speed():
     assert lib["tc_lockup"].in_bounds(1.0, 2.4, {"lockup_kph": 9.0})
     assert not lib["tc_lockup"].in_bounds(1.0, -0.5, {"lockup_kph": 9.0})
     assert not lib["tc_lockup"].in_bounds(1.0, 1.0, {"lockup_kph": 60.0})
+
+
+def test_cold_tyres_warm_over_the_distance_driven_not_the_lap_position():
+    """The truck's tyre warm-up decays over the distance driven in the test: on a level lap in still air the same
+    drive from two start positions gives the same trace, to the rounding of the distance's sum (it once decayed from
+    the lap position, so a test that started 5 km round the lap began with warm tyres and the truth's amplitude was
+    not the test's: the fuel then differed by several per cent)."""
+    truck = replace(I.draw_truck(np.random.default_rng(3)), rolling_warmup=0.4, rolling_warmup_m=2000.0)
+    t = np.arange(0.0, 300.0, TR.STEP_S)
+    target = np.interp(t, [0, 40, 300], [0, 50, 50])
+    track, heading, slope = I._lap_tables(400.0)
+    n = target.size
+
+    def drive(start_m):
+        cond = TR.Conditions(20.0, 98.21, np.zeros(n), np.zeros(n), track.lap_length_m, heading, slope * 0.0,
+                             start_m, 50.0, 0.4, 15.0, 0.2)
+        return TR.drive(truck, cond, target)
+
+    a, b = drive(0.0), drive(0.6 * track.lap_length_m)
+    np.testing.assert_allclose(a.fuel_kgph.to_numpy(), b.fuel_kgph.to_numpy(), rtol=0.0, atol=1e-6)
+    warm = drive(0.0)
+    cold = TR.drive(replace(truck, rolling_warmup=0.0), TR.Conditions(
+        20.0, 98.21, np.zeros(n), np.zeros(n), track.lap_length_m, heading, slope * 0.0, 0.0, 50.0, 0.4, 15.0, 0.2),
+        target)
+    assert warm.fuel_kgph.sum() > cold.fuel_kgph.sum()
+
+
+def test_the_warm_up_is_stated_as_its_mean_rise_over_the_same_distance_in_model_and_truth():
+    """The gap states cold tyres as the rise of f0 and f1 averaged over the first 10 km driven; the model's law
+    (exponential) and the truck's (hyperbolic) each give it in closed form, checked here against the average
+    taken numerically over a fine grid (trapezoid, 1 m: error below 1e-6)."""
+    assert I.WARMUP_MEAN_OVER_M == E.WARMUP_MEAN_OVER_M
+    x = np.linspace(0.0, E.WARMUP_MEAN_OVER_M, 10_001)
+    for d in (500.0, 2000.0, 8000.0):
+        model = E.RollingResistanceWarmup(0.3, d).mean_rise()
+        assert model == pytest.approx(np.trapezoid(0.3 * np.exp(-x / d), x) / x[-1], abs=1e-6)
+        truth = I.with_hidden(I.draw_truck(np.random.default_rng(4)), "rr_warmup", np.random.default_rng(5))[1]
+        w, dt = truth["amplitude"], truth["distance_constant_m"]
+        assert truth["mean_rise_10km"] == pytest.approx(np.trapezoid(w / (1.0 + x / dt), x) / x[-1], abs=1e-6)
+
+
+def test_joint_choice_picks_a_nonlinear_value_with_the_set_and_never_two_of_one_group():
+    """A candidate with a nonlinear parameter comes as one column per value (a group). The residual is made of
+    the second value's column and a rival's: the chosen set is that column and the rival's in >= 90 % of 30
+    replications of AR(1) noise, never two columns of the group, and the group's inclusion is reported on each of
+    its columns alike. Fitted alone, the first value (correlated 0.9 with the second and with the rival) would
+    soak up the rival's part: its single-column fit explains more than the true column's does."""
+    rng = np.random.default_rng(12)
+    n = 20000
+    t = np.arange(n) / 10.0
+    d_short = np.exp(-t / 300.0)
+    d_long = np.exp(-t / 900.0)
+    rival = 0.5 + 0.3 * np.sin(t / 40.0)
+    s = np.column_stack([d_short, d_long, rival])
+    groups = np.array([0, 0, 1])
+    block = np.arange(n) // 300
+    right = 0
+    for _ in range(30):
+        r = d_long + 0.4 * rival + _ar1(rng, n, 0.95, 0.05)
+        got = J.choose(s, r, block, allowed=lambda c, b: True, z_min=5.0, lags=150, penalty=0.01, bootstrap=50,
+                       seed=int(rng.integers(1 << 30)), groups=groups)
+        assert not {0, 1} <= set(got.members)
+        assert got.inclusion[0] == got.inclusion[1]
+        right += got.members in ((1, 2), (2, 1))
+    assert right >= 27, right

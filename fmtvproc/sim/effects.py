@@ -16,6 +16,9 @@ import numpy as np
 from fmtvproc.config.track import Track
 from fmtvproc.sim.params import SimParams
 
+#: [m] the distance over which the tyres' warm-up is stated as a mean rise (``RollingResistanceWarmup.mean_rise``)
+WARMUP_MEAN_OVER_M = 10_000.0
+
 
 @dataclass(frozen=True)
 class Grade:
@@ -115,13 +118,20 @@ class OverrunFuelCutoff:
 
 @dataclass(frozen=True)
 class RollingResistanceWarmup:
-    """Cold tyres: f0 and f1 raised by ``amplitude`` (fraction) decaying over ``distance_constant_m``."""
+    """Cold tyres: f0 and f1 raised by ``amplitude`` (fraction) decaying over ``distance_constant_m``
+    (exp(-x / d), x the distance driven in the test)."""
 
     amplitude: float
     distance_constant_m: float
 
     def apply(self, p: SimParams) -> SimParams:
         return p.with_(rr_warmup_amplitude=self.amplitude, rr_warmup_distance_m=self.distance_constant_m)
+
+    def mean_rise(self, over_m: float = WARMUP_MEAN_OVER_M) -> float:
+        """[fraction] the rise of f0 and f1 averaged over the first ``over_m`` driven: what the tyres cost over a
+        test, whatever the law's form (the amplitude at x = 0 is an extrapolation of the form)."""
+        d = self.distance_constant_m
+        return self.amplitude * d / over_m * -math.expm1(-over_m / d)
 
 
 @dataclass(frozen=True)

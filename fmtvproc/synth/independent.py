@@ -54,6 +54,8 @@ HIDDEN = {
     "rr_warmup": ("amplitude", 0.2, 0.5),
     "tc_lockup": ("delay_kph", 4.0, 10.0),  # 2nd gear locks up this much later than the truck's own speed
 }
+#: [m] the distance over which the gap states the tyres' warm-up as a mean rise (its ``mean_rise_10km``)
+WARMUP_MEAN_OVER_M = 10_000.0
 #: effects no candidate of the gap's library has: an engine loss growing with speed squared
 OUTSIDE = {"engine_speed_loss": ("nm_per_krpm2", 8.0, 15.0)}
 
@@ -130,7 +132,10 @@ def with_hidden(truck: TR.Truck, effect: str, rng: np.random.Generator) -> tuple
         return replace(truck, head_wind_mps=value / TR.KPH_PER_MPS), {key: value}
     if effect == "rr_warmup":
         d = float(rng.uniform(1000.0, 3000.0))
-        return replace(truck, rolling_warmup=value, rolling_warmup_m=d), {key: value, "distance_constant_m": d}
+        # the rise the truck's law (1 + w / (1 + x / d)) averages over the distance the gap states it on
+        mean_rise = value * d / WARMUP_MEAN_OVER_M * math.log1p(WARMUP_MEAN_OVER_M / d)
+        return replace(truck, rolling_warmup=value, rolling_warmup_m=d), {key: value, "distance_constant_m": d,
+                                                                           "mean_rise_10km": mean_rise}
     if effect == "tc_lockup":
         lock = np.array(truck.lockup_kph, float)
         lock[1] += value

@@ -102,7 +102,7 @@ class Truck:
     accessory_w: float = 0.0
     payload_kg: float = 0.0
     head_wind_mps: float = 0.0  # along the direction of travel, as on a road
-    rolling_warmup: float = 0.0  # rolling A, B x (1 + w / (1 + x / d))
+    rolling_warmup: float = 0.0  # rolling A, B x (1 + w / (1 + x / d)), x the distance driven in the test
     rolling_warmup_m: float = 2000.0
     drag_brake_n: float = 0.0  # a dragging brake (a test's own fault)
     speed_loss_nm_per_krpm2: float = 0.0  # an engine-speed loss no model term has: c (N/1000)²
@@ -275,7 +275,7 @@ def _loop(target_kph, stride, dt, mass, j_wheel, radius, axle, eta_axle, brake_c
         vr2 = along * along + cross * cross
         sin_y = cross / math.sqrt(vr2) if vr2 > 1e-6 else 0.0
         f_aero = aero_k * (1.0 + cd_gain * sin_y * sin_y) * vr2 * (1.0 if along >= 0.0 else -1.0)
-        warm = 1.0 + warm_amp / (1.0 + x / warm_m)
+        warm = 1.0 + warm_amp / (1.0 + (x - x0) / warm_m)  # over the distance driven, not the lap position
         f_roll = (roll_a + roll_b * vk) * warm * roll_factor + mech_c * vk * vk
         f_drive = f_wheel - f_aero - mass * G_MPS2 * lap_grade[j]
         f_resist = f_roll + brake + drag_n
