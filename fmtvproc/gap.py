@@ -686,10 +686,14 @@ def rolling_columns(tests: list[Measured], model_of: Callable, base_runs: list) 
 
 
 def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, torque_by_key, mass_kg,
-                          settings: GapSettings, per_test: bool = True) -> np.ndarray:
+                          settings: GapSettings, per_test: bool = True, groups: np.ndarray | None = None) -> np.ndarray:
     """The joint members' 95 % intervals (slopes, members x 2) with what the model is known not to hold:
     - the union with their refits beside the campaign's rolling resistance scale and beside each test's (the
       temperature correction of the rolling resistance is a model, tyres differ from day to day);
+    - the union, for the other members, with their refits beside a member's law of another form: its columns at
+      the other values of its nonlinear parameter (``groups``), free (cold tyres warming up as a sum of
+      exponentials at several distances, not one; a wind seen from both sides). The model's law is not the
+      truck's, and a small second member that only takes up the first's misfit in form is not named;
     - the model's inputs off by their stated uncertainty (``GapSettings``), added in quadrature to each side:
       the driveline efficiency scales the model's torque, the test mass moves it as the payload's signature
       does (which loads the tyres as well: a slight overstatement)."""
@@ -703,6 +707,15 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
         alt = J.refit(sens, r, block, ch.members, cols, settings.hac_lags)
         intervals[:, 0] = np.minimum(intervals[:, 0], alt[:, 0])
         intervals[:, 1] = np.maximum(intervals[:, 1], alt[:, 1])
+    if groups is not None:  # each member's law of another form, for the other members
+        for i, c in enumerate(ch.members):
+            others = [k for k in np.flatnonzero(groups == groups[c]) if k != c]
+            if not others or len(ch.members) < 2:
+                continue
+            alt = J.refit(sens, r, block, ch.members, sens[:, others], settings.hac_lags)
+            rest = np.arange(len(ch.members)) != i
+            intervals[rest, 0] = np.minimum(intervals[rest, 0], alt[rest, 0])
+            intervals[rest, 1] = np.maximum(intervals[rest, 1], alt[rest, 1])
     moved = []
     if torque_by_key is not None and np.all(np.isfinite(torque_by_key[keys])):
         moved.append(J.shift(sens, ch.members, settings.efficiency_uncertainty * torque_by_key[keys]))
@@ -764,14 +777,34 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
                       penalty=settings.joint_penalty, bootstrap=settings.bootstrap, seed=settings.seed,
                       inclusion_min=settings.win_rate_min, groups=groups)
         intervals = _model_form_intervals(ch, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
-                                          per_test=False)
+                                          per_test=False, groups=groups)
         # the least sure of them first: the one whose interval reaches furthest past zero for its size
         holds_zero = {c: min(hi, -lo) / (hi - lo) for c, (lo, hi) in zip(ch.members, intervals, strict=True)
                       if c != outside and lo <= 0.0 <= hi}
         if not holds_zero:
             break
         unsure.add(max(holds_zero, key=holds_zero.get))
-    intervals = _model_form_intervals(ch, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings)
+    intervals = _model_form_intervals(ch, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
+                                      groups=groups)
+    stated = {c: _stated(col_sc[c].candidate, col_sc[c].nonlinear,
+                         *sorted((intervals[i] * col_sc[c].candidate.reference_at(col_sc[c].nonlinear)).tolist()))
+              for i, c in enumerate(ch.members) if c != outside}
+    # a nonlinear value the held-out error cannot tell from the chosen one widens the interval of what is
+    # stated: the union with its own fit's (with the model-form term), where its members hold as the chosen do
+    for i, t in J.rivals(ch, groups, settings.joint_penalty):
+        alt = J.fitted(sens, r, block, t, settings.hac_lags)
+        if not all(abs(z) >= settings.z_min and allowed(c, b) for c, b, z in zip(t, alt.slopes, alt.z, strict=True)):
+            continue
+        alt_iv = _model_form_intervals(alt, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
+                                       groups=groups)
+        new = next(c for c in t if c not in ch.members)
+        at = col_sc[new]
+        got = _stated(at.candidate, at.nonlinear,
+                      *sorted((alt_iv[t.index(new)] * at.candidate.reference_at(at.nonlinear)).tolist()))
+        mine = stated[ch.members[i]]
+        for key, (lo, hi) in got.items():
+            if key in mine:
+                mine[key] = [min(mine[key][0], lo), max(mine[key][1], hi)]
     members = {c: i for i, c in enumerate(ch.members)}
     if outside is not None:
         k = members.get(outside)
@@ -797,11 +830,10 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
             slope = float(ch.slopes[i])
             ref = at.candidate.reference_at(at.nonlinear)
             joint = replace(at, slope=slope, amplitude=slope * ref, z=float(ch.z[i]), alternatives=())
-            lo, hi = sorted((intervals[i] * ref).tolist())
             rows.append(_row(rnd, joint, inclusion, ok, joint_holdout_gain=ch.holdout_gain))
             trial_rows.append(len(rows) - 1)
-            effects.append(Accepted(at.candidate.name, at.candidate.measure, _params(joint),
-                                    _stated(at.candidate, at.nonlinear, lo, hi), inclusion, rnd, math.nan, joint))
+            effects.append(Accepted(at.candidate.name, at.candidate.measure, _params(joint), stated[c], inclusion,
+                                    rnd, math.nan, joint))
         else:
             rows.append(_row(rnd, sc, inclusion, False, joint_holdout_gain=ch.holdout_gain))
     return (effects, trial_rows, ch.holdout_gain) if ok else None

@@ -21,7 +21,9 @@ sensitivity a column) and the sets are compared by held-out blocks:
   members refitted beside nuisance columns, and moved by an input off by its stated uncertainty;
 - a candidate with a nonlinear parameter (the distance over which cold tyres warm up, the wind's side) may come
   as several columns, one per value: they form a group, a set holds at most one column of a group, and the
-  parameter is chosen with the set (fitted on its own, a candidate's best value soaks up its rivals' part).
+  parameter is chosen with the set (fitted on its own, a candidate's best value soaks up its rivals' part); the
+  sets that differ from the chosen one only in that value and score within the penalty's factor of it are its
+  rivals (``rivals``), for the caller to widen the member's interval with.
 
 The fits use per-block sums (SᵀS, Sᵀr, rᵀr), so a fold, a set or a resample costs a few small solves.
 Pure computation.
@@ -172,6 +174,32 @@ def shift(s: np.ndarray, members: tuple[int, ...], column: np.ndarray) -> np.nda
     off by its stated uncertainty)."""
     x = s[:, list(members)]
     return _solve(x.T @ x, x.T @ column)
+
+
+def fitted(s: np.ndarray, r: np.ndarray, block: np.ndarray, members: tuple[int, ...], lags: int) -> JointChoice:
+    """A given set fitted jointly: slopes, HAC z and normal 95 % intervals (no choice, no bootstrap)."""
+    b, z = _hac_z(s, r, block, list(members), lags)
+    return JointChoice(members=tuple(members), slopes=b, z=z, inclusion=np.zeros(s.shape[1]),
+                       intervals=_hac_interval(b, z), holdout_gain=math.nan, scores={})
+
+
+def rivals(ch: JointChoice, groups: np.ndarray, penalty: float) -> list[tuple[int, tuple[int, ...]]]:
+    """The sets that differ from the chosen one only in the value of one member's nonlinear parameter (another
+    column of its group) and that the held-out error cannot tell from it at the choice's own resolution (a score
+    within the complexity penalty's factor): (the member's position, the set)."""
+    groups = np.asarray(groups)
+    if not ch.members or tuple(ch.members) not in ch.scores:
+        return []
+    limit = ch.scores[tuple(ch.members)] * (1.0 + penalty)
+    out = []
+    for i, c in enumerate(ch.members):
+        for other in np.flatnonzero(groups == groups[c]):
+            if other == c:
+                continue
+            t = tuple(sorted([*ch.members[:i], int(other), *ch.members[i + 1:]]))
+            if ch.scores.get(t, math.inf) <= limit:
+                out.append((i, t))
+    return out
 
 
 def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: float, lags: int,
