@@ -121,6 +121,19 @@ def test_two_competing_torque_effects_are_named_together(independent):
 
 @SLOW
 @pytest.mark.slow
+def test_cold_tyres_are_named_and_their_mean_rise_covered(independent):
+    """Tyres 20-50 % harder to roll when cold, decaying as 1/(1 + x/d) over the distance driven (the model's law
+    is exp(-x/d)): named in at least 80 % of the campaigns, and the 95 % interval of their mean rise over the
+    first 10 km covers the truck's in at least 60 % of them (seeds 200-204: named 5 of 5, covered 4 of 5; before
+    the emulator's warm-up was put on the distance driven and the distance constant chosen with the set, 2 of 5
+    and 0 of 2)."""
+    rows = independent[independent.scenario == "rr_warmup"]
+    assert rows.named_all.mean() >= 0.8, rows.named_all.tolist()
+    assert rows.covered.sum() >= 0.6 * len(rows), rows.covered.tolist()
+
+
+@SLOW
+@pytest.mark.slow
 def test_torque_effects_intervals_cover_their_truth(independent):
     """The accepted torque effects' 95 % intervals (accessory, payload, head wind, the pair), with the model-form
     term (docs/gap.md), cover their truth in at least 60 % of the intervals given, pooled over the scenarios

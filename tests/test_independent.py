@@ -319,3 +319,24 @@ def test_joint_choice_picks_a_nonlinear_value_with_the_set_and_never_two_of_one_
         assert got.inclusion[0] == got.inclusion[1]
         right += got.members in ((1, 2), (2, 1))
     assert right >= 27, right
+
+
+def test_rivals_are_the_values_the_held_out_error_cannot_tell_from_the_chosen_one():
+    """Three values of one candidate's nonlinear parameter (decays over 600, 640 and 3000 s) beside a second
+    candidate; the residual is the 600 s decay's. The 640 s column fits within the penalty's 1 % of it and is a
+    rival (the interval of what is stated then spans both); the 3000 s one is not: its held-out error is
+    several times the penalty worse (its correlation with the true column is 0.85)."""
+    rng = np.random.default_rng(13)
+    n = 20000
+    t = np.arange(n) / 10.0
+    s = np.column_stack([np.exp(-t / 600.0), np.exp(-t / 640.0), np.exp(-t / 3000.0), 0.5 + 0.3 * np.sin(t / 40.0)])
+    groups = np.array([0, 0, 0, 1])
+    block = np.arange(n) // 300
+    r = s[:, 0] + 0.4 * s[:, 3] + _ar1(rng, n, 0.95, 0.05)
+    got = J.choose(s, r, block, allowed=lambda c, b: True, z_min=5.0, lags=150, penalty=0.01, bootstrap=0, seed=0,
+                   groups=groups)
+    assert got.members == (0, 3)
+    rivals = J.rivals(got, groups, 0.01)
+    assert rivals == [(0, (1, 3))]
+    alt = J.fitted(s, r, block, (1, 3), 150)
+    assert alt.slopes[1] == pytest.approx(0.4, rel=0.1) and alt.intervals.shape == (2, 2)
