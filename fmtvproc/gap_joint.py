@@ -55,12 +55,12 @@ class JointChoice:
 def block_sums(s: np.ndarray, r: np.ndarray, block: np.ndarray):
     """Per block: SᵀS (B x k x k), Sᵀr (B x k), rᵀr (B), and the block ids (sorted)."""
     ids, idx = np.unique(block, return_inverse=True)
-    k = s.shape[1]
-    g = np.zeros((ids.size, k, k))
-    np.add.at(g, idx, s[:, :, None] * s[:, None, :])
-    h = np.zeros((ids.size, k))
-    np.add.at(h, idx, s * r[:, None])
-    rr = np.bincount(idx, r * r, ids.size)
+    order = np.argsort(idx, kind="stable")
+    start = np.searchsorted(idx[order], np.arange(ids.size))  # every id has a sample: no empty segment
+    so, ro = s[order], r[order]
+    g = np.add.reduceat(so[:, :, None] * so[:, None, :], start, axis=0)
+    h = np.add.reduceat(so * ro[:, None], start, axis=0)
+    rr = np.add.reduceat(ro * ro, start)
     return ids, g, h, rr
 
 
@@ -100,12 +100,46 @@ def _score(members, sums) -> tuple[float, float]:
     return held, base
 
 
-def _best(sets, sums, penalty) -> tuple[tuple, dict]:
-    scores = {}
-    for t in sets:
-        held, _ = _score(t, sums)
-        scores[t] = held * (1.0 + penalty) ** len(t)
-    return min(scores, key=scores.get), scores
+def _index(sets) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The sets by size: (size, their positions in ``sets``, their columns (sets x size))."""
+    by: dict[int, list[int]] = {}
+    for i, t in enumerate(sets):
+        by.setdefault(len(t), []).append(i)
+    return [(n, np.array(pos), np.array([sets[i] for i in pos], dtype=int).reshape(len(pos), n))
+            for n, pos in by.items()]
+
+
+def _held_all(index, n_sets: int, sums, penalty: float) -> np.ndarray:
+    """Every set's penalized held-out score (``_score`` for all the sets of a size at once: one batched solve
+    over sets and folds)."""
+    gf, hf, rf = sums
+    base = float(rf.sum())
+    out = np.empty(n_sets)
+    for n, pos, idx in index:
+        if n == 0:
+            out[pos] = base
+            continue
+        gs = gf[:, idx[:, :, None], idx[:, None, :]]  # folds x sets x n x n
+        hs = hf[:, idx]  # folds x sets x n
+        gt = gs.sum(0)[None] - gs
+        ht = hs.sum(0)[None] - hs
+        try:
+            b = np.linalg.solve(gt, ht[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # one singular set: each on its own
+            b = np.full(hs.shape, np.nan)
+            for k in range(pos.size):
+                try:
+                    b[:, k] = np.linalg.solve(gt[:, k], ht[:, k, :, None])[..., 0]
+                except np.linalg.LinAlgError:
+                    pass
+        held = base - 2.0 * np.einsum("fsi,fsi->s", b, hs) + np.einsum("fsi,fsij,fsj->s", b, gs, b)
+        out[pos] = np.where(np.all(np.isfinite(b), axis=(0, 2)), held, math.inf) * (1.0 + penalty) ** n
+    return out
+
+
+def _best(sets, sums, penalty, index=None) -> tuple[tuple, dict]:
+    scores = _held_all(index if index is not None else _index(sets), len(sets), sums, penalty)
+    return sets[int(np.argmin(scores))], dict(zip(sets, scores.tolist(), strict=True))
 
 
 def _hac_z(s: np.ndarray, r: np.ndarray, block: np.ndarray, cols: list[int], lags: int) -> tuple[np.ndarray,
@@ -144,9 +178,10 @@ def _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed, group
     rng = np.random.default_rng(seed)
     inclusion = np.zeros(g.shape[1])
     draws = []
+    index = _index(sets)
     for _ in range(bootstrap):
         w = np.bincount(rng.integers(0, ids.size, ids.size), minlength=ids.size).astype(float)
-        pick, _ = _best(sets, _fold_sums(g, h, rr, fold, w), penalty)
+        pick = sets[int(np.argmin(_held_all(index, len(sets), _fold_sums(g, h, rr, fold, w), penalty)))]
         inclusion[np.isin(groups, groups[list(pick)])] += 1.0
         if chosen:
             gt = np.tensordot(w, g, 1)[np.ix_(chosen, chosen)]
