@@ -569,6 +569,12 @@ def _stated(cand: Candidate, nonlinear: dict, lo: float, hi: float) -> dict:
     return {name: sorted([lo * per_unit, hi * per_unit])}
 
 
+def _stated_slopes(sc: Screened, slope_interval: np.ndarray) -> dict:
+    """``_stated`` for an interval of the slope on ``sc``'s sensitivity (the amplitude per reference)."""
+    ref = sc.candidate.reference_at(sc.nonlinear)
+    return _stated(sc.candidate, sc.nonlinear, *sorted((slope_interval * ref).tolist()))
+
+
 def fitted_effect(sc: Screened, model_p: SimParams, m: Measured):
     """The simulator effect of a screened candidate at its fitted parameters, on a model at a test."""
     amp = sc.amplitude if sc.candidate.amplitude != "scale" else sc.candidate.reference
@@ -707,10 +713,10 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
         alt = J.refit(sens, r, block, ch.members, cols, settings.hac_lags)
         intervals[:, 0] = np.minimum(intervals[:, 0], alt[:, 0])
         intervals[:, 1] = np.maximum(intervals[:, 1], alt[:, 1])
-    if groups is not None:  # each member's law of another form, for the other members
+    if groups is not None and len(ch.members) > 1:  # each member's law of another form, for the other members
         for i, c in enumerate(ch.members):
             others = [k for k in np.flatnonzero(groups == groups[c]) if k != c]
-            if not others or len(ch.members) < 2:
+            if not others:
                 continue
             alt = J.refit(sens, r, block, ch.members, sens[:, others], settings.hac_lags)
             rest = np.arange(len(ch.members)) != i
@@ -786,9 +792,7 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
         unsure.add(max(holds_zero, key=holds_zero.get))
     intervals = _model_form_intervals(ch, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
                                       groups=groups)
-    stated = {c: _stated(col_sc[c].candidate, col_sc[c].nonlinear,
-                         *sorted((intervals[i] * col_sc[c].candidate.reference_at(col_sc[c].nonlinear)).tolist()))
-              for i, c in enumerate(ch.members) if c != outside}
+    stated = {c: _stated_slopes(col_sc[c], intervals[i]) for i, c in enumerate(ch.members) if c != outside}
     # a nonlinear value the held-out error cannot tell from the chosen one widens the interval of what is
     # stated: the union with its own fit's (with the model-form term), where its members hold as the chosen do
     for i, t in J.rivals(ch, groups, settings.joint_penalty):
@@ -798,9 +802,7 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
         alt_iv = _model_form_intervals(alt, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
                                        groups=groups)
         new = next(c for c in t if c not in ch.members)
-        at = col_sc[new]
-        got = _stated(at.candidate, at.nonlinear,
-                      *sorted((alt_iv[t.index(new)] * at.candidate.reference_at(at.nonlinear)).tolist()))
+        got = _stated_slopes(col_sc[new], alt_iv[t.index(new)])
         mine = stated[ch.members[i]]
         for key, (lo, hi) in got.items():
             if key in mine:

@@ -79,27 +79,6 @@ def _fold_sums(g, h, rr, fold, weights):
     return gf, hf, rf
 
 
-def _score(members, sums) -> tuple[float, float]:
-    """Held-out SS of a set over the folds (each fold fitted on the others) and the held-out SS of r alone."""
-    gf, hf, rf = sums
-    base = float(rf.sum())
-    cols = list(members)
-    if not cols:
-        return base, base
-    gs = gf[:, cols][:, :, cols]
-    hs = hf[:, cols]
-    gt = gs.sum(0)[None] - gs
-    ht = hs.sum(0)[None] - hs
-    try:
-        b = np.linalg.solve(gt, ht[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        return math.inf, base
-    if not np.all(np.isfinite(b)):
-        return math.inf, base
-    held = base - 2.0 * float(np.sum(b * hs)) + float(np.einsum("fi,fij,fj->", b, gs, b))
-    return held, base
-
-
 def _index(sets) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """The sets by size: (size, their positions in ``sets``, their columns (sets x size))."""
     by: dict[int, list[int]] = {}
@@ -110,8 +89,8 @@ def _index(sets) -> list[tuple[int, np.ndarray, np.ndarray]]:
 
 
 def _held_all(index, n_sets: int, sums, penalty: float) -> np.ndarray:
-    """Every set's penalized held-out score (``_score`` for all the sets of a size at once: one batched solve
-    over sets and folds)."""
+    """Every set's held-out sum of squares over the folds (each fold fitted on the others), times the penalty per
+    member: the sets of a size at once, one batched solve over sets and folds; a singular set scores inf."""
     gf, hf, rf = sums
     base = float(rf.sum())
     out = np.empty(n_sets)
@@ -137,8 +116,8 @@ def _held_all(index, n_sets: int, sums, penalty: float) -> np.ndarray:
     return out
 
 
-def _best(sets, sums, penalty, index=None) -> tuple[tuple, dict]:
-    scores = _held_all(index if index is not None else _index(sets), len(sets), sums, penalty)
+def _best(sets, sums, penalty) -> tuple[tuple, dict]:
+    scores = _held_all(_index(sets), len(sets), sums, penalty)
     return sets[int(np.argmin(scores))], dict(zip(sets, scores.tolist(), strict=True))
 
 
@@ -265,7 +244,7 @@ def choose(s: np.ndarray, r: np.ndarray, block: np.ndarray, *, allowed, z_min: f
         chosen, sets = _significant(min(sets, key=scores.get), sets, scores, s, r, block, allowed, z_min, lags)
         inclusion, draws = _resample(ids, g, h, rr, fold, sets, penalty, chosen, bootstrap, seed, groups)
     b, z = _hac_z(s, r, block, list(chosen), lags) if chosen else (np.array([]), np.array([]))
-    held, base = _score(chosen, sums)
+    held, base = float(_held_all(_index([tuple(chosen)]), 1, sums, 0.0)[0]), float(sums[2].sum())
     intervals = np.zeros((len(chosen), 2))
     if chosen:
         # the wider of the bootstrap's percentiles and the HAC normal interval: with a few dozen blocks the
