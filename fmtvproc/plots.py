@@ -299,3 +299,32 @@ def gap_cumulative_fuel(tests, traces_before, traces_after, windows, title: str,
     ax.legend(fontsize=8)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def converter_curve(curve, samples, title: str, path: Path) -> Path:
+    """The converter in the form of the study's Figure 20: torque ratio and capacity factor against speed ratio,
+    the samples, the fit with its 95 % band where the data cover it, and the configs' assumed curve."""
+    fig, (ax_tr, ax_k) = plt.subplots(1, 2, figsize=(11, 4.2))
+    moving = samples[samples["moving"]]
+    ax_tr.plot(moving["sr"], moving["tr"], ".", ms=2, alpha=0.3, color="0.6", label="samples")
+    ax_k.plot(samples["sr"], samples["k"], ".", ms=2, alpha=0.3, color="0.6", label="samples")
+    for ax, col, se, cov, cfg in ((ax_tr, "tr", "tr_se", "covered_tr", "config_tr"),
+                                  (ax_k, "k_factor_rpm_per_sqrt_nm", "k_factor_se_rpm_per_sqrt_nm", "covered_k",
+                                   "config_k_factor_rpm_per_sqrt_nm")):
+        c = curve[curve[cov]]
+        ax.plot(curve["sr"], curve[cfg], "--", color="k", lw=1, label="configs (assumed)")
+        ax.plot(curve["sr"], curve[col], ":", color="C0", lw=1, label="used beyond the data (configs' shape)")
+        ax.fill_between(c["sr"], c[col] - 1.96 * c[se], c[col] + 1.96 * c[se], color="C0", alpha=0.25,
+                        label="fitted, 95 %")
+        ax.plot(c["sr"], c[col], "o-", color="C0", ms=3)
+        ax.set_xlabel("speed ratio N_turbine / N_engine")
+        ax.grid(alpha=0.3)
+        ax.set_xlim(0, 1)
+    ax_tr.set_ylabel("torque ratio T_turbine / T_pump")
+    ax_tr.set_ylim(0.8, 2.6)
+    ax_k.set_ylabel("capacity factor K = N / √T_pump [rpm/√(N·m)]")
+    ax_k.set_ylim(0, 2.5 * float(curve["k_factor_rpm_per_sqrt_nm"].iloc[0]))
+    ax_tr.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -27,6 +27,7 @@ COMMANDS = {
     "bsfc": ("fmtvproc.cli.bsfc_cmd", "bsfc"),
     "coastdown": ("fmtvproc.cli.coastdown_cmd", "coastdown"),
     "config": ("fmtvproc.cli.config_cmd", "app"),
+    "converter": ("fmtvproc.cli.converter_cmd", "converter"),
     "decode": ("fmtvproc.cli.decode_cmd", "decode"),
     "economy": ("fmtvproc.cli.economy_cmd", "economy"),
     "fdr": ("fmtvproc.cli.fdr_cmd", "fdr"),
