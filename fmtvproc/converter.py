@@ -83,6 +83,11 @@ BOOTSTRAP = 400
 #: [-] standard deviation of the configs' driveline efficiency (as ``sim.fitted.GEAR_EFFICIENCY_SD``: the published
 #: efficiencies' systematic error); the torque ratio is read through it
 EFFICIENCY_SD = 0.01
+#: neutral-idle samples needed before their torque is taken as the accessories' load (10 s at 10 Hz)
+MIN_NEUTRAL_SAMPLES = 100
+#: [-] the climb the stage does not know (it takes the road as level, ``prepare``): σ of 1:400, the oval's curves
+#: as the gap stage measures them (docs/gap.md: 1:347 on the sample's tuning seed, the independent truck's 1:380-460)
+GRADE_SD = 0.0025
 #: [s] the lock-up's engagement is looked for this long before the flag
 LOCKUP_SEARCH_S = 1.5
 #: [km/h], [%] locked samples for the output mass: moving above this, pedal above this
@@ -386,9 +391,9 @@ def _node_stats(sr: np.ndarray, y: np.ndarray, weight: np.ndarray, cluster: np.n
 
 def _local_linear(s: np.ndarray) -> np.ndarray:
     """The fit's value at its node from the sums ``s`` (..., 5); the slope is held near zero where the samples have
-    no spread in speed ratio (a ridge of 0.01² in SR), NaN where there is no weight."""
+    no spread in speed ratio (a ridge of 0.001² in SR), NaN where there is no weight."""
     s0, s1, s2, t0, t1 = np.moveaxis(s, -1, 0)
-    s2r = s2 + 1e-4 * s0
+    s2r = s2 + 1e-6 * s0
     det = s0 * s2r - s1 * s1
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(s0 > 0, (s2r * t0 - s1 * t1) / det, np.nan)
@@ -417,6 +422,13 @@ def _curve(sr, y, weight, cluster, rng, torque_nm) -> tuple[np.ndarray, ...]:
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_pump = (near * weight[:, None]).sum(axis=0) / near.sum(axis=0)
     return value, se, n_samples, n_events, n_levels, mean_pump
+
+
+def _node_mean(sr: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The mean of ``values`` over the samples within half a grid step of each node (NaN where none)."""
+    near = np.abs(sr[:, None] - SR_GRID[None, :]) <= COVER_HALF_WIDTH_SR + 1e-9
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (near * values[:, None]).sum(axis=0) / near.sum(axis=0)
 
 
 def _fill(value: np.ndarray, covered: np.ndarray, config: np.ndarray, *, toward_one: bool
@@ -456,10 +468,11 @@ def fit_curve(s: pd.DataFrame, dl: Driveline, mass: OutputMass, config: ConfigCu
     (:func:`samples`), with standard errors, coverage and where each value comes from (module docstring).
 
     The standard error holds, beside the bootstrap over the events, what repeats in every event and so does not
-    average out: the torque's resolution ``torque_step_nm`` (1 % of the reference torque: the net torque is the
-    difference of two such readings, each off by up to half a step, so σ = step/√6, shared by the samples of one
-    broadcast value), and for the torque ratio the output mass's standard error and the configs' driveline
-    efficiency (σ ``EFFICIENCY_SD``)."""
+    average out: the torque's resolution ``torque_step_nm`` (1 % of the reference torque: σ = step/√12 of the
+    rounding, shared by every sample of a node, as a launch's torques sit on the same few steps; the friction
+    reading's rounding is the same at every stand and launch of a speed), and for the torque ratio the output
+    mass's standard error, the configs' driveline efficiency (σ ``EFFICIENCY_SD``) and the road's climb, taken as
+    level (σ ``GRADE_SD``)."""
     if s.empty:
         raise NoResultError("no sample in converter mode (lock-up off, in gear, pump torque above "
                             f"{MIN_PUMP_TORQUE_NM:g} N·m)", hint="give drive-cycle tests of a truck with a torque "
@@ -474,11 +487,15 @@ def fit_curve(s: pd.DataFrame, dl: Driveline, mass: OutputMass, config: ConfigCu
     mv = s["moving"].to_numpy(bool)
     tr = turbine_torque_nm(s, dl, mass.output_mass_kg) / pump
     tr_val, tr_boot, tr_n, tr_ev, tr_lv, tr_tp = _curve(sr[mv], tr[mv], pump[mv], cluster[mv], rng, torque[mv])
-    res = torque_step_nm / math.sqrt(6.0)
+    res = torque_step_nm / math.sqrt(12.0)
+    # the road's climb, taken as level: a force of M g GRADE_SD against the wheel force of each sample
+    wheel = np.abs(turbine_torque_nm(s, dl, mass.output_mass_kg)) * s["gear_ratio"].to_numpy(float) \
+        * dl.axle_ratio_total / dl.rolling_radius_m
+    climb = mass.mass_kg * G_MPS2 * GRADE_SD / np.maximum(wheel, 1.0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        k_se = np.hypot(k_boot, 0.5 * k_val * res / (k_tp * np.sqrt(np.maximum(k_lv, 1))))
-        tr_rel = np.sqrt((res / (tr_tp * np.sqrt(np.maximum(tr_lv, 1)))) ** 2 + EFFICIENCY_SD**2
-                         + (mass.se_kg / mass.output_mass_kg) ** 2)
+        k_se = np.hypot(k_boot, 0.5 * k_val * res / k_tp)
+        tr_rel = np.sqrt((res / tr_tp) ** 2 + EFFICIENCY_SD**2
+                         + (mass.se_kg / mass.output_mass_kg) ** 2 + _node_mean(sr[mv], climb[mv]) ** 2)
         tr_se = np.hypot(tr_boot, tr_val * tr_rel)
     k_cov = (k_n >= MIN_NODE_SAMPLES) & (k_ev >= MIN_NODE_EVENTS) & np.isfinite(k_val)
     tr_cov = (tr_n >= MIN_NODE_SAMPLES) & (tr_ev >= MIN_NODE_EVENTS) & np.isfinite(tr_val)
@@ -495,9 +512,9 @@ def fit_curve(s: pd.DataFrame, dl: Driveline, mass: OutputMass, config: ConfigCu
 
 
 def lockup_speeds(prepared: list[Prepared], n_gears: int) -> pd.DataFrame:
-    """Per gear: where the lock-up engages (the engine's last speed peak within ``LOCKUP_SEARCH_S`` before the
-    flag, module docstring) and where the flag rises, mean and standard error over the lock-ups, and where it
-    drops out again (the unlock speed, decelerating)."""
+    """Per gear: where the lock-up engages (the engine's last speed peak, a sample followed by a drop, within
+    ``LOCKUP_SEARCH_S`` before the flag, module docstring) and where the flag rises, mean and standard error over
+    the lock-ups, and where it drops out again (the unlock speed, decelerating)."""
     rows = {g: {"engage": [], "flag": [], "unlock": []} for g in range(1, n_gears + 1)}
     for p in prepared:
         k = int(round(LOCKUP_SEARCH_S / p.dt_s))
@@ -507,7 +524,9 @@ def lockup_speeds(prepared: list[Prepared], n_gears: int) -> pd.DataFrame:
                 continue
             lo = max(0, i - k)
             seg = p.engine_rpm[lo:i + 1]
-            j = lo + int(np.flatnonzero(seg >= seg.max() - 1e-9)[-1])
+            # the last local peak (followed by a drop) before the flag; none visible: the flag's own sample
+            peaks = np.flatnonzero((seg[1:-1] >= seg[:-2]) & (seg[1:-1] > seg[2:])) + 1
+            j = lo + (int(peaks[-1]) if peaks.size else seg.size - 1)
             rows[g]["engage"].append(p.speed_kph[j])
             rows[g]["flag"].append(p.speed_kph[i])
         for i in np.flatnonzero(~p.locked[1:] & p.locked[:-1]) + 1:
@@ -569,3 +588,44 @@ def standing_outliers(s: pd.DataFrame) -> dict[str, float]:
         return {}
     rel = k / float(k.median())
     return {str(t): float(r) for t, r in rel.items() if abs(r - 1.0) > STANDING_OUTLIER_SHARE}
+
+
+@dataclass(frozen=True)
+class ConverterResult:
+    """What the stage writes: the curve, per gear the lock-up and the implied efficiency, and how it was read."""
+
+    curve: pd.DataFrame
+    driveline: pd.DataFrame
+    mass: OutputMass
+    samples: pd.DataFrame  # the converter samples the curve was fitted on, with their k and tr
+    parasitic_w: float  # the accessories' power taken off the pump (0: none known)
+    parasitic_source: str  # "neutral idle" or "none"
+    neutral_samples: int
+    left_out: dict  # test -> why it is not in the curve
+
+
+def analyse(cycles: list[tuple[str, pd.DataFrame]], others: list[pd.DataFrame], dl: Driveline, config: ConfigCurve,
+            *, torque_step_nm: float, config_lockup_kph: float) -> ConverterResult:
+    """The converter stage on a campaign's drive-cycle tests ``cycles`` (test id, decoded table); ``others`` are its
+    other decoded tests (coast-downs), read only for the engine idling in neutral (module docstring)."""
+    neutral_nm, n_neutral = parasitic_idle_torque([t for _, t in cycles] + list(others), dl)
+    w_idle = dl.idle_speed_rpm / RPM_PER_RAD_S
+    if n_neutral >= MIN_NEUTRAL_SAMPLES:
+        par_w, source = neutral_nm * w_idle, "neutral idle"
+    else:
+        par_w, source = 0.0, "none"
+    prepared = [prepare(t, dl, par_w / w_idle) for _, t in cycles]
+    mass = locked_mass(prepared, dl)
+    s = pd.concat([samples(p, dl, tid) for p, (tid, _) in zip(prepared, cycles, strict=True)], ignore_index=True)
+    outliers = standing_outliers(s)
+    s = s[~s["test"].isin(outliers)].reset_index(drop=True)
+    curve = fit_curve(s, dl, mass, config, torque_step_nm=torque_step_nm)
+    driveline = lockup_speeds(prepared, dl.n_gears).merge(steady_efficiency(prepared, dl, mass.output_mass_kg),
+                                                          on="gear")
+    driveline["config_lockup_kph"] = config_lockup_kph
+    s = s.assign(k=s["engine_speed_rpm"] / np.sqrt(s["pump_torque_nm"]),
+                 tr=turbine_torque_nm(s, dl, mass.output_mass_kg) / s["pump_torque_nm"])
+    why = {t: f"K standing in drive {100 * (r - 1):+.1f} % off the other tests' (a load of its own)"
+           for t, r in outliers.items()}
+    return ConverterResult(curve=curve, driveline=driveline, mass=mass, samples=s, parasitic_w=par_w,
+                           parasitic_source=source, neutral_samples=n_neutral, left_out=why)

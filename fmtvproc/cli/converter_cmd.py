@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-import pandas as pd
 import typer
 
 from fmtvproc import artifacts, plots
@@ -47,16 +46,19 @@ def converter(
         raise InputDataError(f"no road load at {rl_path}", path=rl_path,
                              hint="run fmtvproc coastdown first, or give --roadload")
     rl = read_road_load(rl_path)
-    cycles, every, used, configs, vehicle_name, skipped = [], [], [], [], None, FileErrors()
+    cycles, others, other_paths, used, configs, vehicle_name, skipped = [], [], [], [], [], None, FileErrors()
     for f in given.files:
         try:
             art = artifacts.read_table(f, schema="decoded", required=REQUIRED)
         except FmtvprocError as exc:
             skipped.add(exc, f)
             continue
-        every.append(art.table)
         test_id = art.config.get("test", f.stem)
-        if (test and test_id not in test) or art.config.get("kind", "drive_cycle") != "drive_cycle":
+        if art.config.get("kind", "drive_cycle") != "drive_cycle":
+            others.append(art.table)
+            other_paths.append(f)
+            continue
+        if test and test_id not in test:
             continue
         vehicle_name = vehicle_name or art.config.get("vehicle")
         cycles.append((test_id, art.table))
@@ -76,69 +78,58 @@ def converter(
     engine = load_engine(vehicle.engine)
     f2 = rl.f2_mech_n_per_kph2 + rl.f2_aero_n_per_kph2
     dl = C.Driveline.from_configs(vehicle, box, engine, (rl.f0_n, rl.f1_n_per_kph, f2))
-    parasitic, n_neutral = C.parasitic_idle_torque(every, dl)
-    prepared = [C.prepare(t, dl, 0.0 if math.isnan(parasitic) else parasitic) for _, t in cycles]
-    mass = C.locked_mass(prepared, dl)
-    samples = pd.concat([C.samples(p, dl, tid) for p, (tid, _) in zip(prepared, cycles, strict=True)],
-                        ignore_index=True)
-    outliers = C.standing_outliers(samples)
-    samples = samples[~samples["test"].isin(outliers)].reset_index(drop=True)
     tc = box.torque_converter
     config_curve = C.ConfigCurve(np.asarray(tc.speed_ratio, float), np.asarray(tc.torque_ratio, float),
                                  np.asarray(tc.capacity_factor_rpm_per_sqrt_nm, float))
-    curve = C.fit_curve(samples, dl, mass, config_curve, torque_step_nm=0.01 * engine.reference_torque_nm)
-    lockup = C.lockup_speeds(prepared, dl.n_gears)
-    efficiency = C.steady_efficiency(prepared, dl, mass.output_mass_kg)
-    driveline = lockup.merge(efficiency, on="gear")
-    driveline["config_lockup_kph"] = box.torque_converter.lockup_speed_kph
+    r = C.analyse(cycles, others, dl, config_curve, torque_step_nm=0.01 * engine.reference_torque_nm,
+                  config_lockup_kph=tc.lockup_speed_kph)
     keys = {"campaign": given.campaign(configs, used, folder)}
-    meta = {"output_mass_kg": mass.output_mass_kg, "output_mass_se_kg": mass.se_kg,
-            "config_output_mass_kg": mass.config_output_mass_kg, "mass_samples": mass.n_samples,
-            "parasitic_idle_nm": None if math.isnan(parasitic) else parasitic, "neutral_idle_samples": n_neutral,
-            "converter_samples": int(len(samples)), "roadload": str(rl_path),
-            "left_out": {t: f"K standing in drive {100 * (r - 1):+.1f} % off the other tests' (a load of its own)"
-                         for t, r in outliers.items()}}
+    meta = {"output_mass_kg": r.mass.output_mass_kg, "output_mass_se_kg": r.mass.se_kg,
+            "config_output_mass_kg": r.mass.config_output_mass_kg, "mass_samples": r.mass.n_samples,
+            "parasitic_w": r.parasitic_w, "parasitic_source": r.parasitic_source,
+            "neutral_idle_samples": r.neutral_samples, "converter_samples": int(len(r.samples)),
+            "roadload": str(rl_path), "left_out": r.left_out}
     config = {"transmission": box.name, "vehicle": vehicle.name, "tests": sorted(t for t, _ in cycles)}
-    sources = artifacts.source_entries([*used, rl_path])
-    plots.converter_curve(curve, samples.assign(k=samples["engine_speed_rpm"] / np.sqrt(samples["pump_torque_nm"]),
-                                                tr=C.turbine_torque_nm(samples, dl, mass.output_mass_kg)
-                                                / samples["pump_torque_nm"]),
-                          f"{box.torque_converter.name}: fitted from {len(cycles)} drive-cycle tests "
-                          f"({len(samples)} samples in converter mode)", folder / "figures" / "converter.png")
-    target = artifacts.write_table(curve, folder / "converter.parquet", schema="converter/1", units=CURVE_UNITS,
+    sources = artifacts.source_entries([*used, *other_paths, rl_path])
+    # the figure before the tables: make's targets are the tables, so a step stopped in between is redone
+    plots.converter_curve(r.curve, r.samples, f"{tc.name}: fitted from {len(cycles) - len(r.left_out)} drive-cycle "
+                          f"tests ({len(r.samples)} samples in converter mode)", folder / "figures" / "converter.png")
+    target = artifacts.write_table(r.curve, folder / "converter.parquet", schema="converter/1", units=CURVE_UNITS,
                                    sources=sources, config=config, meta=meta, keys=keys)
-    drive = artifacts.write_table(driveline, folder / "driveline.parquet", schema="driveline/1",
+    drive = artifacts.write_table(r.driveline, folder / "driveline.parquet", schema="driveline/1",
                                   units=DRIVELINE_UNITS, sources=sources, config=config, meta=meta, keys=keys)
-    emit({"curve": curve.to_dict(orient="records"), "driveline": driveline.to_dict(orient="records"), **meta,
-          "artifacts": [str(target), str(drive)]},
-         _lines(curve, driveline, mass, parasitic, n_neutral, meta["left_out"], target, drive))
+    emit({"curve": r.curve.to_dict(orient="records"), "driveline": r.driveline.to_dict(orient="records"), **meta,
+          "artifacts": [str(target), str(drive)]}, _lines(r, target, drive))
 
 
-def _lines(curve, driveline, mass, parasitic, n_neutral, left_out, target, drive) -> list[str]:
+def _lines(r: C.ConverterResult, target: Path, drive: Path) -> list[str]:
+    curve, driveline, mass = r.curve, r.driveline, r.mass
     cov = curve[curve["covered"]]
+    parasitic = {
+        "neutral idle": f"accessory load from the engine idling in neutral ({r.neutral_samples} samples): "
+                        f"{r.parasitic_w / 1000:.2f} kW, taken off the pump",
+        "none": "accessory load: not known (no test idles in neutral): any reads as converter load, K and TR low "
+                "(3 kW: K at stall about 10 % low)"}[r.parasitic_source]
     lines = [f"output mass from locked accelerations: {mass.output_mass_kg:.0f} ± {mass.se_kg:.0f} kg (configs "
-             f"{mass.config_output_mass_kg:.0f} kg)",
-             ("accessory load at idle in neutral: none found (no neutral idle in the tests): an accessory load "
-              "reads as converter load" if math.isnan(parasitic) else
-              f"accessory load at idle in neutral: {parasitic:.1f} N·m ({n_neutral} samples), taken off the pump")]
+             f"{mass.config_output_mass_kg:.0f} kg)", parasitic]
     if cov.empty:
         lines.append("no speed ratio covered by both K and TR")
     else:
         lines.append(f"covered speed ratio {cov['sr'].min():.2f}-{cov['sr'].max():.2f} (K and TR; elsewhere the "
                      "configs' shape, scaled)")
     lines.append("  SR    K [rpm/√(N·m)]        TR           configs K / TR   source")
-    for r in curve.itertuples():
-        k_se = "" if math.isnan(r.k_factor_se_rpm_per_sqrt_nm) else f"± {r.k_factor_se_rpm_per_sqrt_nm:4.1f}"
-        tr_se = "" if math.isnan(r.tr_se) else f"± {r.tr_se:5.3f}"
-        lines.append(f"  {r.sr:.2f}  {r.k_factor_rpm_per_sqrt_nm:6.1f} {k_se:7}  {r.tr:5.3f} {tr_se:8}  "
-                     f"{r.config_k_factor_rpm_per_sqrt_nm:6.1f} / {r.config_tr:5.3f}  {r.source_k}/{r.source_tr}")
-    for r in driveline.itertuples():
-        if r.n_lockups or r.n_steady:
-            lock = (f"lock-up {r.lockup_kph:5.2f} km/h ({r.n_lockups}; configs {r.config_lockup_kph:g})"
-                    if r.n_lockups else "no lock-up seen")
-            eff = (f"efficiency implied {r.efficiency_implied:.3f} (configs {r.efficiency_config:.3f}, "
-                   f"{r.n_steady} steady samples)" if r.n_steady else "")
-            lines.append(f"gear {r.gear}: {lock}; {eff}")
-    lines += [f"left out of the curve: {t}: {why}" for t, why in left_out.items()]
+    for n in curve.itertuples():
+        k_se = "" if math.isnan(n.k_factor_se_rpm_per_sqrt_nm) else f"± {n.k_factor_se_rpm_per_sqrt_nm:4.1f}"
+        tr_se = "" if math.isnan(n.tr_se) else f"± {n.tr_se:5.3f}"
+        lines.append(f"  {n.sr:.2f}  {n.k_factor_rpm_per_sqrt_nm:6.1f} {k_se:7}  {n.tr:5.3f} {tr_se:8}  "
+                     f"{n.config_k_factor_rpm_per_sqrt_nm:6.1f} / {n.config_tr:5.3f}  {n.source_k}/{n.source_tr}")
+    for g in driveline.itertuples():
+        if g.n_lockups or g.n_steady:
+            lock = (f"lock-up {g.lockup_kph:5.2f} km/h ({g.n_lockups}; configs {g.config_lockup_kph:g})"
+                    if g.n_lockups else "no lock-up seen")
+            eff = (f"efficiency implied {g.efficiency_implied:.3f} (configs {g.efficiency_config:.3f}, "
+                   f"{g.n_steady} steady samples)" if g.n_steady else "")
+            lines.append(f"gear {g.gear}: {lock}; {eff}")
+    lines += [f"left out of the curve: {t}: {why}" for t, why in r.left_out.items()]
     lines += [f"curve: {target}", f"driveline: {drive}"]
     return lines
