@@ -501,6 +501,8 @@ def fit_curve(s: pd.DataFrame, dl: Driveline, mass: OutputMass, config: ConfigCu
     tr_cov = (tr_n >= MIN_NODE_SAMPLES) & (tr_ev >= MIN_NODE_EVENTS) & np.isfinite(tr_val)
     k_out, k_src = _fill(k_val, k_cov, config.k_at(SR_GRID), toward_one=False)
     tr_out, tr_src = _fill(tr_val, tr_cov, config.tr_at(SR_GRID), toward_one=True)
+    # a converter multiplies torque or passes it (its stator freewheels above the coupling point): never below 1
+    tr_out = np.maximum(tr_out, 1.0)
     return pd.DataFrame({
         "sr": SR_GRID, "k_factor_rpm_per_sqrt_nm": k_out,
         "k_factor_se_rpm_per_sqrt_nm": np.where(k_cov, k_se, np.nan), "tr": tr_out,

@@ -6,7 +6,8 @@ One graph drives both ways of running a campaign: ``make all`` includes it rende
 commands on the same inputs give the same bytes (DESIGN.md §1), so the two ways give the same artifacts.
 
 Every target is an artifact. A decode step per test: touching one recording re-decodes that test and then the
-stages that read it, nothing else. The parameter stages read the tests of their kind; ``simulate`` reads configs
+stages that read it, nothing else. The parameter stages read the tests of their kind; ``converter`` (a gearbox
+with a torque converter) reads the drive cycles, the coast-downs and the road load; ``simulate`` reads configs
 only; ``gap`` reads the parameters, ``variants`` the parameters and the gap's accepted effects; ``report`` reads
 everything. Figures are side outputs of the step that draws them; the Parquet tables are what a step is judged by.
 """
@@ -20,7 +21,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from fmtvproc.config import load_vehicle
+from fmtvproc.config import load_transmission, load_vehicle
 from fmtvproc.config.registry import available, configs_root, resolve
 from fmtvproc.decode.manifest import Manifest
 from fmtvproc.errors import UsageError
@@ -33,6 +34,7 @@ SIMULATE_CYCLE = "ftp72"
 COASTDOWN_TABLES = ("roadload_runs", "roadload", "anemometer", "coastdown_check")
 BSFC_TABLES = ("bsfc_fit", "bsfc_map")
 SHIFTS_TABLES = ("shift_schedule", "shift_events")
+CONVERTER_TABLES = ("converter", "driveline")
 GAP_TABLES = ("candidates", "accepted", "gap_per_test", "regions", "windows")
 VARIANTS_TABLES = ("variants", "variants_schedules", "variants_optimizer", "variants_optimizer_curves",
                    "variants_readings", "variants_draws")
@@ -155,6 +157,11 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
             out("sim", [f"{model}_{SIMULATE_CYCLE}"]))
     if runs and cycles:
         fitted = [*roadload, *fuel_map, *schedule]
+        if load_transmission(vehicle.transmission).torque_converter is not None:
+            # the converter from the drive cycles, through the road load; the coast-downs for the neutral idle
+            converter = out("params", CONVERTER_TABLES)
+            add("converter", "converter", ("converter",), [*cycles, *runs, *roadload, *configs], converter)
+            fitted += converter
         add("gap", "gap", ("gap",), [*cycles, *fitted, *configs], out("gap", GAP_TABLES))
         # the variants run on the model the gap correlated (its accepted vehicle effects)
         add("variants", "variants", ("variants",), [*fitted, *out("gap", ["accepted"]), *configs],

@@ -76,7 +76,8 @@ def _own_params(model: SimModel, variant: Variant, transmission: TransmissionCon
 def _base_params(model: SimModel, variant: Variant, campaign: CampaignParams | None,
                  transmission: TransmissionConfig | None = None, axle: float | None = None) -> SimParams:
     p = _own_params(model, variant, transmission, axle)
-    return campaign.apply(p) if campaign is not None else p
+    return campaign.apply(p, transmission=(transmission or model.parts.transmission).name) if campaign is not None \
+        else p
 
 
 def _restricted(sched: Schedule, gears: tuple[int, int] | None) -> Schedule:
@@ -95,7 +96,8 @@ def prepare(study: VariantStudy, models: dict, optimize_cycle: DriveCycle, *, ca
     settings = settings or OptimizerSettings()
     notes: list[str] = []
     own = {v.name: _own_params(models[v.model], v) for v in study.variants}
-    base = {n: campaign.apply(p) if campaign is not None else p for n, p in own.items()}
+    box = {v.name: models[v.model].parts.transmission.name for v in study.variants}
+    base = {n: campaign.apply(p, transmission=box[n]) if campaign is not None else p for n, p in own.items()}
 
     def measured_of(v: Variant) -> tuple[Schedule, str]:
         tr = models[v.model].parts.transmission.name

@@ -9,6 +9,7 @@
 #   bsfc             study §4.4, Appendix 1: steady-state filter, nine-term fuel-rate regression, fuel map
 #   shifts           study §4.4: the speed-based shift schedule from the drive-cycle tests' requested shifts
 #   economy          study §4.4: fuel economy per test and for the campaign, with the outlier test
+#   converter        study §5.2.2, Figure 20: the torque converter's K and TR, lock-up speeds, from the drive cycles
 #   simulate/<model> the study's models over FTP-72 (study §6.4, §7.2) from the configs alone
 #   gap              study §6.4's open question: where model and truck disagree, and the missing effect
 #   variants         study §7 (Figures 42-52): optimized schedules, the AMT comparison with uncertainty bands

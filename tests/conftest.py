@@ -64,8 +64,8 @@ if os.environ.get("CI"):
 
 @pytest.fixture(scope="session")
 def sample_params(tmp_path_factory):
-    """The shipped sample campaign decoded and through the parameter stages (coastdown, bsfc, shifts) once per
-    session: (build folder with decoded/ and runs/, params folder)."""
+    """The shipped sample campaign decoded and through the parameter stages (coastdown, bsfc, shifts, converter)
+    once per session: (build folder with decoded/ and runs/, params folder)."""
     from fmtvproc.cli.main import run
 
     sample = REPO / "sample_logs" / "fmtv_m1078_2009"
@@ -77,4 +77,5 @@ def sample_params(tmp_path_factory):
                 "--no-figures"]) == 0
     assert run(["bsfc", *decoded, "--out", str(params)]) == 0
     assert run(["shifts", *decoded, "--out", str(params)]) == 0
+    assert run(["converter", *decoded, "--roadload", str(params / "roadload.parquet"), "--out", str(params)]) == 0
     return out, params

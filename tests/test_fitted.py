@@ -133,7 +133,7 @@ def test_the_correlated_model_carries_the_trucks_own_effects_and_not_the_tests(t
     c = _campaign(tmp_path).correlated_by(ACCEPTED, tmp_path / "accepted.parquet")
     assert [e["effect"] for e in c.correlated] == ["accessory", "payload", "speed_limiter", "overrun_fuel_cutoff",
                                                    "tc_lockup"]
-    p = c.apply(own)
+    p = c.apply(own, transmission="allison_3700sp")
     k = (own.mass_kg + 1200.0) / own.mass_kg
     assert p.mass_kg == pytest.approx(own.mass_kg + 1200.0)
     assert p.road_load_f0_n == pytest.approx(730.0 * k) and p.road_load_f1_n_per_kph == pytest.approx(17.0 * k)
@@ -144,7 +144,8 @@ def test_the_correlated_model_carries_the_trucks_own_effects_and_not_the_tests(t
     converter = np.isfinite(locks) & (locks > 0)
     assert converter.any() and np.all(np.asarray(p.lockup_kph)[converter] == 9.0)
     assert np.array_equal(np.asarray(p.lockup_kph)[~converter], locks[~converter])
-    amt = c.apply(load_sim_model("fmtv_zf_base_fd").params())  # no converter: nothing to lock
+    zf = load_sim_model("fmtv_zf_base_fd")
+    amt = c.apply(zf.params(), transmission=zf.parts.transmission.name)  # no converter: nothing to lock
     assert np.all(np.isinf(amt.lockup_kph)) and amt.accessory_power_w == 3500.0
     assert c.sources == (tmp_path / "accepted.parquet",)
 

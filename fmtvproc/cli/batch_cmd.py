@@ -16,7 +16,7 @@ from fmtvproc.decode.manifest import load_manifest
 from fmtvproc.errors import EXIT_NO_RESULT, UsageError
 from fmtvproc.paths import campaign_paths
 
-STAGES = ("decode", "coastdown", "bsfc", "shifts", "economy", "simulate", "gap", "variants", "report")
+STAGES = ("decode", "coastdown", "bsfc", "shifts", "economy", "converter", "simulate", "gap", "variants", "report")
 
 
 def _plan(ref: str, root: Path) -> pipeline.Plan:

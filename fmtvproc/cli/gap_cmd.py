@@ -152,8 +152,8 @@ def gap(
                          hint="give --params DIR (the fitted parameters' folder)")
     campaign, measured_sched, sources = fitted_inputs(params_dir, fitted)
     p = sim_model.params()
-    p = campaign.apply(p) if campaign else p
     box = sim_model.parts.transmission.name
+    p = campaign.apply(p, transmission=box) if campaign else p
     if box in measured_sched:
         p = measured_sched[box].apply(p)
     else:

@@ -72,7 +72,7 @@ def optimize_shifts(
     settings = OptimizerSettings(step_kph=step, min_downshift_rpm=min_downshift_rpm)
     campaign, measured, sources = fitted_inputs(params or paths.stage_dir("params"), fitted)
     p = sim_model.params(axle_ratio_overall=axle)
-    p = campaign.apply(p) if campaign else p
+    p = campaign.apply(p, transmission=sim_model.parts.transmission.name) if campaign else p
     box = sim_model.parts.transmission
     if start == "measured":
         if box.name not in measured:

@@ -3,8 +3,10 @@
 The parameter stages write (DESIGN.md §1, ``build/<campaign>/params/``): the still-air road load at standard
 conditions (``roadload.parquet``, coastdown stage, the row marked ``selected``), the fuel map (``bsfc_map.parquet``
 with its regression in ``bsfc_fit.parquet``, bsfc stage) and the measured shift schedule
-(``shift_schedule.parquet``, shifts stage). ``CampaignParams.apply`` puts the first two into a model's
-parameter set in place of the configs' values; ``measured_schedule`` gives the third. A campaign correlated by
+(``shift_schedule.parquet``, shifts stage), and the torque converter's curve (``converter.parquet``, converter
+stage, where it ran). ``CampaignParams.apply`` puts the road load, the map and (on the gearbox it was measured on)
+the converter into a model's parameter set in place of the configs' values; ``measured_schedule`` gives the
+schedule. A campaign correlated by
 the gap stage (``build/<campaign>/gap/accepted.parquet``) also carries the truck's own effects the gap accepted
 (accessory, payload, speed limiter, fuel cut-off, lock-up: ``effects.VEHICLE_EFFECTS``); ``CampaignParams.apply``
 adds them after the road load and the map.
@@ -100,6 +102,25 @@ class FittedMap:
 
 
 @dataclass(frozen=True, eq=False)
+class FittedConverter:
+    """The converter stage's curve (``params/converter.parquet``) for the gearbox it was measured on: K and TR at
+    each speed ratio as the model takes them (fitted where the data cover them, the configs' shape beyond)."""
+
+    transmission: str
+    sr: np.ndarray
+    torque_ratio: np.ndarray
+    k_factor_rpm_per_sqrt_nm: np.ndarray
+    covered: np.ndarray
+
+    def apply(self, p: SimParams, transmission: str) -> SimParams:
+        """``p`` with this curve when its gearbox is the one measured; other gearboxes keep their own."""
+        if transmission != self.transmission:
+            return p
+        return p.with_(tc_speed_ratio=np.asarray(self.sr, float), tc_torque_ratio=np.asarray(self.torque_ratio, float),
+                       tc_capacity_factor=np.asarray(self.k_factor_rpm_per_sqrt_nm, float))
+
+
+@dataclass(frozen=True, eq=False)
 class Draw:
     """One joint draw of the fitted parameters' uncertainty (module docstring)."""
 
@@ -112,7 +133,8 @@ class Draw:
         parameters ``p`` (before the campaign's: the payload's tyre load scales the drawn road load)."""
         factor = self.efficiency_factor.get(transmission, 1.0)
         eff = np.minimum(np.asarray(p.gear_efficiency) * factor, GEAR_EFFICIENCY_MAX)
-        return campaign.apply(p.with_(gear_efficiency=eff), road_load=self.road_load, fuel_kgph=self.fuel_kgph)
+        return campaign.apply(p.with_(gear_efficiency=eff), transmission=transmission, road_load=self.road_load,
+                              fuel_kgph=self.fuel_kgph)
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,11 +146,15 @@ class CampaignParams:
     fitted_map: FittedMap
     sources: tuple[Path, ...]
     correlated: tuple = ()
+    converter: FittedConverter | None = None
 
-    def apply(self, p: SimParams, *, road_load: RoadLoad | None = None,
+    def apply(self, p: SimParams, *, transmission: str, road_load: RoadLoad | None = None,
               fuel_kgph: np.ndarray | None = None) -> SimParams:
-        """A model's own parameters with the fitted road load and map (or a draw's), then the vehicle effects."""
+        """A model's own parameters (of the gearbox ``transmission``) with the fitted road load and map (or a
+        draw's), the fitted converter where it is that gearbox's, then the vehicle effects."""
         p = self.fitted_map.apply((road_load or self.road_load).apply(p), fuel_kgph)
+        if self.converter is not None:
+            p = self.converter.apply(p, transmission)
         return E.apply_all(p, E.vehicle_effects(self.correlated, p)) if self.correlated else p
 
     def correlated_by(self, accepted, source: Path) -> CampaignParams:
@@ -216,8 +242,30 @@ def read_fitted_map(map_path: Path, fit_path: Path) -> FittedMap:
                      design=B.design_scaled(ns, nt), carry=_carry_index(cells))
 
 
+def read_converter(path: Path) -> FittedConverter:
+    """The converter stage's curve; a curve that the simulator cannot take (speed ratios not rising from 0, a
+    capacity factor not positive, a torque ratio below 1) is refused with the file named."""
+    art = read_table(path, schema="converter", required=("sr", "tr", "k_factor_rpm_per_sqrt_nm", "covered"))
+    t = art.table
+    sr, tr = t["sr"].to_numpy(float), t["tr"].to_numpy(float)
+    k = t["k_factor_rpm_per_sqrt_nm"].to_numpy(float)
+    problem = ("speed ratios do not rise from 0" if sr.size < 2 or sr[0] != 0.0 or np.any(np.diff(sr) <= 0) else
+               "a capacity factor is not a positive number" if not np.all(np.isfinite(k) & (k > 0)) else
+               "a torque ratio is below 1 or missing" if not np.all(np.isfinite(tr) & (tr >= 1.0)) else None)
+    if problem:
+        raise InputDataError(f"the converter curve cannot be simulated: {problem}", path=path,
+                             hint="rerun fmtvproc converter")
+    name = art.config.get("transmission")
+    if not name:
+        raise InputDataError("the converter curve names no transmission (fmtvproc.config)", path=path,
+                             hint="rerun fmtvproc converter")
+    return FittedConverter(transmission=str(name), sr=sr, torque_ratio=tr, k_factor_rpm_per_sqrt_nm=k,
+                           covered=t["covered"].to_numpy(bool))
+
+
 def read_campaign_params(params_dir: Path) -> CampaignParams:
-    """Road load and fuel map of a campaign's ``params/`` folder; a missing file says which stage writes it."""
+    """Road load and fuel map of a campaign's ``params/`` folder, and its converter curve where the converter stage
+    ran (else the configs' curve stays); a missing file says which stage writes it."""
     need = {"roadload.parquet": "fmtvproc coastdown", "bsfc_map.parquet": "fmtvproc bsfc",
             "bsfc_fit.parquet": "fmtvproc bsfc"}
     for name, stage in need.items():
@@ -226,8 +274,12 @@ def read_campaign_params(params_dir: Path) -> CampaignParams:
                                  hint=f"run {stage} first, or use the configs' parameters (--no-fitted)")
     road_load = read_road_load(params_dir / "roadload.parquet")
     fitted_map = read_fitted_map(params_dir / "bsfc_map.parquet", params_dir / "bsfc_fit.parquet")
-    return CampaignParams(road_load=road_load, fitted_map=fitted_map,
-                          sources=tuple(params_dir / n for n in need))
+    sources = tuple(params_dir / n for n in need)
+    converter = None
+    if (params_dir / "converter.parquet").is_file():
+        converter = read_converter(params_dir / "converter.parquet")
+        sources = (*sources, params_dir / "converter.parquet")
+    return CampaignParams(road_load=road_load, fitted_map=fitted_map, sources=sources, converter=converter)
 
 
 def read_correlation(path: Path) -> list[dict]:
