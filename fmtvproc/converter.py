@@ -209,9 +209,9 @@ class Prepared:
     dt_s: float
 
 
-def prepare(table: pd.DataFrame, dl: Driveline, parasitic_idle_nm: float = 0.0, grade=None) -> Prepared:
-    """A decoded test's channels for the estimators (module docstring); ``parasitic_idle_nm`` the accessories'
-    torque at idle (:func:`parasitic_idle_torque`), carried to other engine speeds as a constant power; ``grade``
+def prepare(table: pd.DataFrame, dl: Driveline, parasitic_w: float = 0.0, grade=None) -> Prepared:
+    """A decoded test's channels for the estimators (module docstring); ``parasitic_w`` the accessories' power
+    (:func:`parasitic_idle_power`), a torque of P/ω at every engine speed; ``grade``
     the road's rise per run at each sample (default level: the stage does not take the decoded ``grade_pct``,
     which is the track config's profile, whose 1:42 curves may be banking — configs/tracks/apg_oval.toml — while
     the gap stage measures the climb; a 1:400 climb is 2.5 % of a launch's force)."""
@@ -232,7 +232,7 @@ def prepare(table: pd.DataFrame, dl: Driveline, parasitic_idle_nm: float = 0.0, 
     locked = np.where(np.isfinite(lock), lock, 0.0) > 0.5
     torque = table["engine_torque_nm"].to_numpy(float)
     w = ne / RPM_PER_RAD_S
-    parasitic = parasitic_idle_nm * dl.idle_speed_rpm / np.maximum(ne, 0.5 * dl.idle_speed_rpm)
+    parasitic = parasitic_w / (np.maximum(ne, 0.5 * dl.idle_speed_rpm) / RPM_PER_RAD_S)
     grade = np.zeros_like(v) if grade is None else np.broadcast_to(np.asarray(grade, float), v.shape)
     return Prepared(
         time_s=t, speed_kph=v, accel_mps2=_derivative(v / KPH_PER_MPS, dt), engine_rpm=ne,
@@ -241,9 +241,9 @@ def prepare(table: pd.DataFrame, dl: Driveline, parasitic_idle_nm: float = 0.0, 
         grade=np.where(np.isfinite(grade), grade, 0.0), dt_s=dt)
 
 
-def parasitic_idle_torque(tables: list[pd.DataFrame], dl: Driveline) -> tuple[float, int]:
-    """The engine's net torque where it idles in neutral (gear 0, idle speed ± 150 rpm, pedal released), the
-    median over every such sample of ``tables``, and how many there were (0: none, torque NaN)."""
+def parasitic_idle_power(tables: list[pd.DataFrame], dl: Driveline) -> tuple[float, int]:
+    """The engine's net power [W] where it idles in neutral (gear 0, idle speed ± 150 rpm, pedal released), the
+    median over every such sample of ``tables``, and how many there were (0: none, power NaN)."""
     vals = []
     for t in tables:
         if not {"gear_current", "engine_speed_rpm", "engine_torque_nm"} <= set(t.columns):
@@ -252,7 +252,7 @@ def parasitic_idle_torque(tables: list[pd.DataFrame], dl: Driveline) -> tuple[fl
         ne = t["engine_speed_rpm"].to_numpy(float)
         pedal = t["accel_pedal_pct"].to_numpy(float) if "accel_pedal_pct" in t else np.zeros_like(ne)
         m = (g == 0) & (np.abs(ne - dl.idle_speed_rpm) < 150.0) & (pedal < MIN_PEDAL_PCT)
-        vals.append(t["engine_torque_nm"].to_numpy(float)[m])
+        vals.append((t["engine_torque_nm"].to_numpy(float) * ne / RPM_PER_RAD_S)[m])
     v = np.concatenate(vals) if vals else np.array([])
     v = v[np.isfinite(v)]
     return (float(np.median(v)) if v.size else math.nan), int(v.size)
@@ -610,13 +610,12 @@ def analyse(cycles: list[tuple[str, pd.DataFrame]], others: list[pd.DataFrame], 
             *, torque_step_nm: float, config_lockup_kph: float) -> ConverterResult:
     """The converter stage on a campaign's drive-cycle tests ``cycles`` (test id, decoded table); ``others`` are its
     other decoded tests (coast-downs), read only for the engine idling in neutral (module docstring)."""
-    neutral_nm, n_neutral = parasitic_idle_torque([t for _, t in cycles] + list(others), dl)
-    w_idle = dl.idle_speed_rpm / RPM_PER_RAD_S
+    neutral_w, n_neutral = parasitic_idle_power([t for _, t in cycles] + list(others), dl)
     if n_neutral >= MIN_NEUTRAL_SAMPLES:
-        par_w, source = neutral_nm * w_idle, "neutral idle"
+        par_w, source = neutral_w, "neutral idle"
     else:
         par_w, source = 0.0, "none"
-    prepared = [prepare(t, dl, par_w / w_idle) for _, t in cycles]
+    prepared = [prepare(t, dl, par_w) for _, t in cycles]
     mass = locked_mass(prepared, dl)
     s = pd.concat([samples(p, dl, tid) for p, (tid, _) in zip(prepared, cycles, strict=True)], ignore_index=True)
     outliers = standing_outliers(s)

@@ -317,12 +317,15 @@ def wheel_power(p: SimParams, wot_speed_rpm, wot_torque_nm, transfer_ratio: floa
 FOLLOW_NOTE_PCT = 1.0
 
 
-def model_words(fitted: bool, effects: list) -> str:
+def model_words(fitted: bool, effects: list, converter: str | None = None) -> str:
     """Which model the variants ran on, in words (the CLI's and the report's line); ``effects``: the records
-    of ``CampaignParams.correlated``."""
+    of ``CampaignParams.correlated``; ``converter``: the gearbox the fitted converter curve is for (None: every
+    converter is the configs')."""
     if not fitted:
         return "each variant's model config (--no-fitted)"
     words = "each variant's model config with the campaign's fitted road load and fuel map"
+    words += (f", the converter stage's curve on {converter}" if converter else
+              ", the configs' converter curves (no converter stage result)")
     if not effects:
         return words + " (not correlated: no gap effect carried)"
     return words + ", correlated by the gap stage: " + "; ".join(

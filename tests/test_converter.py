@@ -3,7 +3,8 @@
 - The independent truck (``fmtvproc.synth.truck``): its converter is K = K_stall / √(1 - (SR/SR_c)^p) with a
   torque ratio falling linearly to 1 at SR_c, stall K 56-70, SR_c 0.82-0.9, p 3-5 drawn per seed — neither the
   configs' table (the fallback) nor the fit's local lines. Its engine inertia, gearbox inertias, efficiencies and
-  mass differ from the configs' by up to ±3 %, ±10 %, ±0.5 % and ±0.5 %; its lock-up clutch engages over 0.3-0.6 s.
+  mass differ from the configs' by up to ±3 %, ±10 %, ±0.5 % and ±0.5 %; its lock-up clutch engages over 0.3-0.6 s;
+  the campaign carries the minute of neutral idle its coast-downs would show (the accessories' load).
   The stage reads it through the configs, as on a real truck.
 - The shipped sample (made by the analysis simulator): its converter is the configs' curve scaled to a stall K of
   its own (truth.toml ``converter_k_factor``), with a 3.5 kW accessory that the coast-downs' neutral idle shows and
@@ -52,7 +53,8 @@ def _independent(seed: int, hidden=()):
     rl = c.road_load
     dl = C.Driveline.from_configs(veh, box, eng, (rl["f0_n"], rl["f1_n_per_kph"],
                                                  rl["f2_mech_n_per_kph2"] + rl["f2_aero_n_per_kph2"]))
-    r = C.analyse([(t.test, t.table) for t in c.tests], [], dl, curve, torque_step_nm=0.01 * eng.reference_torque_nm,
+    r = C.analyse([(t.test, t.table) for t in c.tests], [c.neutral_idle], dl, curve,
+                  torque_step_nm=0.01 * eng.reference_torque_nm,
                   config_lockup_kph=box.torque_converter.lockup_speed_kph)
     return c.truck, r
 
@@ -77,13 +79,16 @@ def _errors(truck, r):
 
 
 @pytest.mark.parametrize(("seed", "hidden"), [(230, ()), (231, ()), (232, ("payload",)), (233, ("tc_lockup",)),
-                                              (234, ("head_wind",))])
+                                              (234, ("head_wind",)), (235, ("accessory",)), (236, ("accessory",))])
 def test_recovers_the_independent_trucks_converter(seed, hidden):
     truck, r = _independent(seed, hidden)
     k_rel, tr_rel, z = _errors(truck, r)
     cur = r.curve
     covered = cur.loc[cur["covered"], "sr"]
-    assert covered.min() <= 0.2 and covered.max() >= 0.6, f"covered SR {covered.min()}-{covered.max()}"
+    # stands in drive give K at stall; the launches (in 2nd, locking up at 6-9 km/h) cover 0.4-0.65 at least (below
+    # 0.4 some trucks pass in a tenth of a second per launch, too few samples for a node)
+    assert bool(cur["covered_k"].iloc[0]) and covered.min() <= 0.4 and covered.max() >= 0.65, \
+        f"covered SR {covered.min()}-{covered.max()}"
     assert np.abs(k_rel).max() <= 0.05, f"K errors {np.round(100 * k_rel, 1).tolist()} %"
     tr_sr = cur.loc[cur["covered_tr"], "sr"].to_numpy()
     assert np.abs(tr_rel[tr_sr >= 0.35]).max() <= 0.10, f"TR errors {np.round(100 * tr_rel, 1).tolist()} %"
@@ -97,7 +102,10 @@ def test_recovers_the_independent_trucks_converter(seed, hidden):
         assert abs(lock.loc[2, "lockup_kph"] - truck.lockup_kph[1]) <= 0.5
     else:  # a lock-up delayed past the upshift: 2nd gear never locks, and the stage does not make one up
         assert lock.loc[2, "n_lockups"] == 0 and math.isnan(lock.loc[2, "lockup_kph"])
-    assert r.parasitic_source == "none" and not r.left_out
+    # the accessories' load from the neutral idle a campaign's coast-downs show, within the torque's resolution at
+    # idle (11.7 N·m at about 80 rad/s: 0.95 kW)
+    assert r.parasitic_source == "neutral idle" and not r.left_out
+    assert abs(r.parasitic_w - truck.accessory_w) <= 950.0
 
 
 @pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="20 campaigns (about a minute); FMTVPROC_SLOW=1")

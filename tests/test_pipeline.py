@@ -156,17 +156,18 @@ def test_make_reruns_exactly_what_depends_on_a_touched_file(tmp_path):
                               cwd=tmp_path, env=env)
     assert question.returncode == 0  # make -q: everything is up to date
     touch(folder / "021709_0005_lapdaq.csv.gz")  # a drive-cycle test
-    assert make() == ["bsfc", "decode/021709_0005", "economy", "gap", "report", "shifts", "variants"]
+    assert make() == ["bsfc", "converter", "decode/021709_0005", "economy", "gap", "report", "shifts", "variants"]
     touch(folder / "021809_0001.log.gz")  # a coast-down test
-    assert make() == ["coastdown", "decode/021809_0001", "gap", "report", "variants"]
+    # a coast-down's neutral idle is the accessories' load the converter stage takes off the pump
+    assert make() == ["coastdown", "converter", "decode/021809_0001", "gap", "report", "variants"]
     touch(folder / "weather_20090219.csv")  # the weather of four drive-cycle tests
-    assert make() == ["bsfc", "decode/021909_0001", "decode/021909_0003", "decode/021909_0004",
+    assert make() == ["bsfc", "converter", "decode/021909_0001", "decode/021909_0003", "decode/021909_0004",
                       "decode/021909_0006", "economy", "gap", "report", "shifts", "variants"]
     touch(configs / "fuels" / "df2.toml")  # any config may matter to a parameter stage, none to decode
     assert make() == sorted(n for n in every if not n.startswith("decode/"))
     assert make("coastdown") == []
     (tmp_path / "build" / "camp" / "params" / "roadload.parquet").unlink()  # a lost artifact is remade
-    assert make() == ["coastdown", "gap", "report", "variants"]
+    assert make() == ["coastdown", "converter", "gap", "report", "variants"]
 
 
 def _files(folder: Path) -> dict[str, bytes]:

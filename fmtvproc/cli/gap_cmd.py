@@ -164,7 +164,9 @@ def gap(
     rep = G.analyse(p, tests, sim_model.driver, sim_model.time_step_s, sim_model.fuel.density_kg_per_l, trk,
                     progress=progress, workers=workers)
     src = artifacts.source_entries([*used, *sources, sim_model.path])
-    config = {"model": sim_model.name, "fitted": fitted, "primary_cycle": rep.primary_cycle,
+    fitted_converter = bool(campaign and campaign.converter and campaign.converter.transmission == box)
+    config = {"model": sim_model.name, "fitted": fitted, "converter": "fitted" if fitted_converter else "configs",
+              "primary_cycle": rep.primary_cycle,
               "settings": G.GapSettings().__dict__}
     accepted = [a.as_dict() for a in rep.search.accepted]
     cand = rep.search.candidates.copy()
@@ -206,7 +208,7 @@ def gap(
                "unexplained": rep.unexplained, "anomalies": rep.anomalies,
                "model_config": str(model_path) if model_path else None,
                "artifacts": [str(w) for w in written], "figure": str(figure)}
-    lines = []
+    lines = [f"converter: {'the converter stage' if fitted_converter else 'the configs'}' curve on {box}"]
     for c, b in before.items():
         a = after[c]
         lines.append(f"{c} ({b['tests']} tests): measured {b['fuel_measured_g']:.1f} g, model {b['fuel_model_g']:.1f}"

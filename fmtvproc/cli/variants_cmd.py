@@ -88,9 +88,10 @@ def variants(
     inputs = [cfg.path, *(m.path for m in models.values()), *(c.path for c in drive_cycles.values()), *sources,
               *(s.path for s in printed.values())]
     src = artifacts.source_entries(dict.fromkeys(inputs))
+    converter = campaign.converter.transmission if campaign is not None and campaign.converter is not None else None
     config = {"study": cfg.name, "baseline": cfg.baseline, "optimize_cycle": cfg.optimize_cycle,
               "cycles": list(drive_cycles), "draws": cfg.draws if campaign else 0, "seed": cfg.seed,
-              "fitted": fitted, "correlated": effects}
+              "fitted": fitted, "correlated": effects, "converter": converter}
     points, iterations, curves = V.optimizer_tables(setups)
     # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
     figures = []
@@ -110,7 +111,7 @@ def variants(
     written = [
         artifacts.write_table(table, folder / "variants.parquet", schema="variants/1", sources=src, config=config,
                               meta={"notes": notes, "band_pct": list(V.BAND_PCT),
-                                    "model": V.model_words(fitted, effects)}),
+                                    "model": V.model_words(fitted, effects, converter)}),
         artifacts.write_table(V.schedules_table(setups), folder / "variants_schedules.parquet",
                               schema="variant_schedules/1", sources=src, config=config),
         artifacts.write_table(points, folder / "variants_optimizer.parquet", schema="optimizer_points/1",
@@ -129,7 +130,7 @@ def variants(
                "readings": readings.to_dict(orient="records"), "notes": notes,
                "optimizations": {n: s.optimization.summary() for n, s in setups.items() if s.optimization},
                "artifacts": [str(w) for w in written], "figures": [str(f) for f in figures]}
-    lines = [f"model: {V.model_words(fitted, effects)}"]
+    lines = [f"model: {V.model_words(fitted, effects, converter)}"]
     for cname, t in table.groupby("cycle", sort=False):
         lines.append(f"{cname}: against {cfg.baseline} ({t[t.variant == cfg.baseline].fuel_g.iloc[0]:.1f} g)")
         lines.append(f"  {'variant':12s} {'fuel g':>8s} {'Δ g':>8s} {'reduction %':>12s} {'band %':>15s} "

@@ -15,7 +15,9 @@ whose parameters differ from the configs' the way a real truck's do:
 - per test: the weather (5-25 °C, 92-98 kPa), a start position on the oval, a driver of its own (PID with
   feed-forward, 0.1-0.4 s reaction), the tyres' state (rolling resistance × N(1, 1 %)), a stand of 0-120 s
   before the cycle starts and 10-60 s after it ends (the cycle's start is in no channel);
-- optionally one test with a dragging brake (250-600 N) — the test's own fault.
+- optionally one test with a dragging brake (250-600 N) — the test's own fault;
+- a minute of the engine idling in neutral (``Campaign.neutral_idle``): what the coast-downs, which coast in
+  neutral, show of the engine (its friction, accessories and losses) in a campaign that has them.
 
 Hidden effects (``HIDDEN``) are the truck's own physics switched on; ``OUTSIDE`` are effects the gap's library
 has no candidate for. The tables carry the decoded channels (DESIGN.md §3 names and resolutions: SPN 513/514
@@ -54,6 +56,8 @@ HIDDEN = {
     "rr_warmup": ("amplitude", 0.2, 0.5),
     "tc_lockup": ("delay_kph", 4.0, 10.0),  # 2nd gear locks up this much later than the truck's own speed
 }
+#: [s] the engine idling in neutral that the campaign's coast-downs would show (they coast in neutral)
+NEUTRAL_IDLE_S = 60.0
 #: [m] the distance over which the gap states the tyres' warm-up as a mean rise (its ``mean_rise_10km``)
 WARMUP_MEAN_OVER_M = 10_000.0
 #: effects no candidate of the gap's library has: an engine loss growing with speed squared
@@ -78,6 +82,8 @@ class Campaign:
     tests: list
     road_load: dict  # what the coast-down stage gives: f0_n, f1_n_per_kph, f2_mech_n_per_kph2, f2_aero_n_per_kph2
     faulty_test: str | None = None
+    #: what the coast-downs show of the engine: a minute idling in neutral (decoded channels)
+    neutral_idle: pd.DataFrame | None = None
 
 
 def draw_truck(rng: np.random.Generator) -> TR.Truck:
@@ -246,5 +252,9 @@ def campaign(seed: int, hidden: tuple[str, ...] = (), *, n_tests: int = 3, cycle
     road_load = {"f0_n": truck.rolling_a_n * err[0], "f1_n_per_kph": truck.rolling_b_n_per_kph * err[1],
                  "f2_mech_n_per_kph2": truck.mech_c_n_per_kph2 * err[2],
                  "f2_aero_n_per_kph2": 0.5 * rho_ref * truck.frontal_area_m2 * truck.cd_zero_yaw / 3.6**2 * err[3]}
+    # a stream of its own, so the tests are the same with or without it
+    idle_rng = np.random.default_rng([18, seed, 3])
+    neutral = decoded_channels(truck, TR.idle_in_neutral(truck, NEUTRAL_IDLE_S), idle_rng, temp, baro,
+                               track.lap_length_m, 0.0)
     return Campaign(seed=seed, truck=truck, hidden=truths, tests=tests, road_load=road_load,
-                    faulty_test=tests[faulty].test if fault else None)
+                    faulty_test=tests[faulty].test if fault else None, neutral_idle=neutral)

@@ -145,6 +145,57 @@ def _eta(rpm, t_ind, peak, curv, part, part_t):
 
 
 @njit(cache=True)
+def _governor(rpm, idle, load):
+    """The idle governor's indicated torque [N·m] at ``rpm`` against the engine's own ``load`` (friction,
+    accessories, losses): it carries the load below idle + 150 rpm and pushes up below idle + 20."""
+    if rpm >= idle + 150.0:
+        return 0.0
+    return load * min(1.0, (idle + 150.0 - rpm) / 150.0) + 4.0 * max(idle + 20.0 - rpm, 0.0)
+
+
+@njit(cache=True)
+def _idle_loop(n, stride, dt, j_eng, idle, fr0, fr1, fr2, acc_w, loss_c, eta_peak, eta_curv, eta_part, eta_part_t):
+    out = np.zeros((n // stride + 1, 4))
+    we = idle * RAD_S_PER_RPM
+    k_out = 0
+    for i in range(n):
+        rpm = we / RAD_S_PER_RPM
+        t_fr = fr0 + fr1 * rpm / 1000.0 + fr2 * (rpm / 1000.0) ** 2
+        t_acc = acc_w / max(we, 1.0)
+        t_loss = loss_c * (rpm / 1000.0) ** 2
+        t_ind = _governor(rpm, idle, t_fr + t_acc + t_loss)
+        fuel = t_ind * we / (_eta(rpm, t_ind, eta_peak, eta_curv, eta_part, eta_part_t) * LHV_J_PER_KG) * 3600.0
+        we += (t_ind - t_fr - t_acc - t_loss) / j_eng * dt
+        if i % stride == 0:
+            out[k_out, 0] = we / RAD_S_PER_RPM
+            out[k_out, 1] = t_ind
+            out[k_out, 2] = t_fr
+            out[k_out, 3] = fuel
+            k_out += 1
+    return out[:k_out]
+
+
+def idle_in_neutral(truck: Truck, duration_s: float) -> pd.DataFrame:
+    """The truck standing in neutral with its engine idling for ``duration_s`` (as in a coast-down, which coasts in
+    neutral): a 10 Hz table of the true channels of ``drive`` (the converter's turbine spins free: no load on the
+    engine but its own friction, accessories and losses)."""
+    n = int(round(duration_s / STEP_S))
+    fr = truck.friction_nm
+    o = _idle_loop(n, int(round(OUTPUT_S / STEP_S)), STEP_S, truck.engine_inertia_kgm2, truck.idle_speed_rpm, fr[0],
+                   fr[1], fr[2], truck.accessory_w, truck.speed_loss_nm_per_krpm2, truck.eta_peak,
+                   truck.eta_speed_curvature, truck.eta_part_load, truck.eta_part_load_torque_nm)
+    k = len(o)
+    zeros = np.zeros(k)
+    table = pd.DataFrame({
+        "time_s": np.round(np.arange(k) * OUTPUT_S, 6), "vehicle_speed_kph": zeros, "engine_speed_rpm": o[:, 0],
+        "indicated_torque_nm": o[:, 1], "friction_torque_nm": o[:, 2], "accel_pedal_pct": zeros,
+        "brake_force_n": zeros, "fuel_kgph": o[:, 3], "gear_selected": np.zeros(k, np.int64),
+        "gear_current": np.zeros(k, np.int64), "tc_lockup": np.zeros(k, np.int64), "distance_m": zeros,
+        "grade": zeros, "coupling_mode": np.zeros(k, np.int64)})
+    return table
+
+
+@njit(cache=True)
 def _loop(target_kph, stride, dt, mass, j_wheel, radius, axle, eta_axle, brake_cap, roll_a, roll_b, mech_c,
           roll_factor, aero_k, cd_gain, wind_x, wind_y, lap_len, lap_heading, lap_grade, x0, head_wind,
           warm_amp, warm_m, drag_n, j_eng, idle, max_rpm, wot_n, wot_t, fr0, fr1, fr2, eta_peak, eta_curv,
@@ -216,9 +267,7 @@ def _loop(target_kph, stride, dt, mass, j_wheel, radius, axle, eta_axle, brake_c
         t_loss = loss_c * (rpm / 1000.0) ** 2
         t_wot = _interp(rpm, wot_n, wot_t)
         # --- engine: pedal or idle governor; overrun with a threshold and a delay for the cut-off
-        gov = 0.0
-        if rpm < idle + 150.0:
-            gov = (t_fr + t_acc + t_loss) * min(1.0, (idle + 150.0 - rpm) / 150.0) + 4.0 * max(idle + 20.0 - rpm, 0.0)
+        gov = _governor(rpm, idle, t_fr + t_acc + t_loss)
         t_ind = max(pedal / 100.0 * (t_wot + t_fr), gov)
         fuel = 0.0
         if pedal <= 0.0 and gov <= 0.0:
