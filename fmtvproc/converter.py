@@ -391,9 +391,9 @@ def _node_stats(sr: np.ndarray, y: np.ndarray, weight: np.ndarray, cluster: np.n
 
 def _local_linear(s: np.ndarray) -> np.ndarray:
     """The fit's value at its node from the sums ``s`` (..., 5); the slope is held near zero where the samples have
-    no spread in speed ratio (a ridge of 0.001² in SR), NaN where there is no weight."""
+    no spread in speed ratio (a ridge of 0.01² in SR), NaN where there is no weight."""
     s0, s1, s2, t0, t1 = np.moveaxis(s, -1, 0)
-    s2r = s2 + 1e-6 * s0
+    s2r = s2 + 1e-4 * s0
     det = s0 * s2r - s1 * s1
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(s0 > 0, (s2r * t0 - s1 * t1) / det, np.nan)

@@ -36,6 +36,8 @@ TABLES = {
     "bsfc_fit": ("params/bsfc_fit.parquet", "bsfc_fit", "bsfc"),
     "bsfc_map": ("params/bsfc_map.parquet", "bsfc_map", "bsfc"),
     "shift_schedule": ("params/shift_schedule.parquet", "shift_schedule", "shifts"),
+    "converter": ("params/converter.parquet", "converter", "converter"),
+    "driveline": ("params/driveline.parquet", "driveline", "converter"),
     "gap_per_test": ("gap/gap_per_test.parquet", "gap_per_test", "gap"),
     "gap_accepted": ("gap/accepted.parquet", "gap_accepted", "gap"),
     "gap_windows": ("gap/windows.parquet", "gap_windows", "gap"),
@@ -630,7 +632,62 @@ def _shifts(inp: ReportInputs, study: StudyTables) -> Section:
     note = (f"Study values from configs/shift_schedules/{sched.config}.toml; the speeds the campaign mines are the "
             "mean vehicle speed at the shift request.")
     return Section("shifts", title, PRESENT, (), (), (comparison("Shift speeds per gear pair", rows, note=note),),
-                   _figures_under(inp, "params/figures/"))
+                   _figures_under(inp, "params/figures/", exclude=("converter",)))
+
+
+def _converter(inp: ReportInputs, study: StudyTables) -> Section:
+    title = "Torque converter (study §5.2.2, Figure 20)"
+    got, missing = _present(inp, ("converter", "driveline"))
+    if "converter" not in got:
+        return Section("converter", title, MISSING, missing)
+    art = got["converter"]
+    t, meta, sv = art.table, art.meta, study.values
+    both = t[t["covered"].astype(bool)]
+    lowest = both.iloc[0] if len(both) else None
+    rows = [Row("speed ratios the launches cover (K and TR)", "",
+                f"{fmt(_f(both['sr'].min()), 2)}–{fmt(_f(both['sr'].max()), 2)}" if len(both) else "none", None, 0,
+                "beyond them the configs' assumed shape, scaled to the nearest covered node")]
+    if bool(t["covered_k"].iloc[0]):
+        rows.append(Row("capacity factor K at stall (SR 0)", "rpm/√(N·m)", _f(t["k_factor_rpm_per_sqrt_nm"].iloc[0]),
+                        None, 1, f"± {fmt(_f(t['k_factor_se_rpm_per_sqrt_nm'].iloc[0]), 1)}; the configs assume "
+                                 f"{fmt(_f(t['config_k_factor_rpm_per_sqrt_nm'].iloc[0]), 1)} (Figure 20 is not "
+                                 "tabulated)"))
+    if lowest is not None:
+        rows.append(Row(f"torque ratio at SR {fmt(_f(lowest['sr']), 2)} (the lowest covered)", "", _f(lowest["tr"]),
+                        None, 3, f"± {fmt(_f(lowest['tr_se']), 3)}; the configs assume "
+                                 f"{fmt(_f(lowest['config_tr']), 3)}"))
+    rows.append(Row("stall torque ratio (SR 0)", "", _f(t["tr"].iloc[0]), sv.get("converter.stall_torque_ratio"), 3,
+                    "measured" if bool(t["covered_tr"].iloc[0]) else
+                    "not measured (a stand's wheel force is the brakes'): the configs' shape, scaled", compare=False))
+    if "driveline" in got:
+        d = got["driveline"].table
+        locked = d[d["n_lockups"] > 0]
+        for r in locked.itertuples():
+            rows.append(Row(f"lock-up speed, gear {r.gear}", "km/h", _f(r.lockup_kph),
+                            sv.get("converter.lockup_speed_kph"), 2,
+                            f"{r.n_lockups} lock-ups; the flag rises at {fmt(_f(r.lockup_flag_kph), 2)} km/h"))
+    rows.append(Row("output mass from the locked accelerations", "kg", _f(meta.get("output_mass_kg")),
+                    sv.get("road_load.effective_mass_kg"), 0, f"± {fmt(_f(meta.get('output_mass_se_kg')), 0)}; "
+                                                             "used for the torque ratio only"))
+    source = meta.get("parasitic_source")
+    rows.append(Row("accessories' load taken off the pump", "kW", _f(meta.get("parasitic_w")) / 1000.0, None, 2,
+                    "from the engine idling in neutral (the coast-downs)" if source == "neutral idle" else
+                    "none known: no test idles in neutral; an accessory reads as converter load"))
+    left = meta.get("left_out") or {}
+    rows.append(Row("tests left out of the curve", "", "; ".join(f"{k}: {v}" for k, v in left.items()) or "none",
+                    None, 0))
+    curve_rows = tuple(
+        (fmt(_f(r.sr), 2), fmt(_f(r.k_factor_rpm_per_sqrt_nm), 1), fmt(_f(r.k_factor_se_rpm_per_sqrt_nm), 1),
+         fmt(_f(r.tr), 3), fmt(_f(r.tr_se), 3), fmt(_f(r.config_k_factor_rpm_per_sqrt_nm), 1), fmt(_f(r.config_tr), 3),
+         f"{r.source_k} / {r.source_tr}") for r in t.itertuples())
+    curve = Table("The curve the model uses", ("SR", "K", "K SE", "TR", "TR SE", "configs' K", "configs' TR",
+                                               "source (K / TR)"), curve_rows,
+                  note="K in rpm/√(N·m); SE the standard error (bootstrap over launches and stands, with the torque's "
+                       "resolution, the efficiency and the climb); the simulator, gap and variants take this curve "
+                       "on the gearbox it was measured on", collapsed=True)
+    status = PRESENT if not missing else PARTIAL
+    return Section("converter", title, status, missing, (), (comparison("Converter from the campaign", rows), curve),
+                   _figures_under(inp, "params/figures/converter"))
 
 
 def _simulations(inp: ReportInputs, study: StudyTables) -> Section:
@@ -952,11 +1009,13 @@ def _provenance(inp: ReportInputs, study: StudyTables) -> Section:
 
 
 SECTIONS = (("overview", _overview), ("road_load", _road_load), ("coastdown_times", _coastdown_times),
-            ("fuel_economy", _fuel_economy), ("bsfc", _bsfc), ("shifts", _shifts), ("simulations", _simulations),
+            ("fuel_economy", _fuel_economy), ("bsfc", _bsfc), ("shifts", _shifts), ("converter", _converter),
+            ("simulations", _simulations),
             ("gap", _gap), ("amt", _amt))
 _SECTION_TABLES = {"road_load": ("roadload", "roadload_runs", "anemometer"), "coastdown_times": ("coastdown_check",),
                    "fuel_economy": ("fuel_economy",), "bsfc": ("bsfc_fit", "bsfc_map"),
-                   "shifts": ("shift_schedule",), "gap": ("gap_per_test", "gap_accepted", "gap_windows"),
+                   "shifts": ("shift_schedule",), "converter": ("converter", "driveline"),
+                   "gap": ("gap_per_test", "gap_accepted", "gap_windows"),
                    "amt": ("variants", "variant_schedules")}
 
 

@@ -206,8 +206,8 @@ def test_make_and_batch_give_the_same_bytes(tmp_path):
     proc = subprocess.run(cmd, cwd=by_make, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     ran = sorted(re.findall(r"--campaign \S+ (\S+)(?: --csv --tests (\S+))?", proc.stdout))
-    assert ran == [("bsfc", ""), ("decode", "021709_0003"), ("economy", ""), ("gap", ""), ("report", ""),
-                   ("shifts", ""), ("variants", "")]
+    assert ran == [("bsfc", ""), ("converter", ""), ("decode", "021709_0003"), ("economy", ""), ("gap", ""),
+                   ("report", ""), ("shifts", ""), ("variants", "")]
     assert _files(by_make / "build" / "camp") == b  # rebuilt, the same bytes again
 
 

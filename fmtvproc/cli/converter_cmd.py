@@ -88,7 +88,7 @@ def converter(
             "config_output_mass_kg": r.mass.config_output_mass_kg, "mass_samples": r.mass.n_samples,
             "parasitic_w": r.parasitic_w, "parasitic_source": r.parasitic_source,
             "neutral_idle_samples": r.neutral_samples, "converter_samples": int(len(r.samples)),
-            "roadload": str(rl_path), "left_out": r.left_out}
+            "left_out": r.left_out}
     config = {"transmission": box.name, "vehicle": vehicle.name, "tests": sorted(t for t, _ in cycles)}
     sources = artifacts.source_entries([*used, *other_paths, rl_path])
     # the figure before the tables: make's targets are the tables, so a step stopped in between is redone

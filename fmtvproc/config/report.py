@@ -18,6 +18,7 @@ from types import MappingProxyType
 from fmtvproc.config.registry import resolve
 from fmtvproc.config.shift_schedule import ShiftSchedule, load_shift_schedule
 from fmtvproc.config.toml_node import Node
+from fmtvproc.config.transmission import load_transmission
 from fmtvproc.config.variants import load_variant_study
 from fmtvproc.config.vehicle import load_vehicle
 
@@ -153,6 +154,14 @@ def load_study_tables(ref: str | Path = "study_tables") -> StudyTables:
                       ("f2_n_per_kph2", "road_load_f2_n_per_kph2")):
         origin = vehicle.provenance[f"road_load.{key}"]
         values[f"road_load.{key}"] = StudyValue(getattr(vehicle, attr), origin.text)
+
+    # the vehicle's converter as the study names it (study §3.1 stall ratio, §5.2.2 lock-up speed)
+    box = load_transmission(vehicle.transmission)
+    if box.torque_converter is not None:
+        configs.append(("transmissions", box.path))
+        for key in ("stall_torque_ratio", "lockup_speed_kph"):
+            origin = box.provenance[f"torque_converter.{key}"]
+            values[f"converter.{key}"] = StudyValue(getattr(box.torque_converter, key), origin.text)
 
     measured_name = reuse.string("measured_schedule")
     measured = load_shift_schedule(measured_name)
