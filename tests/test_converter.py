@@ -216,3 +216,15 @@ def test_lockup_speed_is_where_the_clutch_pulls_the_engine_down_not_where_the_fl
     assert got.loc[2, "n_lockups"] == 1
     assert abs(got.loc[2, "lockup_kph"] - 6.0) <= 0.31  # one 10 Hz sample: 0.3 km/h
     assert abs(got.loc[2, "lockup_flag_kph"] - 7.5) <= 0.31
+
+
+def test_a_missing_road_load_is_one_line_naming_the_stage_to_run(sample_params, tmp_path, capsys):
+    from fmtvproc.cli.main import run
+
+    out, _ = sample_params
+    decoded = sorted(str(f) for f in (out / "decoded").glob("*.parquet"))
+    missing = tmp_path / "nowhere" / "roadload.parquet"
+    assert run(["converter", *decoded, "--roadload", str(missing), "--out", str(tmp_path / "p")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(missing) in err[0] and "fmtvproc coastdown" in err[0]
+    assert not (tmp_path / "p").exists()

@@ -178,3 +178,41 @@ def test_a_gap_run_on_the_configs_parameters_does_not_correlate_the_fitted_model
     artifacts.write_table(pd.DataFrame({"effect": ["accessory"]}), path, schema="gap_accepted/1",
                           config={"fitted": True}, meta={"accepted": ACCEPTED})
     assert F.read_correlation(path) == ACCEPTED
+
+
+def _converter_artifact(path, transmission="allison_3700sp", **over):
+    sr = np.array([0.0, 0.3, 0.6, 0.85, 0.98])
+    cols = {"sr": sr, "tr": np.array([1.9, 1.6, 1.3, 1.0, 1.0]),
+            "k_factor_rpm_per_sqrt_nm": np.array([60.0, 61.0, 65.0, 85.0, 300.0]),
+            "covered": np.array([True, True, True, False, False])}
+    cols.update(over)
+    artifacts.write_table(pd.DataFrame(cols), path, schema="converter/1", config={"transmission": transmission})
+    return path
+
+
+def test_the_fitted_converter_goes_to_the_gearbox_it_was_measured_on_only(tmp_path):
+    """The converter stage's curve replaces the configs' on the Allison model; the AMT models (no converter) and any
+    other gearbox keep their own; the campaign lists the file it read."""
+    _roadload(tmp_path / "roadload.parquet")
+    c = _campaign(tmp_path)
+    conv = F.read_converter(_converter_artifact(tmp_path / "converter.parquet"))
+    c = F.CampaignParams(road_load=c.road_load, fitted_map=c.fitted_map, sources=(), converter=conv)
+    allison = load_sim_model("fmtv_allison_baseline")
+    p = c.apply(allison.params(), transmission=allison.parts.transmission.name)
+    np.testing.assert_array_equal(p.tc_capacity_factor, [60.0, 61.0, 65.0, 85.0, 300.0])
+    np.testing.assert_array_equal(p.tc_torque_ratio, [1.9, 1.6, 1.3, 1.0, 1.0])
+    zf = load_sim_model("fmtv_zf_base_fd")
+    own = zf.params()
+    q = c.apply(own, transmission=zf.parts.transmission.name)
+    np.testing.assert_array_equal(q.tc_capacity_factor, own.tc_capacity_factor)
+
+
+def test_a_converter_curve_the_simulator_cannot_take_is_refused_with_the_file(tmp_path):
+    for name, over in (("sr", {"sr": np.array([0.1, 0.3, 0.6, 0.85, 0.98])}),
+                       ("k", {"k_factor_rpm_per_sqrt_nm": np.array([60.0, -1.0, 65.0, 85.0, 300.0])}),
+                       ("tr", {"tr": np.array([1.9, 1.6, 1.3, 0.9, 1.0])})):
+        path = _converter_artifact(tmp_path / f"{name}.parquet", **over)
+        with pytest.raises(InputDataError, match=f"{name}.parquet.*cannot be simulated"):
+            F.read_converter(path)
+    with pytest.raises(InputDataError, match="names no transmission"):
+        F.read_converter(_converter_artifact(tmp_path / "none.parquet", transmission=""))
