@@ -157,14 +157,15 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
             out("sim", [f"{model}_{SIMULATE_CYCLE}"]))
     if runs and cycles:
         fitted = [*roadload, *fuel_map, *schedule]
+        converter: tuple[str, ...] = ()
         if load_transmission(vehicle.transmission).torque_converter is not None:
             # the converter from the drive cycles, through the road load; the coast-downs for the neutral idle
             converter = out("params", CONVERTER_TABLES)
             add("converter", "converter", ("converter",), [*cycles, *runs, *roadload, *configs], converter)
-            fitted += converter
+        # the gap keeps the configs' converter curve (docs/converter.md); the variants take the fitted one
         add("gap", "gap", ("gap",), [*cycles, *fitted, *configs], out("gap", GAP_TABLES))
         # the variants run on the model the gap correlated (its accepted vehicle effects)
-        add("variants", "variants", ("variants",), [*fitted, *out("gap", ["accepted"]), *configs],
+        add("variants", "variants", ("variants",), [*fitted, *converter, *out("gap", ["accepted"]), *configs],
             out("sim", VARIANTS_TABLES))
     add("report", "report", ("report",), [*raw_files, *made_by, *configs], out("report", REPORT_FILES, suffix=""))
     return Plan(campaign=paths.name, ref=ref, manifest=manifest_path, configs=configs, steps=tuple(steps))

@@ -268,8 +268,8 @@ def bench_coastdown(n_runs: int = 50) -> dict:
 
 
 def _sample_params(tmp: str) -> tuple[Path, list[str]]:
-    """The shipped campaign decoded into ``tmp`` and through coastdown, bsfc and shifts: (params folder, decoded
-    tables)."""
+    """The shipped campaign decoded into ``tmp`` and through coastdown, bsfc, shifts and converter: (params
+    folder, decoded tables)."""
     import contextlib
     import io
 
@@ -284,7 +284,52 @@ def _sample_params(tmp: str) -> tuple[Path, list[str]]:
                     str(params), "--no-figures"]) == 0
         assert run(["bsfc", *decoded, "--out", str(params)]) == 0
         assert run(["shifts", *decoded, "--out", str(params)]) == 0
+        assert run(["converter", *decoded, "--roadload", str(params / "roadload.parquet"), "--out", str(params)]) == 0
     return params, decoded
+
+
+def bench_converter(repeats: int = 5) -> dict:
+    """Issue 22: the converter stage on the shipped campaign (its computation, ``converter.analyse``, and the whole
+    command with its figure and tables), against reading the decoded tables it needs with plain pyarrow."""
+    import contextlib
+    import io
+
+    import numpy as np
+
+    from fmtvproc import converter as C
+    from fmtvproc.cli.main import run
+    from fmtvproc.config import load_engine, load_transmission, load_vehicle
+    from fmtvproc.sim.fitted import read_road_load
+
+    with tempfile.TemporaryDirectory() as tmp:
+        params, decoded = _sample_params(tmp)
+        arts = [artifacts.read_table(f) for f in decoded]
+        cycles = [(a.config["test"], a.table) for a in arts if a.config.get("kind") == "drive_cycle"]
+        others = [a.table for a in arts if a.config.get("kind") != "drive_cycle"]
+        veh = load_vehicle(arts[0].config["vehicle"])
+        box, eng = load_transmission(veh.transmission), load_engine(veh.engine)
+        rl = read_road_load(params / "roadload.parquet")
+        dl = C.Driveline.from_configs(veh, box, eng, (rl.f0_n, rl.f1_n_per_kph,
+                                                      rl.f2_mech_n_per_kph2 + rl.f2_aero_n_per_kph2))
+        tc = box.torque_converter
+        curve = C.ConfigCurve(np.asarray(tc.speed_ratio), np.asarray(tc.torque_ratio),
+                              np.asarray(tc.capacity_factor_rpm_per_sqrt_nm))
+
+        def analyse():
+            C.analyse(cycles, others, dl, curve, torque_step_nm=0.01 * eng.reference_torque_nm,
+                      config_lockup_kph=tc.lockup_speed_kph)
+
+        def command():
+            with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                assert run(["converter", *decoded, "--roadload", str(params / "roadload.parquet"), "--out",
+                            str(Path(tmp, "conv"))]) == 0
+
+        def baseline():
+            for f in decoded:
+                pq.read_table(f).to_pandas()
+
+        return {"tests": len(cycles), "analyse_s": median_s(analyse, repeats), "command_s": median_s(command, 3),
+                "baseline_s": median_s(baseline, repeats)}
 
 
 def bench_gap(repeats: int = 3) -> dict:
@@ -414,6 +459,11 @@ def main() -> None:
           "run/day/campaign, analytical check): "
           f"{cd['full_s']:.2f} s median of 5 (issue 6: under 2 s) vs one numpy quadratic per run "
           f"{cd['baseline_s'] * 1e3:.1f} ms: ratio {cd['full_s'] / cd['baseline_s']:.0f}x")
+    cv = bench_converter()
+    print(f"converter on the sample campaign ({cv['tests']} drive cycles and the coast-downs' neutral idle: samples, "
+          f"output mass, curve with 400 bootstrap resamples, lock-up): {cv['analyse_s']:.2f} s median of 5, the "
+          f"command with its figure and tables {cv['command_s']:.2f} s, vs reading the decoded tables with pyarrow "
+          f"{cv['baseline_s']:.2f} s: ratio {cv['analyse_s'] / cv['baseline_s']:.1f}x")
     gp = bench_gap()
     print(f"gap on the sample campaign ({gp['tests']} FTP-72 tests, search to 'nothing passes', before/after, "
           f"windows, artifacts, figure): {gp['gap_s']:.1f} s median of 3 on 2 threads (issue 18: at most 60 s; "

@@ -1,8 +1,7 @@
 """The new user's workflow on an independent-truth campaign (``fmtvproc.synth.independent``), for the tests:
 the analysis model from the configs, the campaign's road load as the coast-down stage gives it, the fuel map from
-the bsfc stage, the shift schedule from the shifts stage and the converter from the converter stage run on the
-campaign's own decoded tables (the converter with the neutral idle its coast-downs would show), each test aligned
-on its cycle (``gap.from_decoded``), then the gap stage."""
+the bsfc stage and the shift schedule from the shifts stage run on the campaign's own decoded tables, each test
+aligned on its cycle (``gap.from_decoded``), then the gap stage (which keeps the configs' converter curve)."""
 
 from __future__ import annotations
 
@@ -10,11 +9,9 @@ import numpy as np
 import pandas as pd
 
 from fmtvproc import bsfc as B
-from fmtvproc import converter as C
 from fmtvproc import gap as G
 from fmtvproc import shifts as S
 from fmtvproc.config import load_cycle, load_track
-from fmtvproc.sim.fitted import FittedConverter
 from fmtvproc.sim.model import load_sim_model
 from fmtvproc.synth.independent import Campaign
 
@@ -22,7 +19,8 @@ MODEL = "fmtv_allison_baseline"
 
 
 def analysis_params(c: Campaign):
-    """The analysis model with the campaign's fitted road load, fuel map, shift schedule and converter."""
+    """The analysis model with the campaign's fitted road load, fuel map and shift schedule (the converter: the
+    configs' curve, as the gap stage keeps it; docs/converter.md)."""
     sm = load_sim_model(MODEL)
     p = sm.params()
     rl = c.road_load
@@ -40,20 +38,7 @@ def analysis_params(c: Campaign):
     up, down = S.schedule_arrays(sched.table, n)
     p = p.with_(up_kph=np.where(np.isfinite(up), up, p.up_kph), down_kph=np.where(np.isfinite(down), down,
                                                                                   p.down_kph))
-    parts = sm.parts
-    tc = parts.transmission.torque_converter
-    dl = C.Driveline.from_configs(parts.vehicle, parts.transmission, parts.engine,
-                                  (rl["f0_n"], rl["f1_n_per_kph"], rl["f2_mech_n_per_kph2"] + rl["f2_aero_n_per_kph2"]))
-    config = C.ConfigCurve(np.asarray(tc.speed_ratio, float), np.asarray(tc.torque_ratio, float),
-                           np.asarray(tc.capacity_factor_rpm_per_sqrt_nm, float))
-    conv = C.analyse(tables, [c.neutral_idle] if c.neutral_idle is not None else [], dl, config,
-                     torque_step_nm=0.01 * parts.engine.reference_torque_nm, config_lockup_kph=tc.lockup_speed_kph)
-    curve = conv.curve
-    fitted = FittedConverter(transmission=parts.transmission.name, sr=curve["sr"].to_numpy(float),
-                             torque_ratio=curve["tr"].to_numpy(float),
-                             k_factor_rpm_per_sqrt_nm=curve["k_factor_rpm_per_sqrt_nm"].to_numpy(float),
-                             covered=curve["covered"].to_numpy(bool))
-    return sm, fitted.apply(p, parts.transmission.name)
+    return sm, p
 
 
 def measured(c: Campaign) -> tuple[list, list[str]]:

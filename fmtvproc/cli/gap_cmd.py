@@ -150,7 +150,9 @@ def gap(
     if params_dir is None:
         raise UsageError("the tables are not in a build folder's decoded/, so its params/ is unknown",
                          hint="give --params DIR (the fitted parameters' folder)")
-    campaign, measured_sched, sources = fitted_inputs(params_dir, fitted)
+    # the configs' converter curve for now: with the converter stage's, the independent truck's acceptance lost an
+    # accessory and a quarter point of fuel gap (docs/converter.md); the variants take the fitted curve
+    campaign, measured_sched, sources = fitted_inputs(params_dir, fitted, converter=False)
     p = sim_model.params()
     box = sim_model.parts.transmission.name
     p = campaign.apply(p, transmission=box) if campaign else p
@@ -164,8 +166,7 @@ def gap(
     rep = G.analyse(p, tests, sim_model.driver, sim_model.time_step_s, sim_model.fuel.density_kg_per_l, trk,
                     progress=progress, workers=workers)
     src = artifacts.source_entries([*used, *sources, sim_model.path])
-    fitted_converter = bool(campaign and campaign.converter and campaign.converter.transmission == box)
-    config = {"model": sim_model.name, "fitted": fitted, "converter": "fitted" if fitted_converter else "configs",
+    config = {"model": sim_model.name, "fitted": fitted, "converter": "configs",
               "primary_cycle": rep.primary_cycle,
               "settings": G.GapSettings().__dict__}
     accepted = [a.as_dict() for a in rep.search.accepted]
@@ -208,7 +209,7 @@ def gap(
                "unexplained": rep.unexplained, "anomalies": rep.anomalies,
                "model_config": str(model_path) if model_path else None,
                "artifacts": [str(w) for w in written], "figure": str(figure)}
-    lines = [f"converter: {'the converter stage' if fitted_converter else 'the configs'}' curve on {box}"]
+    lines = [f"converter: the configs' curve on {box} (the gap does not take the converter stage's yet)"]
     for c, b in before.items():
         a = after[c]
         lines.append(f"{c} ({b['tests']} tests): measured {b['fuel_measured_g']:.1f} g, model {b['fuel_model_g']:.1f}"

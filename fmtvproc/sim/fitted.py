@@ -263,9 +263,9 @@ def read_converter(path: Path) -> FittedConverter:
                            covered=t["covered"].to_numpy(bool))
 
 
-def read_campaign_params(params_dir: Path) -> CampaignParams:
-    """Road load and fuel map of a campaign's ``params/`` folder, and its converter curve where the converter stage
-    ran (else the configs' curve stays); a missing file says which stage writes it."""
+def read_campaign_params(params_dir: Path, *, converter: bool = True) -> CampaignParams:
+    """Road load and fuel map of a campaign's ``params/`` folder, and (``converter``) its converter curve where the
+    converter stage ran (else the configs' curve stays); a missing file says which stage writes it."""
     need = {"roadload.parquet": "fmtvproc coastdown", "bsfc_map.parquet": "fmtvproc bsfc",
             "bsfc_fit.parquet": "fmtvproc bsfc"}
     for name, stage in need.items():
@@ -275,11 +275,11 @@ def read_campaign_params(params_dir: Path) -> CampaignParams:
     road_load = read_road_load(params_dir / "roadload.parquet")
     fitted_map = read_fitted_map(params_dir / "bsfc_map.parquet", params_dir / "bsfc_fit.parquet")
     sources = tuple(params_dir / n for n in need)
-    converter = None
-    if (params_dir / "converter.parquet").is_file():
-        converter = read_converter(params_dir / "converter.parquet")
+    curve = None
+    if converter and (params_dir / "converter.parquet").is_file():
+        curve = read_converter(params_dir / "converter.parquet")
         sources = (*sources, params_dir / "converter.parquet")
-    return CampaignParams(road_load=road_load, fitted_map=fitted_map, sources=sources, converter=converter)
+    return CampaignParams(road_load=road_load, fitted_map=fitted_map, sources=sources, converter=curve)
 
 
 def read_correlation(path: Path) -> list[dict]:
