@@ -18,10 +18,11 @@ Per 10 Hz sample in converter mode (lock-up off, in a gear held for ``SHIFT_GUAR
   torque);
 - capacity factor K = N_engine / √T_p [rpm/√(N·m)] (moving with the pedal pressed, or standing in drive, SR = 0);
 - torque ratio TR = T_turbine / T_p, moving with the pedal pressed (no service brake), the turbine torque from
-  the wheel force: (M_out + J_gearbox (i/r)²) a + road load + M g grade, through the gear and the axle with
-  their efficiencies (the configs'). M_out, the output mass, comes from the campaign too (:func:`locked_mass`):
-  the regression of the engine's wheel force on the acceleration in locked gears, so a payload the configs do not
-  know does not turn into torque ratio.
+  the wheel force: (M_out + J_gearbox (i/r)²) a + road load + M g grade (the road taken as level unless the caller
+  gives a grade, :func:`prepare`), through the gear and the axle with their efficiencies (the configs'); never
+  below 1 in the curve (the stator freewheels above the coupling point). M_out, the output mass, comes from the
+  campaign too (:func:`locked_mass`): the regression of the engine's wheel force on the acceleration in locked
+  gears, so a payload the configs do not know does not turn into torque ratio.
 
 The curve (:func:`fit_curve`) is a local linear regression at each node of ``SR_GRID`` (triangular kernel of
 half-width ``BANDWIDTH_SR``, samples weighted by their pump torque, which makes it a ratio estimator: K and TR of
