@@ -14,7 +14,7 @@ Tolerances: K within 5 % and lock-up speeds within 0.5 km/h are issue 22's. The 
 5 % at every node by three FTP-72 tests: its standard error is 4-6 % (most of it the torque's 1 % resolution at
 launches of 130-250 N·m, the rest the efficiency's and the climb's), so each node's error is held to 10 % above
 SR 0.35 (where launches pull harder) and to 5 % on average over the slow test's 20 seeds. The 95 % intervals are
-checked for coverage there (between 85 and 100 %; 95.2 % of 354 nodes on seeds 240-259 when written); a
+checked for coverage there (between 85 and 100 %; 95.8 % of 354 nodes on seeds 240-259 when written); a
 campaign's errors share its truck (its efficiencies, inertias, climb), so one campaign's nodes may sit together
 near 3 standard errors, and the bound per node is 3.5.
 """
