@@ -400,14 +400,13 @@ def _local_linear(s: np.ndarray) -> np.ndarray:
         return np.where(s0 > 0, (s2r * t0 - s1 * t1) / det, np.nan)
 
 
-def _curve(sr, y, weight, cluster, rng, torque_nm) -> tuple[np.ndarray, ...]:
-    """Value, bootstrap standard error, samples, events, distinct broadcast torques and mean pump torque near each
-    node of ``SR_GRID``."""
+def _curve(sr, y, weight, cluster, rng) -> tuple[np.ndarray, ...]:
+    """Value, bootstrap standard error, samples, events and mean pump torque near each node of ``SR_GRID``."""
     _, cl = np.unique(cluster, return_inverse=True)
     nc = int(cl.max()) + 1 if cl.size else 0
     if nc == 0:
         z, zi = np.full(SR_GRID.size, np.nan), np.zeros(SR_GRID.size, int)
-        return z, z, zi, zi, zi, z
+        return z, z, zi, zi, z
     stats = _node_stats(sr, y, weight, cl, nc, SR_GRID)
     value = _local_linear(stats.sum(axis=0))
     counts = rng.multinomial(nc, np.full(nc, 1.0 / nc), size=BOOTSTRAP).astype(float)
@@ -419,10 +418,9 @@ def _curve(sr, y, weight, cluster, rng, torque_nm) -> tuple[np.ndarray, ...]:
     near = np.abs(sr[:, None] - SR_GRID[None, :]) <= COVER_HALF_WIDTH_SR + 1e-9
     n_samples = near.sum(axis=0)
     n_events = np.array([np.unique(cl[near[:, j]]).size for j in range(SR_GRID.size)])
-    n_levels = np.array([np.unique(torque_nm[near[:, j]]).size for j in range(SR_GRID.size)])
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_pump = (near * weight[:, None]).sum(axis=0) / near.sum(axis=0)
-    return value, se, n_samples, n_events, n_levels, mean_pump
+    return value, se, n_samples, n_events, mean_pump
 
 
 def _node_mean(sr: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -482,12 +480,11 @@ def fit_curve(s: pd.DataFrame, dl: Driveline, mass: OutputMass, config: ConfigCu
     cluster = pd.factorize(s["test"].astype(str) + "/" + s["event"].astype(str))[0]
     sr = s["sr"].to_numpy(float)
     pump = s["pump_torque_nm"].to_numpy(float)
-    torque = s["engine_torque_nm"].to_numpy(float)
     k = s["engine_speed_rpm"].to_numpy(float) / np.sqrt(pump)
-    k_val, k_boot, k_n, k_ev, k_lv, k_tp = _curve(sr, k, pump, cluster, rng, torque)
+    k_val, k_boot, k_n, k_ev, k_tp = _curve(sr, k, pump, cluster, rng)
     mv = s["moving"].to_numpy(bool)
     tr = turbine_torque_nm(s, dl, mass.output_mass_kg) / pump
-    tr_val, tr_boot, tr_n, tr_ev, tr_lv, tr_tp = _curve(sr[mv], tr[mv], pump[mv], cluster[mv], rng, torque[mv])
+    tr_val, tr_boot, tr_n, tr_ev, tr_tp = _curve(sr[mv], tr[mv], pump[mv], cluster[mv], rng)
     res = torque_step_nm / math.sqrt(12.0)
     # the road's climb, taken as level: a force of M g GRADE_SD against the wheel force of each sample
     wheel = np.abs(turbine_torque_nm(s, dl, mass.output_mass_kg)) * s["gear_ratio"].to_numpy(float) \

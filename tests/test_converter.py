@@ -186,7 +186,7 @@ def test_local_linear_fit_is_exact_on_a_line_and_its_se_is_finite():
     sr = rng.uniform(0.0, 0.9, 400)
     y = 2.0 - 1.1 * sr
     cluster = np.repeat(np.arange(40), 10)
-    value, se, n, ev, levels, mean_pump = C._curve(sr, y, np.ones_like(sr), cluster, rng, np.round(y, 2))
+    value, se, n, ev, mean_pump = C._curve(sr, y, np.ones_like(sr), cluster, rng)
     inside = (C.SR_GRID >= 0.05) & (C.SR_GRID <= 0.85)
     # the ridge (0.01² in SR) holds the slope back by about 0.1 %
     np.testing.assert_allclose(value[inside], 2.0 - 1.1 * C.SR_GRID[inside], atol=2e-3)
