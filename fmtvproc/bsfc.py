@@ -47,7 +47,17 @@ Map outside the data (:func:`build_map`), on the grid 600..2600 rpm x 0..1300 N�
   reads 0 %) is a rule, recorded in the artifact's metadata and applied by :func:`trace_fuel_kgph`.
 
 Finally every speed row is made non-decreasing in torque (running maximum) so the map passes
-:func:`fmtvproc.config.fuel_map.load_fuel_map`. Computation only: nothing here reads files, prints or plots.
+:func:`fmtvproc.config.fuel_map.load_fuel_map`.
+
+The engine's idle speed (:func:`standing_idle`): the median engine speed where the truck stands with the pedal
+released in the drive-cycle tests, which is what it idles at in the cycle's stops (in drive, against the
+converter's load; the engine config's value is an assumed calibration, 700-800 rpm programmable, study §3.1), with
+the brake torque the engine gives there. The simulator takes the governor's set speed at which its own
+governor stands at that speed under that torque (``sim.params.idle_set_point_rpm``; issue 18: a truck that
+idles 37 rpm below the configs' 750 rpm used 0.8 % less fuel over FTP-72 than the model of it, on the
+independent truck's tuning seed 3).
+
+Computation only: nothing here reads files, prints or plots.
 """
 
 from __future__ import annotations
@@ -83,6 +93,12 @@ OVERRUN_BAND_RPM = 100.0
 CUTOFF_INDICATED_PCT = 0.5
 #: [rpm] default idle speed for the overrun rule (configs/engines/cat_c7.toml calibration.idle_speed_rpm)
 IDLE_SPEED_RPM = 750.0
+#: standing idle (:func:`standing_idle`): vehicle speed below [km/h], pedal at most [%], engine above [rpm], and
+#: the least number of samples (10 s at 10 Hz)
+IDLE_STANDING_MAX_KPH = 0.5
+IDLE_PEDAL_MAX_PCT = 0.5
+IDLE_RUNNING_MIN_RPM = 300.0
+IDLE_MIN_SAMPLES = 100
 #: centring and scaling of the regressors: n = (N - N0)/NS, t = (T - T0)/TS
 SPEED_CENTRE_RPM, SPEED_SCALE_RPM = 1500.0, 1000.0
 TORQUE_CENTRE_NM, TORQUE_SCALE_NM = 500.0, 1000.0
@@ -477,6 +493,43 @@ def trace_fuel_kgph(fuel_map, speed_rpm, torque_nm, *, torque_pct=None, idle_spe
     if torque_pct is not None:
         cut &= np.nan_to_num(np.asarray(torque_pct, float), nan=0.0) < CUTOFF_INDICATED_PCT
     return np.where(cut, 0.0, fuel)
+
+
+@dataclass(frozen=True)
+class StandingIdle:
+    """The engine speed where the truck stands with the pedal released (module docstring): median, quartile
+    spread [rpm], the median brake torque there [N·m] (what the idle governor carries: friction aside, the
+    accessories and a converter's load) and the samples it rests on."""
+
+    speed_rpm: float
+    iqr_rpm: float
+    torque_nm: float
+    samples: int
+
+    def as_dict(self) -> dict:
+        return {"speed_rpm": self.speed_rpm, "iqr_rpm": self.iqr_rpm, "torque_nm": self.torque_nm,
+                "samples": self.samples}
+
+
+def standing_idle(tables: list[tuple[str, pd.DataFrame]]) -> StandingIdle | None:
+    """The idle speed of the drive-cycle tests (module docstring); None with fewer than ``IDLE_MIN_SAMPLES``
+    standing samples (or without the speed, pedal and engine-speed channels)."""
+    speeds, torques = [], []
+    for _, t in tables:
+        if not {"vehicle_speed_kph", "accel_pedal_pct", "engine_speed_rpm", "engine_torque_nm"} <= set(t.columns):
+            continue
+        v, pedal = t["vehicle_speed_kph"].to_numpy(float), t["accel_pedal_pct"].to_numpy(float)
+        rpm, torque = t["engine_speed_rpm"].to_numpy(float), t["engine_torque_nm"].to_numpy(float)
+        k = (v < IDLE_STANDING_MAX_KPH) & (pedal <= IDLE_PEDAL_MAX_PCT) & (rpm > IDLE_RUNNING_MIN_RPM) \
+            & np.isfinite(torque)
+        speeds.append(rpm[k])
+        torques.append(torque[k])
+    x = np.concatenate(speeds) if speeds else np.array([])
+    if x.size < IDLE_MIN_SAMPLES:
+        return None
+    q1, med, q3 = np.quantile(x, [0.25, 0.5, 0.75])
+    return StandingIdle(speed_rpm=float(med), iqr_rpm=float(q3 - q1), torque_nm=float(np.median(np.concatenate(
+        torques))), samples=int(x.size))
 
 
 def analyse(tables: list[tuple[str, pd.DataFrame]], *, meter_lag_s: float | None = None,

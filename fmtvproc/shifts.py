@@ -8,6 +8,19 @@ L is not assumed: one least-squares fit over all events, v = v0(pair) + L·a, gi
 acceleration v0 (the schedule's speed) and the common latency L. Per pair the mean (the study's estimate after
 the correction), median, standard deviation and count are reported, and the corrected shift speed is regressed
 on % torque and pedal to test whether the schedule is speed-based (study §4.4 step 5).
+
+The gearbox's timing, for the simulator (:func:`shift_timing`; issue 18: a truck's shifts are not the model's
+instant ones):
+
+- *Decode lag.* Where the truck upshifts in lock-up while accelerating, the engine speed rises until the ratio
+  starts to change and falls after: its peak (refined by a parabola through the samples beside it) is where the
+  shift began. The decoded request's lag behind that peak, averaged over those events, is the part of L that the
+  logging adds.
+- *Delay* = L - the decode lag (>= 0): how long the gearbox waits past its schedule's speed before it shifts (a
+  shift controller's hold, or its clutch fill). The model shifts that long after passing the speed.
+- *Duration*: the mean time (less the highest and lowest tenth) from the decoded request to the current gear
+  (SPN 523) reading the new gear: the current gear is the one engaged, so it changes when the shift is done
+  (J1939-71). Both ends are decoded the same way, so the logging's lag cancels.
 """
 
 from __future__ import annotations
@@ -25,6 +38,30 @@ LOAD_P_VALUE = 0.01
 #: short names of the load variables in the output columns (tq: actual % torque SPN 513, app: pedal SPN 91)
 LOAD_NAMES = {"engine_torque_pct": "tq", "accel_pedal_pct": "app"}
 LOAD_EFFECT_KPH = 1.0
+#: [km/h per s] an upshift's engine-speed peak is read only where the truck accelerates at least this hard (the
+#: peak is then sharp: the engine speed rises with the vehicle before the shift and falls through it)
+ONSET_MIN_ACCEL_KPH_PER_S = 3.6
+#: [s] the peak is looked for this far before the decoded request, and the current gear this long after it
+ONSET_WINDOW_S = 0.8
+COMPLETION_WINDOW_S = 3.0
+#: a timing needs this many events; fewer leave the model's own
+MIN_TIMING_EVENTS = 10
+
+
+@dataclass(frozen=True)
+class ShiftTiming:
+    """The gearbox's shift timing from the data (module docstring): decode lag, delay and duration [s], with the
+    number of events each rests on."""
+
+    decode_lag_s: float
+    delay_s: float
+    duration_s: float
+    onset_events: int
+    completion_events: int
+
+    def as_dict(self) -> dict:
+        return {"decode_lag_s": self.decode_lag_s, "delay_s": self.delay_s, "duration_s": self.duration_s,
+                "onset_events": self.onset_events, "completion_events": self.completion_events}
 
 
 @dataclass(frozen=True)
@@ -35,11 +72,14 @@ class ShiftAnalysis:
     skipped: tuple[str, ...]  # pairs of the gearbox with no event, e.g. "up 1-2"
     order_problems: tuple[str, ...]
     speed_based: bool
+    timing: ShiftTiming | None = None  # None: too few events to read it (the model keeps its own)
 
 
 def request_events(table: pd.DataFrame, *, test_id: str = "", n_gears: int | None = None, path=None) -> pd.DataFrame:
     """Requested shifts of one decoded test: time, direction, gears, speed and acceleration at the decoded request,
-    torque and pedal."""
+    torque and pedal; for the timing (module docstring) the decoded request's lag behind the engine-speed peak
+    (``onset_lag_s``, upshifts in lock-up accelerating hard; NaN elsewhere) and the time until the current gear is
+    the new one (``completion_s``; NaN if not within ``COMPLETION_WINDOW_S``)."""
     for col in ("gear_selected", "gear_current", "vehicle_speed_kph"):
         if col not in table:
             raise InputDataError(f"no {col} channel", path=path,
@@ -67,8 +107,74 @@ def request_events(table: pd.DataFrame, *, test_id: str = "", n_gears: int | Non
                         "accel_kph_per_s": accel[change]})
     for col in ("engine_torque_pct", "accel_pedal_pct"):
         out[col] = table[col].to_numpy()[change] if col in table else np.nan
+    out["onset_lag_s"] = _onset_lags(table, change, b > a, accel[change])
+    out["completion_s"] = _completions(t, cur, change, b)
     out = out[np.isfinite(out["raw_speed_kph"]) & np.isfinite(out["accel_kph_per_s"])]
     return out.reset_index(drop=True)
+
+
+def _onset_lags(table: pd.DataFrame, change: np.ndarray, up: np.ndarray, accel: np.ndarray) -> np.ndarray:
+    """Per request: its time less the engine-speed peak before it (a parabola through the peak and its neighbours), for
+    upshifts from lock-up (where a lock-up channel is logged) accelerating hard; NaN elsewhere."""
+    out = np.full(change.size, np.nan)
+    if "engine_speed_rpm" not in table:
+        return out
+    t = table["time_s"].to_numpy(float)
+    rpm = table["engine_speed_rpm"].to_numpy(float)
+    lock = table["tc_lockup"].to_numpy(float) if "tc_lockup" in table else np.ones(t.size)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    if not dt > 0:
+        return out
+    back = int(round(ONSET_WINDOW_S / dt))
+    for k, (i, is_up, a) in enumerate(zip(change, up, accel, strict=True)):
+        if not is_up or not a >= ONSET_MIN_ACCEL_KPH_PER_S or i - back - 1 < 0 or i + 2 > t.size:
+            continue
+        w = slice(i - back, i + 2)
+        # in lock-up up to the request (a gearbox may open the lock-up clutch through the shift itself)
+        if not np.all(lock[i - back:i] >= 0.5) or not np.isfinite(rpm[i - back - 1:i + 2]).all():
+            continue
+        j = i - back + int(np.argmax(rpm[w]))
+        if j <= i - back or j >= i + 1:  # the peak at the window's edge: no peak inside it
+            continue
+        # a parabola through the peak and its neighbours (the logged engine speed is a sampled, smoothed kink; on
+        # the independent truck's tuning seeds the parabola's vertex is 0.015 s nearer the true start than the
+        # intersection of the lines on either side)
+        y0, y1, y2 = rpm[j - 1], rpm[j], rpm[j + 1]
+        den = y0 - 2.0 * y1 + y2
+        frac = 0.5 * (y0 - y2) / den if den < 0 else 0.0
+        out[k] = t[i] - (t[j] + frac * dt)
+    return out
+
+
+def _completions(t: np.ndarray, cur: np.ndarray, change: np.ndarray, to_gear: np.ndarray) -> np.ndarray:
+    """Per request: the time until the current gear reads the new one (NaN if not within the window)."""
+    out = np.full(change.size, np.nan)
+    for k, (i, g) in enumerate(zip(change, to_gear, strict=True)):
+        stop = int(np.searchsorted(t, t[i] + COMPLETION_WINDOW_S, side="right"))
+        hit = np.flatnonzero(cur[i:stop] == g)
+        if hit.size:
+            out[k] = t[i + hit[0]] - t[i]
+    return out
+
+
+def _trimmed_mean(x: np.ndarray, share: float = 0.1) -> float:
+    """The mean of ``x`` without its lowest and highest ``share`` (a sample's time is a 10 Hz step: the mean of many
+    is finer than any one, the trim keeps a shift held up by a kickdown or a stop out)."""
+    lo, hi = np.quantile(x, [share, 1.0 - share])
+    return float(np.mean(x[(x >= lo) & (x <= hi)]))
+
+
+def shift_timing(events: pd.DataFrame, latency_s: float) -> ShiftTiming | None:
+    """The gearbox's decode lag, delay and duration (module docstring) from request events with ``onset_lag_s``
+    and ``completion_s``; None when fewer than ``MIN_TIMING_EVENTS`` events give either."""
+    onset = events["onset_lag_s"].to_numpy(float) if "onset_lag_s" in events else np.array([])
+    done = events["completion_s"].to_numpy(float) if "completion_s" in events else np.array([])
+    onset, done = onset[np.isfinite(onset)], done[np.isfinite(done)]
+    if onset.size < MIN_TIMING_EVENTS or done.size < MIN_TIMING_EVENTS:
+        return None
+    lag = float(np.mean(onset))
+    return ShiftTiming(decode_lag_s=lag, delay_s=max(latency_s - lag, 0.0), duration_s=float(_trimmed_mean(done)),
+                       onset_events=int(onset.size), completion_events=int(done.size))
 
 
 def correct_latency(events: pd.DataFrame) -> tuple[pd.DataFrame, float]:
@@ -130,7 +236,8 @@ def analyse(events: pd.DataFrame, *, n_gears: int) -> ShiftAnalysis:
             load_bound.append(sig.fillna(False))
     speed_based = not (load_bound and bool(np.logical_or.reduce([s.to_numpy() for s in load_bound]).any()))
     return ShiftAnalysis(latency_s=latency, events=events, table=table, skipped=tuple(skipped),
-                         order_problems=tuple(order_problems(up, down)), speed_based=speed_based)
+                         order_problems=tuple(order_problems(up, down)), speed_based=speed_based,
+                         timing=shift_timing(events, latency))
 
 
 def schedule_arrays(table: pd.DataFrame, n_gears: int) -> tuple[np.ndarray, np.ndarray]:

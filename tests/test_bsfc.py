@@ -218,3 +218,31 @@ def test_the_compiled_meter_lag_is_scipys_first_order_filter_bit_for_bit():
             expected = lfilter([1.0 - a], [1.0, -a], x, zi=[a * x[0]])[0]
             assert np.array_equal(first_order_lag(x, 0.1, tau), expected), (n, tau)
     assert np.array_equal(first_order_lag(x, 0.1, 0.0), x) and first_order_lag(np.array([]), 0.1, 1.0).size == 0
+
+
+@pytest.mark.parametrize("seed", (260, 263, 265))
+def test_the_standing_idle_of_a_truck_that_is_not_the_model(seed):
+    """The independent truck's idle governor (``synth.truck._governor``: it carries the load below idle + 150 rpm
+    and pushes 4 N·m per rpm below idle + 20) stands in drive where that push meets its converter's stall load
+    (K_stall² law): n = idle + 20 - (n / K_stall)² / 4, 10-20 rpm below its set speed (720-780 rpm, drawn). The
+    stage is told neither; within 1 rpm (the decoded speed's 0.125 rpm step, the ECU's noise), and the torque,
+    the stall law's, within 12 N·m (J1939 sends the indicated and the friction torque in 1 % steps of the 1169 N·m
+    reference torque)."""
+    from fmtvproc.synth.independent import campaign
+
+    c = campaign(seed, ())
+    idle = B.standing_idle([(t.test, t.table) for t in c.tests])
+    tk = c.truck
+    n = tk.idle_speed_rpm
+    for _ in range(60):  # the fixed point, a contraction here
+        n = tk.idle_speed_rpm + 20.0 - (n / tk.k_stall_rpm_per_sqrt_nm) ** 2 / 4.0
+    assert idle is not None and idle.samples > 1000
+    assert idle.speed_rpm == pytest.approx(n, abs=1.0)
+    assert idle.torque_nm == pytest.approx((n / tk.k_stall_rpm_per_sqrt_nm) ** 2, abs=12.0)
+    assert tk.idle_speed_rpm - idle.speed_rpm > 5.0
+
+
+def test_no_standing_idle_without_standing_samples():
+    t = pd.DataFrame({"vehicle_speed_kph": np.full(500, 30.0), "accel_pedal_pct": 0.0,
+                      "engine_speed_rpm": 1200.0, "engine_torque_nm": 50.0})
+    assert B.standing_idle([("a", t)]) is None

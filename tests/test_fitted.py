@@ -216,3 +216,42 @@ def test_a_converter_curve_the_simulator_cannot_take_is_refused_with_the_file(tm
             F.read_converter(path)
     with pytest.raises(InputDataError, match="names no transmission"):
         F.read_converter(_converter_artifact(tmp_path / "none.parquet", transmission=""))
+
+
+def _schedule_artifact(path, timing, transmission="allison_3700sp"):
+    rows = [{"direction": "up", "from_gear": 2, "to_gear": 3, "speed_kph": 20.0},
+            {"direction": "down", "from_gear": 3, "to_gear": 2, "speed_kph": 9.0}]
+    artifacts.write_table(pd.DataFrame(rows), path, schema="shift_schedule/1", config={"transmission": transmission},
+                          meta={"timing": timing})
+    return path
+
+
+def test_the_measured_shift_timing_goes_to_its_gearbox_and_the_idle_to_every_model(tmp_path):
+    """The shifts stage's delay and duration replace the configs' on the gearbox measured (the AMTs keep theirs);
+    the standing idle becomes the governor's set speed at which each model stands there carrying the measured
+    torque (``idle_set_point_rpm``: above the standing speed by the governor's share of its band)."""
+    _roadload(tmp_path / "roadload.parquet")
+    c = _campaign(tmp_path)
+    timing = F.read_shift_timing(_schedule_artifact(tmp_path / "shift_schedule.parquet",
+                                                    {"delay_s": 0.3, "duration_s": 0.75, "decode_lag_s": 0.05}))
+    fm = F.FittedMap(**{**c.fitted_map.__dict__, "idle_speed_rpm": 712.0, "idle_torque_nm": 120.0})
+    c = F.CampaignParams(road_load=c.road_load, fitted_map=fm, sources=(), shift_timing=timing)
+    allison, zf = load_sim_model("fmtv_allison_baseline"), load_sim_model("fmtv_zf_base_fd")
+    p = c.apply(allison.params(), transmission=allison.parts.transmission.name)
+    assert (p.shift_delay_s, p.shift_duration_s) == (0.3, 0.75)
+    own = zf.params()
+    q = c.apply(own, transmission=zf.parts.transmission.name)
+    assert (q.shift_delay_s, q.shift_duration_s) == (own.shift_delay_s, own.shift_duration_s)
+    for x in (p, q):  # the same engine: the same set speed, 712 rpm + 50 rpm x (120 + friction) / (full load + friction)
+        tfr = np.interp(712.0, x.friction_speed_rpm, x.friction_torque_nm)
+        span = np.interp(712.0, x.wot_speed_rpm, x.wot_torque_nm) + tfr
+        assert x.idle_speed_rpm == pytest.approx(712.0 + 50.0 * (120.0 + tfr) / span)
+        assert 715.0 < x.idle_speed_rpm < 740.0
+
+
+def test_a_shift_timing_that_is_not_two_times_is_refused_and_none_is_no_timing(tmp_path):
+    for name, timing in (("neg", {"delay_s": -0.1, "duration_s": 0.6}), ("str", {"delay_s": "x", "duration_s": 0.6}),
+                         ("zero", {"delay_s": 0.1, "duration_s": 0.0})):
+        with pytest.raises(InputDataError, match=f"{name}.parquet.*not a delay and a duration"):
+            F.read_shift_timing(_schedule_artifact(tmp_path / f"{name}.parquet", timing))
+    assert F.read_shift_timing(_schedule_artifact(tmp_path / "none.parquet", None)) is None

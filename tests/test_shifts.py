@@ -112,3 +112,33 @@ def test_shifts_command_writes_a_checked_artifact(sample_tables, tmp_path, check
     status, output = check_artifact(tmp_path / "shift_schedule.parquet", tmp_path / "shift_events.parquet")
     assert status == 0, output
     assert (tmp_path / "figures" / "shift_histograms.png").stat().st_size > 10_000
+
+
+def test_shift_timing_of_the_sample(sample_tables):
+    """The sample is made by the analysis simulator, which shifts where it passes its speed (no delay) and whose
+    current gear lags the selected one while it shifts, 0.6 s (configs/transmissions/allison_3700sp.toml,
+    ``synth.campaign.bus_channels``). The request's 0.2 s latency is the logging's (ETC2's period, the time base,
+    the simulator's step): all of it is the decode lag. Tolerances: the delay within 0.05 s; the duration within
+    0.08 s (the emulator's current gear turns at the first 10 Hz sample after the shift: 0.05 s late on average;
+    0.658 s measured)."""
+    timing = analyse(_events(sample_tables), n_gears=7).timing
+    assert timing is not None and timing.onset_events >= 10
+    assert timing.delay_s == pytest.approx(0.0, abs=0.05)
+    assert timing.duration_s == pytest.approx(0.6, abs=0.08)
+
+
+@pytest.mark.parametrize("seed", range(260, 266))
+def test_shift_timing_of_a_truck_that_is_not_the_model(seed):
+    """The independent truck (``synth.truck``) requests a shift once its speed has been past the threshold for
+    its ``shift_delay_s`` (0.1-0.4 s, drawn per seed) and blends the ratio over its ``shift_s`` (0.55-0.85 s),
+    neither of which the stage is told. Tolerances: the delay within 0.08 s (the shift's start is read from
+    the engine-speed peak at 10 Hz, averaged over 20-80 hard upshifts; seeds 260-265 came out -0.002 … +0.061 s),
+    the duration within 0.04 s (the mean of 480 completions, each a 0.1 s step; -0.015 … +0.004 s)."""
+    from fmtvproc.synth.independent import campaign
+
+    c = campaign(seed, ())
+    ev = pd.concat([request_events(t.table, test_id=t.test, n_gears=7) for t in c.tests], ignore_index=True)
+    timing = analyse(ev, n_gears=7).timing
+    assert timing is not None and timing.onset_events >= 10
+    assert timing.delay_s == pytest.approx(c.truck.shift_delay_s, abs=0.08)
+    assert timing.duration_s == pytest.approx(c.truck.shift_s, abs=0.04)

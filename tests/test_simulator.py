@@ -264,3 +264,36 @@ def test_a_kinematic_run_says_where_the_trace_asked_more_than_the_engine_has(tmp
     assert run(["simulate", "--model", "fmtv_allison_baseline", "--cycle", "ftp72",
                 "--out", str(tmp_path / "d.parquet")]) == 0
     assert "samples outside ±2 mph/±1 s" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("method", ["kinematic", "dynamic"])
+def test_a_shift_delay_postpones_each_shift_by_itself(params, method):
+    """A gearbox that shifts ``shift_delay_s`` after passing its schedule's speed (issue 18; the shifts stage reads
+    it from the data): on a steady 0-60 km/h ramp in 30 s every upshift comes that much later than with no delay
+    (within one 0.1 s output sample), and at its speed plus acceleration × delay."""
+    ramp = cycle([0, 2, 32, 40], [0, 0, 60, 60])
+    runs = {d: S.simulate_cycle(params.with_(shift_delay_s=d), ramp, method=method).table for d in (0.0, 0.4)}
+
+    def shift_times(t):
+        g = t["gear_selected"].to_numpy()
+        return t["time_s"].to_numpy()[1:][np.diff(g) > 0]
+
+    t0, t4 = shift_times(runs[0.0]), shift_times(runs[0.4])
+    assert t0.size == t4.size >= 4
+    assert np.allclose(t4 - t0, 0.4, atol=0.1 + 1e-9), t4 - t0
+
+
+def test_both_solvers_idle_alike_under_the_converters_load(params):
+    """Standing in drive, the idle governor carries the converter's stall torque on its proportional band: the
+    kinematic solver settles where the dynamic one does (it used to hold the set speed exactly, 20 rpm above the
+    dynamic solver on the configs' converter), below the set speed; with the clutch open (in neutral: the AMT at
+    rest) the drop is only the friction's and accessories'."""
+    stand = cycle([0, 30], [0, 0])
+    kin = S.simulate_cycle(params, stand, method="kinematic").table.iloc[-50:]
+    dyn = S.simulate_cycle(params, stand, method="dynamic").table.iloc[-50:]
+    assert kin.engine_speed_rpm.mean() == pytest.approx(dyn.engine_speed_rpm.mean(), abs=0.5)
+    assert kin.engine_torque_nm.mean() == pytest.approx(dyn.engine_torque_nm.mean(), abs=1.0)
+    assert params.idle_speed_rpm - 30 < kin.engine_speed_rpm.mean() < params.idle_speed_rpm - 5
+    # the converter's stall law at that speed: T = (N / K)^2
+    k0 = params.tc_capacity_factor[0]
+    assert kin.engine_torque_nm.mean() == pytest.approx((kin.engine_speed_rpm.mean() / k0) ** 2, rel=0.02)

@@ -13,14 +13,16 @@ from fmtvproc import gap as G
 from fmtvproc import shifts as S
 from fmtvproc.config import load_cycle, load_track
 from fmtvproc.sim.model import load_sim_model
+from fmtvproc.sim.params import idle_set_point_rpm
 from fmtvproc.synth.independent import Campaign
 
 MODEL = "fmtv_allison_baseline"
 
 
-def analysis_params(c: Campaign):
-    """The analysis model with the campaign's fitted road load, fuel map and shift schedule (the converter: the
-    configs' curve, as the gap stage keeps it; docs/converter.md)."""
+def analysis_params(c: Campaign, *, converter: bool = False):
+    """The analysis model with the campaign's fitted road load, fuel map with the standing idle speed, and shift
+    schedule with its timing; the converter: the configs' curve, as the gap stage keeps it (docs/converter.md), or
+    with ``converter`` the converter stage's."""
     sm = load_sim_model(MODEL)
     p = sm.params()
     rl = c.road_load
@@ -32,13 +34,42 @@ def analysis_params(c: Campaign):
     speed, torque, fuel, _ = B.map_grid(fuel_map)
     p = p.with_(fuel_speed_rpm=np.asarray(speed, float), fuel_torque_nm=np.asarray(torque, float),
                 fuel_kgph=np.ascontiguousarray(fuel, float))
+    idle = B.standing_idle(tables)
+    if idle is not None:
+        p = p.with_(idle_speed_rpm=idle_set_point_rpm(p, idle.speed_rpm, idle.torque_nm))
     n = p.gear_ratio.size
     events = [S.request_events(t.table, test_id=t.test, n_gears=n) for t in c.tests]
     sched = S.analyse(pd.concat(events, ignore_index=True), n_gears=n)
     up, down = S.schedule_arrays(sched.table, n)
     p = p.with_(up_kph=np.where(np.isfinite(up), up, p.up_kph), down_kph=np.where(np.isfinite(down), down,
                                                                                   p.down_kph))
+    if sched.timing is not None:
+        p = p.with_(shift_delay_s=sched.timing.delay_s, shift_duration_s=sched.timing.duration_s)
+    if converter:
+        p = fitted_converter(c).apply(p, sm.parts.transmission.name)
     return sm, p
+
+
+def fitted_converter(c: Campaign):
+    """The converter stage on the campaign (its drive-cycle tests and the coast-downs' neutral idle), read through
+    the configs as the CLI reads it."""
+    from fmtvproc import converter as C
+    from fmtvproc.config import load_engine, load_transmission, load_vehicle
+    from fmtvproc.sim.fitted import FittedConverter
+
+    veh = load_vehicle("fmtv_m1078_a1r")
+    box, eng = load_transmission(veh.transmission), load_engine(veh.engine)
+    tc = box.torque_converter
+    curve = C.ConfigCurve(np.asarray(tc.speed_ratio, float), np.asarray(tc.torque_ratio, float),
+                          np.asarray(tc.capacity_factor_rpm_per_sqrt_nm, float))
+    rl = c.road_load
+    dl = C.Driveline.from_configs(veh, box, eng, (rl["f0_n"], rl["f1_n_per_kph"],
+                                                 rl["f2_mech_n_per_kph2"] + rl["f2_aero_n_per_kph2"]))
+    r = C.analyse([(t.test, t.table) for t in c.tests], [c.neutral_idle], dl, curve,
+                  torque_step_nm=0.01 * eng.reference_torque_nm, config_lockup_kph=tc.lockup_speed_kph)
+    cur = r.curve
+    return FittedConverter(box.name, cur["sr"].to_numpy(float), cur["tr"].to_numpy(float),
+                           cur["k_factor_rpm_per_sqrt_nm"].to_numpy(float), cur["covered"].to_numpy(bool))
 
 
 def measured(c: Campaign) -> tuple[list, list[str]]:
@@ -50,9 +81,10 @@ def measured(c: Campaign) -> tuple[list, list[str]]:
     return tests, notes
 
 
-def run_gap(c: Campaign, *, settings: G.GapSettings | None = None) -> tuple[G.GapReport, list]:
+def run_gap(c: Campaign, *, settings: G.GapSettings | None = None, converter: bool = False
+            ) -> tuple[G.GapReport, list]:
     settings = settings or G.GapSettings()
-    sm, p = analysis_params(c)
+    sm, p = analysis_params(c, converter=converter)
     tests, _ = measured(c)
     rep = G.analyse(p, tests, sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, load_track("apg_oval"),
                     settings)

@@ -58,6 +58,7 @@ def bsfc(
                                  min_torque_pct=min_torque, max_speed_kph=max_speed)
     for w in fit.warnings:
         warn(w)
+    idle = B.standing_idle(tables)
     lag = filt.meter_lag
     config = {"torque_rate_max_pct_per_s": torque_rate_max, "min_torque_pct": min_torque,
               "max_speed_kph": max_speed, "derivative_decimals": B.DERIVATIVE_DECIMALS,
@@ -80,17 +81,21 @@ def bsfc(
                                   f"< {B.CUTOFF_INDICATED_PCT:g} % (cut off), else the T = 0 value; at and below "
                                   "idle + band the T = 0 value (fmtvproc.bsfc.trace_fuel_kgph)",
                           "idle_speed_rpm": B.IDLE_SPEED_RPM, "band_rpm": B.OVERRUN_BAND_RPM,
-                          "cutoff_indicated_pct": B.CUTOFF_INDICATED_PCT}}, keys={"campaign": campaign})
+                          "cutoff_indicated_pct": B.CUTOFF_INDICATED_PCT},
+              "idle": idle.as_dict() if idle else None}, keys={"campaign": campaign})
     lines = [f"fuel meter lag: tau = {lag.time_constant_s:.3f} s ({lag.source})"]
     if lag.per_test_s:
         lines.append(f"  per test {min(lag.per_test_s.values()):.3f}-{max(lag.per_test_s.values()):.3f} s, "
                      f"meter/ECU gain {min(lag.gain.values()):.4f}-{max(lag.gain.values()):.4f} kg/L")
+    lines.append(f"idle: {idle.speed_rpm:.0f} rpm standing (median of {idle.samples} samples, quartiles "
+                 f"{idle.iqr_rpm:.0f} rpm apart); the simulator idles at it" if idle else
+                 "idle: too few standing samples to read it; models keep their engine's")
     lines += [f"{r['step']:32s} {r['rows']:8d} rows ({r['kept_pct']:.1f} %)" for r in steps]
     lines.append(f"fuel rate fit: S = {fit.s_kgph:.3f} kg/h, R² = {100 * fit.r_squared:.2f} %, "
                  f"adj. {100 * fit.r_squared_adj:.2f} % (n = {fit.n_obs})")
     for r in fit.coefficients.itertuples():
         lines.append(f"  {r.term:8s} {r.coef:14.6g} (se {r.std_err:.3g}, t {r.t:7.2f}, p {r.p:.3g})")
     lines += [f"map: {map_path}", f"fit: {fit_path}", f"figures: {residuals}, {contour}"]
-    emit({"steps": steps, **fit.summary(), "meter_lag": lag.summary(),
+    emit({"steps": steps, **fit.summary(), "meter_lag": lag.summary(), "idle": idle.as_dict() if idle else None,
           "coefficients": fit.coefficients.to_dict(orient="records"),
           "artifacts": [str(map_path), str(fit_path)]}, lines)

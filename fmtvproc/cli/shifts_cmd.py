@@ -83,7 +83,8 @@ def shifts(
         sources=artifacts.source_entries(used), config={"transmission": box.name, "tests": sorted(set(
             e.test.iloc[0] for e in events))},
         meta={"latency_s": result.latency_s, "skipped": list(result.skipped),
-              "order_problems": list(result.order_problems), "speed_based": result.speed_based},
+              "order_problems": list(result.order_problems), "speed_based": result.speed_based,
+              "timing": result.timing.as_dict() if result.timing else None},
         keys=keys)
     # the events themselves, for a load-dependent schedule table should the load test ask for one
     artifacts.write_table(result.events, folder / "shift_events.parquet", schema="shift_events/1",
@@ -99,9 +100,15 @@ def shifts(
     lines.append("order check: " + ("; ".join(result.order_problems) or "ordered"))
     lines.append("schedule is " + ("speed-based (no load slope matters)" if result.speed_based
                                    else "LOAD-DEPENDENT: shift speed rises with torque/pedal (see slopes)"))
+    tm = result.timing
+    lines.append(f"shift timing: the gearbox shifts {tm.delay_s:.2f} s after passing its speed (request latency less "
+                 f"a decode lag of {tm.decode_lag_s:.3f} s, {tm.onset_events} upshifts), a shift takes "
+                 f"{tm.duration_s:.2f} s ({tm.completion_events} shifts); the simulator takes both" if tm else
+                 "shift timing: too few upshifts in lock-up to read it; models keep their own")
     lines.append(f"simulated gear with this schedule agrees with the measured one on {100 * agreement:.1f} % of the "
                  f"moving samples of {compare.config.get('test')}")
     lines.append(f"schedule: {target}")
     emit({"schedule": result.table.to_dict(orient="records"), "latency_s": result.latency_s,
           "skipped": list(result.skipped), "order_problems": list(result.order_problems),
-          "speed_based": result.speed_based, "gear_agreement": agreement, "artifact": str(target)}, lines)
+          "speed_based": result.speed_based, "timing": tm.as_dict() if tm else None, "gear_agreement": agreement,
+          "artifact": str(target)}, lines)

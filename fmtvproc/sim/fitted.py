@@ -4,8 +4,9 @@ The parameter stages write (DESIGN.md §1, ``build/<campaign>/params/``): the st
 conditions (``roadload.parquet``, coastdown stage, the row marked ``selected``), the fuel map (``bsfc_map.parquet``
 with its regression in ``bsfc_fit.parquet``, bsfc stage) and the measured shift schedule
 (``shift_schedule.parquet``, shifts stage), and the torque converter's curve (``converter.parquet``, converter
-stage, where it ran). ``CampaignParams.apply`` puts the road load, the map and (on the gearbox it was measured on)
-the converter into a model's parameter set in place of the configs' values; ``measured_schedule`` gives the
+stage, where it ran). ``CampaignParams.apply`` puts the road load, the map with the engine's standing idle speed
+(bsfc stage) and, on the gearbox they were measured on, the converter and the shift timing (delay and duration,
+shifts stage) into a model's parameter set in place of the configs' values; ``measured_schedule`` gives the
 schedule. A campaign correlated by
 the gap stage (``build/<campaign>/gap/accepted.parquet``) also carries the truck's own effects the gap accepted
 (accessory, payload, speed limiter, fuel cut-off, lock-up: ``effects.VEHICLE_EFFECTS``); ``CampaignParams.apply``
@@ -28,6 +29,7 @@ Pure computation except the readers at the bottom, which take paths and raise ou
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -41,7 +43,7 @@ from fmtvproc.config.shift_schedule import order_problems
 from fmtvproc.errors import InputDataError, NoResultError
 from fmtvproc.optimize import Schedule
 from fmtvproc.sim import effects as E
-from fmtvproc.sim.params import SimParams
+from fmtvproc.sim.params import SimParams, idle_set_point_rpm
 
 #: [-] standard deviation of a transmission's efficiency factor (assumed: study Figures 5-7 print efficiencies
 #: to two or three digits with no source; a 1 % systematic error is the spread between published figures for
@@ -86,11 +88,19 @@ class FittedMap:
     cov_scaled: np.ndarray
     design: np.ndarray  # (nodes, 9)
     carry: np.ndarray  # (speeds, torques) -> flat index of the fitted node whose change a node takes, or -1
+    # the engine's standing idle [rpm] and its brake torque there [N·m] (NaN: not read; the model keeps its own)
+    idle_speed_rpm: float = math.nan
+    idle_torque_nm: float = math.nan
 
     def apply(self, p: SimParams, fuel_kgph: np.ndarray | None = None) -> SimParams:
+        """The map (or a draw's) and the idle governor's set speed at which the model stands where the truck
+        stood (``idle_set_point_rpm`` on the model's own full-load and friction curves)."""
         m = self.fuel_map
-        return p.with_(fuel_speed_rpm=np.asarray(m.speed_rpm, float), fuel_torque_nm=np.asarray(m.torque_nm, float),
-                       fuel_kgph=np.ascontiguousarray(m.fuel_kgph if fuel_kgph is None else fuel_kgph, dtype=float))
+        p = p.with_(fuel_speed_rpm=np.asarray(m.speed_rpm, float), fuel_torque_nm=np.asarray(m.torque_nm, float),
+                    fuel_kgph=np.ascontiguousarray(m.fuel_kgph if fuel_kgph is None else fuel_kgph, dtype=float))
+        if not (math.isfinite(self.idle_speed_rpm) and math.isfinite(self.idle_torque_nm)):
+            return p
+        return p.with_(idle_speed_rpm=idle_set_point_rpm(p, self.idle_speed_rpm, self.idle_torque_nm))
 
     def drawn_fuel_kgph(self, rng: np.random.Generator) -> np.ndarray:
         delta_coef = rng.multivariate_normal(np.zeros(self.coef_scaled.size), self.cov_scaled)
@@ -120,6 +130,21 @@ class FittedConverter:
                        tc_capacity_factor=np.asarray(self.k_factor_rpm_per_sqrt_nm, float))
 
 
+@dataclass(frozen=True)
+class FittedShiftTiming:
+    """The shifts stage's timing of the gearbox it was measured on: how long it shifts after passing its schedule's
+    speed, and how long a shift takes [s]."""
+
+    transmission: str
+    delay_s: float
+    duration_s: float
+
+    def apply(self, p: SimParams, transmission: str) -> SimParams:
+        if transmission != self.transmission:
+            return p
+        return p.with_(shift_delay_s=self.delay_s, shift_duration_s=self.duration_s)
+
+
 @dataclass(frozen=True, eq=False)
 class Draw:
     """One joint draw of the fitted parameters' uncertainty (module docstring)."""
@@ -147,14 +172,18 @@ class CampaignParams:
     sources: tuple[Path, ...]
     correlated: tuple = ()
     converter: FittedConverter | None = None
+    shift_timing: FittedShiftTiming | None = None
 
     def apply(self, p: SimParams, *, transmission: str, road_load: RoadLoad | None = None,
               fuel_kgph: np.ndarray | None = None) -> SimParams:
         """A model's own parameters (of the gearbox ``transmission``) with the fitted road load and map (or a
-        draw's), the fitted converter where it is that gearbox's, then the vehicle effects."""
+        draw's) and the engine's idle speed, the fitted converter and shift timing where they are that gearbox's,
+        then the vehicle effects."""
         p = self.fitted_map.apply((road_load or self.road_load).apply(p), fuel_kgph)
         if self.converter is not None:
             p = self.converter.apply(p, transmission)
+        if self.shift_timing is not None:
+            p = self.shift_timing.apply(p, transmission)
         return E.apply_all(p, E.vehicle_effects(self.correlated, p)) if self.correlated else p
 
     def correlated_by(self, accepted, source: Path) -> CampaignParams:
@@ -238,8 +267,16 @@ def read_fitted_map(map_path: Path, fit_path: Path) -> FittedMap:
     ct = cells_art.table.sort_values(["engine_speed_rpm", "engine_torque_nm"])
     cells = ct["cell"].to_numpy(str).reshape(fuel_map.speed_rpm.size, fuel_map.torque_nm.size)
     ns, nt = np.meshgrid(fuel_map.speed_rpm, fuel_map.torque_nm, indexing="ij")
+    idle = cells_art.meta.get("idle")
+    idle_rpm, idle_nm = (idle.get(k) for k in ("speed_rpm", "torque_nm")) if isinstance(idle, dict) else (None, None)
+    if idle is not None and not (isinstance(idle_rpm, (int, float)) and 300.0 < idle_rpm < 1500.0
+                                 and isinstance(idle_nm, (int, float)) and math.isfinite(idle_nm)):
+        raise InputDataError(f"the standing idle {idle!r} is not an engine speed [rpm] with a torque [N·m]",
+                             path=map_path, hint="rerun fmtvproc bsfc")
     return FittedMap(fuel_map=fuel_map, coef_scaled=coef, cov_scaled=np.asarray(cov, float),
-                     design=B.design_scaled(ns, nt), carry=_carry_index(cells))
+                     design=B.design_scaled(ns, nt), carry=_carry_index(cells),
+                     idle_speed_rpm=float(idle_rpm) if idle is not None else math.nan,
+                     idle_torque_nm=float(idle_nm) if idle is not None else math.nan)
 
 
 def read_converter(path: Path) -> FittedConverter:
@@ -263,9 +300,24 @@ def read_converter(path: Path) -> FittedConverter:
                            covered=t["covered"].to_numpy(bool))
 
 
+def read_shift_timing(path: Path) -> FittedShiftTiming | None:
+    """The shift timing in a shifts stage's ``shift_schedule.parquet`` (None where it could not be read from the
+    data); a timing that is not two non-negative times is refused with the file named."""
+    art = read_table(path, schema="shift_schedule")
+    timing, name = art.meta.get("timing"), art.config.get("transmission")
+    if timing is None or not name:
+        return None
+    delay, duration = (timing.get(k) if isinstance(timing, dict) else None for k in ("delay_s", "duration_s"))
+    if not all(isinstance(x, (int, float)) and 0.0 <= x < 5.0 for x in (delay, duration)) or duration <= 0.0:
+        raise InputDataError(f"the shift timing {timing!r} is not a delay and a duration in seconds", path=path,
+                             hint="rerun fmtvproc shifts")
+    return FittedShiftTiming(transmission=str(name), delay_s=float(delay), duration_s=float(duration))
+
+
 def read_campaign_params(params_dir: Path, *, converter: bool = True) -> CampaignParams:
-    """Road load and fuel map of a campaign's ``params/`` folder, and (``converter``) its converter curve where the
-    converter stage ran (else the configs' curve stays); a missing file says which stage writes it."""
+    """Road load and fuel map of a campaign's ``params/`` folder, its shift timing where the shifts stage read
+    one, and (``converter``) its converter curve where the converter stage ran (else the configs' curve stays); a
+    missing file says which stage writes it."""
     need = {"roadload.parquet": "fmtvproc coastdown", "bsfc_map.parquet": "fmtvproc bsfc",
             "bsfc_fit.parquet": "fmtvproc bsfc"}
     for name, stage in need.items():
@@ -279,7 +331,13 @@ def read_campaign_params(params_dir: Path, *, converter: bool = True) -> Campaig
     if converter and (params_dir / "converter.parquet").is_file():
         curve = read_converter(params_dir / "converter.parquet")
         sources = (*sources, params_dir / "converter.parquet")
-    return CampaignParams(road_load=road_load, fitted_map=fitted_map, sources=sources, converter=curve)
+    timing = None
+    if (params_dir / "shift_schedule.parquet").is_file():
+        timing = read_shift_timing(params_dir / "shift_schedule.parquet")
+        if timing is not None:
+            sources = (*sources, params_dir / "shift_schedule.parquet")
+    return CampaignParams(road_load=road_load, fitted_map=fitted_map, sources=sources, converter=curve,
+                          shift_timing=timing)
 
 
 def read_correlation(path: Path) -> list[dict]:

@@ -28,8 +28,8 @@ S_AUTO, S_LAUNCH, S_TOP, S_SHIFT_S, S_INTERRUPT, S_CLUTCH_CAP, S_LAUNCH_RPM = 14
 S_LAP, S_START, S_WIND, S_ACC_W, S_LIMIT, S_LIMIT_BAND, S_CUTOFF, S_RRA, S_RRD = 21, 22, 23, 24, 25, 26, 27, 28, 29
 S_KP, S_KI, S_KD, S_LOOKAHEAD_S, S_DT, S_NEUTRAL, S_V0_KPH = 30, 31, 32, 33, 34, 35, 36
 S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G, S_SHIFT_LOAD = 37, 38, 39, 40, 41
-S_CUTOFF_RPM, S_CUTOFF_DELAY_S, S_OVERRUN_KGPH = 42, 43, 44
-N_SCALARS = 45
+S_CUTOFF_RPM, S_CUTOFF_DELAY_S, S_OVERRUN_KGPH, S_SHIFT_DELAY_S = 42, 43, 44, 45
+N_SCALARS = 46
 
 # --- output channels ------------------------------------------------------------------------------------------
 (C_TIME, C_SPEED, C_TARGET, C_RPM, C_TORQUE, C_PEDAL, C_BRAKE, C_FUEL, C_GEAR, C_LOCKUP, C_MODE, C_DIST, C_GRADE,
@@ -158,17 +158,26 @@ def resistance(v, x, s, grade_d, grade_f):
 
 
 @njit(cache=True)
-def _shift_logic(gear, shift_timer, vk, s, up, down, load):
-    """Speed-based schedule with the hysteresis of its up/down speeds; one shift at a time (study §4.4). A
-    load-dependent schedule moves both speeds up by ``S_SHIFT_LOAD`` [km/h] x load (pedal, 0-1); 0 by default."""
+def _shift_logic(gear, shift_timer, wait_s, vk, s, up, down, load):
+    """Speed-based schedule with the hysteresis of its up/down speeds; one shift at a time (study §4.4). A shift
+    starts once its speed has been passed for ``S_SHIFT_DELAY_S`` (the gearbox's hold before it requests; 0: at
+    once); ``wait_s`` [s] is how long it has been passed (up > 0, down < 0). A load-dependent schedule moves both
+    speeds up by ``S_SHIFT_LOAD`` [km/h] x load (pedal, 0-1); 0 by default. Returns (gear, shift timer, wait,
+    whether a shift started)."""
     if shift_timer > 0.0:
-        return gear, shift_timer - s[S_DT], False
+        return gear, shift_timer - s[S_DT], 0.0, False
     lift = s[S_SHIFT_LOAD] * load
     if gear < int(s[S_TOP]) and vk > up[gear - 1] + lift:
-        return gear + 1, s[S_SHIFT_S], True
+        wait_s = max(wait_s, 0.0) + s[S_DT]
+        if wait_s >= s[S_SHIFT_DELAY_S]:
+            return gear + 1, s[S_SHIFT_S], 0.0, True
+        return gear, 0.0, wait_s, False
     if gear > int(s[S_LAUNCH]) and vk < down[gear - 1] + lift:
-        return gear - 1, s[S_SHIFT_S], True
-    return gear, 0.0, False
+        wait_s = min(wait_s, 0.0) - s[S_DT]
+        if -wait_s >= s[S_SHIFT_DELAY_S]:
+            return gear - 1, s[S_SHIFT_S], 0.0, True
+        return gear, 0.0, wait_s, False
+    return gear, 0.0, 0.0, False
 
 
 @njit(cache=True)
@@ -226,6 +235,7 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
     if neutral:
         mode = OPEN
     shift_timer = 0.0
+    shift_wait_s = 0.0
     lock_timer = 0.0
     integ = 0.0
     e_prev = 0.0
@@ -259,7 +269,8 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
         shifting = False
         if not neutral:
             old_gear = gear
-            gear, shift_timer, started = _shift_logic(gear, shift_timer, vk, s, up, down, pedal)
+            gear, shift_timer, shift_wait_s, started = _shift_logic(gear, shift_timer, shift_wait_s, vk, s, up, down,
+                                                                     pedal)
             shifting = shift_timer > 0.0
             if started:
                 # the gearbox input inertia re-meshes: its kinetic energy change goes to the synchroniser/clutch
@@ -415,13 +426,38 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
 
 
 @njit(cache=True)
-def _quasi_static_converter(w_in, t_need, s, sr_tab, tr_tab, k_tab):
-    """Kinematic converter phase: (engine speed [rad/s], turbine torque [N·m]). The engine idles when the idling
-    converter already passes the needed torque (it then passes its idle torque), else it sits at the speed where
-    the converter passes ``t_need``."""
-    _tp, tt_idle, _d = converter(s[S_IDLE] / RPM, w_in, sr_tab, tr_tab, k_tab)
+def _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loaded):
+    """Engine speed [rad/s] where the idle governor (``engine_torque``'s proportional band) carries the engine's
+    friction and accessories and, when ``loaded``, the converter's pump torque at input speed ``w_in``: the speed
+    the dynamic solver settles at, so that both solvers idle alike (bisection: the governor's torque falls and
+    the load rises with engine speed)."""
+    lo = max(s[S_IDLE] - s[S_GOV_BAND], 1.0) / RPM
+    hi = s[S_IDLE] / RPM
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        n = mid * RPM
+        tfr = interp1(n, fr_n, fr_t)
+        gov = min(max((s[S_IDLE] - n) / s[S_GOV_BAND], 0.0), 1.0)
+        spare = gov * (interp1(n, wot_n, wot_t) + tfr) - tfr - s[S_ACC_W] / max(mid, 10.0)
+        if loaded:
+            tp, _tt, _d = converter(mid, w_in, sr_tab, tr_tab, k_tab)
+            spare -= tp
+        if spare > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+@njit(cache=True)
+def _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab):
+    """Kinematic converter phase: (engine speed [rad/s], turbine torque [N·m]). The engine idles (at its governed
+    speed under the converter's load) when the idling converter already passes the needed torque (it then passes
+    its idle torque), else it sits at the speed where the converter passes ``t_need``."""
+    w_idle = _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, True)
+    _tp, tt_idle, _d = converter(w_idle, w_in, sr_tab, tr_tab, k_tab)
     if t_need <= tt_idle:
-        return s[S_IDLE] / RPM, tt_idle
+        return w_idle, tt_idle
     return _converter_engine_speed(w_in, t_need, s, sr_tab, tr_tab, k_tab), t_need
 
 
@@ -455,6 +491,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
     auto = s[S_AUTO] > 0.5
     gear = int(s[S_LAUNCH])
     shift_timer = 0.0
+    shift_wait_s = 0.0
     we_prev = s[S_IDLE] / RPM
     ke_eng_prev = 0.5 * (s[S_JENG] + g_j[gear - 1]) * we_prev * we_prev
     x = 0.0
@@ -473,7 +510,8 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         vk = v * 3.6
         a = (v_next - v) / dt
         v_mean = 0.5 * (v + v_next)
-        gear, shift_timer, started = _shift_logic(gear, shift_timer, vk, s, up, down, eff_prev)
+        gear, shift_timer, shift_wait_s, started = _shift_logic(gear, shift_timer, shift_wait_s, vk, s, up, down,
+                                                                 eff_prev)
         ratio = g_ratio[gear - 1] * s[S_AXLE]
         eta = g_eff[gear - 1] * s[S_ETA_AXLE]
         j_in = s[S_JENG] + g_j[gear - 1]
@@ -518,11 +556,12 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             we_mean = win_mean
             t_c = t_need
         elif mode == CONVERTER:
-            we, t_c = _quasi_static_converter(w_in, t_need, s, sr_tab, tr_tab, k_tab)
+            we, t_c = _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab)
             we_mean = we
         elif mode == SLIP and auto:  # lock-up clutch slipping: engagement or a shift
             if we_slip0 < 0.0:
-                we_slip0, _t = _quasi_static_converter(w_in, t_need, s, sr_tab, tr_tab, k_tab)
+                we_slip0, _t = _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab,
+                                                       tr_tab, k_tab)
             frac = min(max(slip_left_s / slip_total_s, 0.0), 1.0) if slip_total_s > 0.0 else 0.0
             we = w_in + (we_slip0 - w_in) * frac
             we_mean = we
@@ -531,8 +570,8 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             we = s[S_LAUNCH_RPM] / RPM
             we_mean = we
             t_c = t_need
-        else:
-            we = s[S_IDLE] / RPM
+        else:  # clutch open: the engine idles with its own friction and accessories only
+            we = _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, False)
             we_mean = we
             t_c = 0.0
         if mode == CONVERTER:

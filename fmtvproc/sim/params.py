@@ -118,6 +118,7 @@ class SimParams:
     rr_warmup_distance_m: float = 1.0
     fuel_meter_lag_s: float = 0.0
     shift_load_gain_kph: float = 0.0  # load-dependent schedule: shift speeds + gain x pedal (0-1)
+    shift_delay_s: float = 0.0  # a shift starts once its speed has been passed this long (the gearbox's hold)
     effects: tuple[str, ...] = ()
 
     @property
@@ -136,6 +137,16 @@ class SimParams:
 
     def with_(self, **changes) -> SimParams:
         return replace(self, **changes)
+
+
+def idle_set_point_rpm(p: SimParams, standing_rpm: float, standing_torque_nm: float) -> float:
+    """The idle governor's set speed [rpm] at which the model's engine stands at ``standing_rpm`` delivering the
+    brake torque ``standing_torque_nm`` [N·m] (accessories included): the governor's proportional band
+    (``IDLE_GOVERNOR_BAND_RPM``, the solvers' law) drops the speed by its fuelling's share of the band."""
+    tfr = float(np.interp(standing_rpm, p.friction_speed_rpm, p.friction_torque_nm))
+    span = float(np.interp(standing_rpm, p.wot_speed_rpm, p.wot_torque_nm)) + tfr
+    share = min(max((standing_torque_nm + tfr) / span, 0.0), 1.0) if span > 0 else 0.0
+    return float(standing_rpm + IDLE_GOVERNOR_BAND_RPM * share)
 
 
 def _lockup_speeds(transmission: TransmissionConfig, n: int) -> np.ndarray:
