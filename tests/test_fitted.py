@@ -218,7 +218,7 @@ def test_a_converter_curve_the_simulator_cannot_take_is_refused_with_the_file(tm
         F.read_converter(_converter_artifact(tmp_path / "none.parquet", transmission=""))
 
 
-def _schedule_artifact(path, timing, transmission="allison_3700sp"):
+def _timed_schedule(path, timing, transmission="allison_3700sp"):
     rows = [{"direction": "up", "from_gear": 2, "to_gear": 3, "speed_kph": 20.0},
             {"direction": "down", "from_gear": 3, "to_gear": 2, "speed_kph": 9.0}]
     artifacts.write_table(pd.DataFrame(rows), path, schema="shift_schedule/1", config={"transmission": transmission},
@@ -232,7 +232,7 @@ def test_the_measured_shift_timing_goes_to_its_gearbox_and_the_idle_to_every_mod
     torque (``idle_set_point_rpm``: above the standing speed by the governor's share of its band)."""
     _roadload(tmp_path / "roadload.parquet")
     c = _campaign(tmp_path)
-    timing = F.read_shift_timing(_schedule_artifact(tmp_path / "shift_schedule.parquet",
+    timing = F.read_shift_timing(_timed_schedule(tmp_path / "shift_schedule.parquet",
                                                     {"delay_s": 0.3, "duration_s": 0.75, "decode_lag_s": 0.05}))
     fm = F.FittedMap(**{**c.fitted_map.__dict__, "idle_speed_rpm": 712.0, "idle_torque_nm": 120.0})
     c = F.CampaignParams(road_load=c.road_load, fitted_map=fm, sources=(), shift_timing=timing)
@@ -253,5 +253,5 @@ def test_a_shift_timing_that_is_not_two_times_is_refused_and_none_is_no_timing(t
     for name, timing in (("neg", {"delay_s": -0.1, "duration_s": 0.6}), ("str", {"delay_s": "x", "duration_s": 0.6}),
                          ("zero", {"delay_s": 0.1, "duration_s": 0.0})):
         with pytest.raises(InputDataError, match=f"{name}.parquet.*not a delay and a duration"):
-            F.read_shift_timing(_schedule_artifact(tmp_path / f"{name}.parquet", timing))
-    assert F.read_shift_timing(_schedule_artifact(tmp_path / "none.parquet", None)) is None
+            F.read_shift_timing(_timed_schedule(tmp_path / f"{name}.parquet", timing))
+    assert F.read_shift_timing(_timed_schedule(tmp_path / "none.parquet", None)) is None
