@@ -87,6 +87,9 @@ def independent(show):
          "- measured| fuel per test, %, the faulty test left out; unexplained: campaigns whose remaining gap is "
          "reported as unexplained; localized: the faulty test flagged and no other):\n"
          f"{summary.round(2).to_string()}")
+    odd = table[table["other_names"] != ""]
+    if len(odd):
+        show("other names: " + "; ".join(f"{r.scenario} seed {r.seed}: {r.other_names}" for r in odd.itertuples()))
     return table
 
 

@@ -503,6 +503,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
     slip_left_s = 0.0  # [s] lock-up clutch slip still to go
     slip_total_s = 0.0
     we_slip0 = -1.0  # [rad/s] engine speed where the slip began (< 0: the converter's at the step it began)
+    ratio_from = 0.0  # overall ratio of the gear a shift leaves (0: the slip is a lock-up engagement)
     we = s[S_IDLE] / RPM
     for k in range(n_steps):
         v = target_kph[k] / 3.6
@@ -510,6 +511,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         vk = v * 3.6
         a = (v_next - v) / dt
         v_mean = 0.5 * (v + v_next)
+        gear_before = gear
         gear, shift_timer, shift_wait_s, started = _shift_logic(gear, shift_timer, shift_wait_s, vk, s, up, down,
                                                                  eff_prev)
         ratio = g_ratio[gear - 1] * s[S_AXLE]
@@ -525,7 +527,8 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         if auto:
             # the dynamic solver's lock-up logic: unlock below the lock-up speed less the hysteresis; lock after
             # an engagement of S_LOCKUP_S; slip the lock-up clutch through a shift. While it slips the engine
-            # moves linearly from where it was to the input shaft's speed.
+            # moves linearly from the old gear's speed (a shift) or from the converter's (an engagement) to the input
+            # shaft's speed.
             lock_speed = lockup[gear - 1]
             if mode == LOCKED or mode == SLIP:
                 if vk < lock_speed - s[S_LOCKUP_HYST] or w_in * RPM < s[S_IDLE] - 2.0 * s[S_GOV_BAND]:
@@ -536,11 +539,13 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
                     slip_left_s = shift_timer
                     slip_total_s = shift_timer
                     we_slip0 = we  # the previous step's engine speed, in the old gear
+                    ratio_from = g_ratio[gear_before - 1] * s[S_AXLE]
             elif vk > lock_speed and w_in * RPM > s[S_IDLE] - s[S_GOV_BAND]:
                 mode = SLIP
                 slip_left_s = s[S_LOCKUP_S]
                 slip_total_s = s[S_LOCKUP_S]
                 we_slip0 = -1.0  # from the converter's speed
+                ratio_from = 0.0
             if mode == SLIP:
                 slip_left_s -= dt
                 if slip_left_s <= 0.0:
@@ -563,7 +568,10 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
                 we_slip0, _t = _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab,
                                                        tr_tab, k_tab)
             frac = min(max(slip_left_s / slip_total_s, 0.0), 1.0) if slip_total_s > 0.0 else 0.0
-            we = w_in + (we_slip0 - w_in) * frac
+            # a power shift moves the engine from the old ratio's speed to the new one's as the clutches swap (both
+            # turn with the vehicle); an engagement from the converter's speed at its start
+            w_from = ratio_from * v / r if ratio_from > 0.0 else we_slip0
+            we = w_in + (w_from - w_in) * frac
             we_mean = we
             t_c = t_need
         elif mode == SLIP:  # AMT launch: engine at launch speed, clutch slipping
