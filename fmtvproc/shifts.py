@@ -41,8 +41,9 @@ LOAD_EFFECT_KPH = 1.0
 #: [km/h per s] an upshift's engine-speed peak is read only where the truck accelerates at least this hard (the
 #: peak is then sharp: the engine speed rises with the vehicle before the shift and falls through it)
 ONSET_MIN_ACCEL_KPH_PER_S = 3.6
-#: [s] the peak is looked for this far before the decoded request, and the current gear this long after it
+#: [s] the peak is looked for this far before the decoded request
 ONSET_WINDOW_S = 0.8
+#: [s] a shift is done once the current gear reads the new one within this long after the request
 COMPLETION_WINDOW_S = 3.0
 #: a timing needs this many events; fewer leave the model's own
 MIN_TIMING_EVENTS = 10

@@ -433,7 +433,7 @@ def _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loa
     the load rises with engine speed)."""
     lo = max(s[S_IDLE] - s[S_GOV_BAND], 1.0) / RPM
     hi = s[S_IDLE] / RPM
-    for _ in range(40):
+    for _ in range(30):  # the 50 rpm band to 5e-8 rpm
         mid = 0.5 * (lo + hi)
         n = mid * RPM
         tfr = interp1(n, fr_n, fr_t)
@@ -450,14 +450,18 @@ def _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loa
 
 
 @njit(cache=True)
-def _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab):
+def _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, w_stand):
     """Kinematic converter phase: (engine speed [rad/s], turbine torque [N·m]). The engine idles (at its governed
-    speed under the converter's load) when the idling converter already passes the needed torque (it then passes
-    its idle torque), else it sits at the speed where the converter passes ``t_need``."""
-    w_idle = _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, True)
-    _tp, tt_idle, _d = converter(w_idle, w_in, sr_tab, tr_tab, k_tab)
-    if t_need <= tt_idle:
-        return w_idle, tt_idle
+    speed under the converter's load; ``w_stand`` [rad/s] is that speed at rest, computed once per run) when the
+    idling converter already passes the needed torque (it then passes its idle torque), else it sits at the speed
+    where the converter passes ``t_need``."""
+    _tp, tt_set, _d = converter(s[S_IDLE] / RPM, w_in, sr_tab, tr_tab, k_tab)
+    if t_need <= tt_set:  # the governed speed is below the set speed, so it passes less: it may idle
+        w_idle = w_stand if w_in <= 0.0 else _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab,
+                                                              True)
+        _tp, tt_idle, _d = converter(w_idle, w_in, sr_tab, tr_tab, k_tab)
+        if t_need <= tt_idle:
+            return w_idle, tt_idle
     return _converter_engine_speed(w_in, t_need, s, sr_tab, tr_tab, k_tab), t_need
 
 
@@ -504,6 +508,9 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
     slip_total_s = 0.0
     we_slip0 = -1.0  # [rad/s] engine speed where the slip began (< 0: the converter's at the step it began)
     ratio_from = 0.0  # overall ratio of the gear a shift leaves (0: the slip is a lock-up engagement)
+    # the governed idle at rest in the converter and with the clutch open (the same at every step of a run)
+    w_stand = _governed_idle(0.0, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, True)
+    w_open = _governed_idle(0.0, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, False)
     we = s[S_IDLE] / RPM
     for k in range(n_steps):
         v = target_kph[k] / 3.6
@@ -561,12 +568,13 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             we_mean = win_mean
             t_c = t_need
         elif mode == CONVERTER:
-            we, t_c = _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab)
+            we, t_c = _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab,
+                                              w_stand)
             we_mean = we
         elif mode == SLIP and auto:  # lock-up clutch slipping: engagement or a shift
             if we_slip0 < 0.0:
                 we_slip0, _t = _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab,
-                                                       tr_tab, k_tab)
+                                                       tr_tab, k_tab, w_stand)
             frac = min(max(slip_left_s / slip_total_s, 0.0), 1.0) if slip_total_s > 0.0 else 0.0
             # a power shift moves the engine from the old ratio's speed to the new one's as the clutches swap (both
             # turn with the vehicle); an engagement from the converter's speed at its start
@@ -579,7 +587,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
             we_mean = we
             t_c = t_need
         else:  # clutch open: the engine idles with its own friction and accessories only
-            we = _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, False)
+            we = w_open
             we_mean = we
             t_c = 0.0
         if mode == CONVERTER:
