@@ -242,7 +242,8 @@ def test_the_measured_shift_timing_goes_to_its_gearbox_and_the_idle_to_every_mod
     own = zf.params()
     q = c.apply(own, transmission=zf.parts.transmission.name)
     assert (q.shift_delay_s, q.shift_duration_s) == (own.shift_delay_s, own.shift_duration_s)
-    for x in (p, q):  # the same engine: the same set speed, 712 rpm + 50 rpm x (120 + friction) / (full load + friction)
+    # the same engine, the same set speed: 712 rpm + 50 rpm x (120 + friction) / (full load + friction)
+    for x in (p, q):
         tfr = np.interp(712.0, x.friction_speed_rpm, x.friction_torque_nm)
         span = np.interp(712.0, x.wot_speed_rpm, x.wot_torque_nm) + tfr
         assert x.idle_speed_rpm == pytest.approx(712.0 + 50.0 * (120.0 + tfr) / span)
