@@ -1,15 +1,15 @@
 """The gap workflow on campaigns of the independent truth truck (issue 18): a truck whose physics differ in form
 from the analysis model (``fmtvproc.synth.truck``), through the user's workflow (``tests/workflow.py``: the fuel
-map and shift schedule from the bsfc and shifts stages on the campaign's own tables, the coast-down's road load,
-each test aligned on its cycle, then the gap).
+map with the standing idle and the shift schedule with its timing from the bsfc and shifts stages on the
+campaign's own tables, the coast-down's road load, each test aligned on its cycle, then the gap).
 
 Seeds 200-229 are the acceptance seeds; the thresholds were set on seeds 1-6 and never on these. CI
 (FMTVPROC_SLOW=1) runs seed 200 of every scenario (11 campaigns, about 5 minutes on 2 cores);
 FMTVPROC_SLOW=independent runs seeds 200-204, FMTVPROC_SLOW=full all 30 (about 2.5 hours). docs/gap.md has the
 tables of seeds 200-204. The floors sit under issue 18's targets where the workflow does not reach them yet: the
 named share (80 %, issue 18 asks 90 %), the outside effect's clean share (80 %) and the torque effects' interval
-coverage (60 % pooled, 85 % asked); the remaining fuel gap is reported, not asserted (docs/gap.md: what is
-open)."""
+coverage (60 % pooled, 85 % asked) and the remaining fuel gap (1 % pooled over the campaigns, 2.5 % in any one;
+issue 18 asks 1 % in each, docs/gap.md: what is open)."""
 
 from __future__ import annotations
 
