@@ -435,10 +435,7 @@ def _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loa
     hi = s[S_IDLE] / RPM
     for _ in range(30):  # the 50 rpm band to 5e-8 rpm
         mid = 0.5 * (lo + hi)
-        n = mid * RPM
-        tfr = interp1(n, fr_n, fr_t)
-        gov = min(max((s[S_IDLE] - n) / s[S_GOV_BAND], 0.0), 1.0)
-        spare = gov * (interp1(n, wot_n, wot_t) + tfr) - tfr - s[S_ACC_W] / max(mid, 10.0)
+        spare = engine_torque(mid, 0.0, s, wot_n, wot_t, fr_n, fr_t)[0]  # the governor's torque less accessories
         if loaded:
             tp, _tt, _d = converter(mid, w_in, sr_tab, tr_tab, k_tab)
             spare -= tp
