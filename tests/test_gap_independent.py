@@ -5,11 +5,12 @@ campaign's own tables, the coast-down's road load, each test aligned on its cycl
 
 Seeds 200-229 are the acceptance seeds; the thresholds were set on seeds 1-6 and never on these. CI
 (FMTVPROC_SLOW=1) runs seed 200 of every scenario (11 campaigns, about 5 minutes on 2 cores);
-FMTVPROC_SLOW=independent runs seeds 200-204, FMTVPROC_SLOW=full all 30 (about 2.5 hours). docs/gap.md has the
-tables of seeds 200-204. The floors sit under issue 18's targets where the workflow does not reach them yet: the
-named share (80 %, issue 18 asks 90 %), the outside effect's clean share (80 %) and the torque effects' interval
-coverage (60 % pooled, 85 % asked) and the remaining fuel gap (1 % pooled over the campaigns, 2.5 % in any one;
-issue 18 asks 1 % in each, docs/gap.md: what is open)."""
+FMTVPROC_SLOW=independent runs seeds 200-204, FMTVPROC_SLOW=full all 30 (about 2 hours), FMTVPROC_SLOW=205-214
+a range of them; FMTVPROC_INDEPENDENT_CSV=path writes the per-campaign rows (docs/acceptance/ keeps those
+measured). docs/gap.md has the tables. The floors sit under issue 18's targets where the workflow does not
+reach them yet: the named share (80 %, issue 18 asks 90 %), the outside effect's clean share (80 %) and the
+torque effects' interval coverage (60 % pooled, 85 % asked) and the remaining fuel gap (1 % pooled over the
+campaigns, 2.5 % in any one; issue 18 asks 1 % in each, docs/gap.md: what is open)."""
 
 from __future__ import annotations
 
@@ -22,11 +23,24 @@ import pandas as pd
 import pytest
 import workflow as W
 
-SEEDS = {"full": range(200, 230), "independent": range(200, 205)}.get(os.environ.get("FMTVPROC_SLOW", ""),
-                                                                      range(200, 201))
+
+def _seeds(spec: str) -> range:
+    """The acceptance seeds FMTVPROC_SLOW asks: "full" 200-229, "independent" 200-204, "A-B" seeds A to B (a
+    share of the 30, for a run split over sessions), anything else seed 200."""
+    if spec in ("full", "independent"):
+        return {"full": range(200, 230), "independent": range(200, 205)}[spec]
+    lo, sep, hi = spec.partition("-")
+    if sep and lo.isdigit() and hi.isdigit() and 200 <= int(lo) <= int(hi) <= 229:
+        return range(int(lo), int(hi) + 1)
+    return range(200, 201)
+
+
+SEEDS = _seeds(os.environ.get("FMTVPROC_SLOW", ""))
+#: where the per-campaign rows are written as CSV, if set (docs/acceptance/ keeps the measured ones)
+ROWS_CSV = os.environ.get("FMTVPROC_INDEPENDENT_CSV", "")
 SLOW = pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"),
                           reason="gap on independent-truth campaigns: set FMTVPROC_SLOW=1 (seed 200 of each "
-                          "scenario), independent (5 seeds) or full (30)")
+                          "scenario), independent (5 seeds), full (30) or A-B (seeds A to B of 200-229)")
 #: scenario -> (hidden effects, a faulty test)
 SCENARIOS = {
     "control": ((), False), "accessory": (("accessory",), False), "payload": (("payload",), False),
@@ -77,6 +91,8 @@ def independent(show):
                      "unexplained": r["unexplained"]["signature"] if r["unexplained"]["unexplained"] else "",
                      "localized": r["anomalies"] == ([r["faulty_test"]] if r["faulty_test"] else [])})
     table = pd.DataFrame(rows)
+    if ROWS_CSV:
+        table.to_csv(ROWS_CSV, index=False)
     summary = table.groupby("scenario", sort=False).agg(
         campaigns=("seed", "size"), named=("named_all", "sum"), other=("other_names", lambda x: int((x != "").sum())),
         covered=("covered", "sum"), intervals=("intervals", "sum"), gap_before=("gap_before_pct", "mean"),
