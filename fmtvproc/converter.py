@@ -81,8 +81,8 @@ STANDING_MAX_ACCEL_RAD_S2 = 2.0
 DERIVATIVE_WINDOW_S = 0.3
 #: bootstrap resamples of the events for the curve's standard errors
 BOOTSTRAP = 400
-#: [-] standard deviation of the configs' driveline efficiency (as ``sim.fitted.GEAR_EFFICIENCY_SD``: the published
-#: efficiencies' systematic error); the torque ratio is read through it
+#: [-] standard deviation of the configs' driveline efficiency (as ``sim.assumptions.GEAR_EFFICIENCY_SD``: the
+#: published efficiencies' systematic error); the torque ratio is read through it
 EFFICIENCY_SD = 0.01
 #: neutral-idle samples needed before their torque is taken as the accessories' load (10 s at 10 Hz)
 MIN_NEUTRAL_SAMPLES = 100

@@ -37,7 +37,7 @@ SHIFTS_TABLES = ("shift_schedule", "shift_events")
 CONVERTER_TABLES = ("converter", "driveline")
 GAP_TABLES = ("candidates", "accepted", "gap_per_test", "regions", "windows")
 VARIANTS_TABLES = ("variants", "variants_schedules", "variants_optimizer", "variants_optimizer_curves",
-                   "variants_readings", "variants_draws")
+                   "variants_readings", "variants_draws", "variants_sensitivity")
 REPORT_FILES = ("index.html", "summary.md")
 #: characters make cannot carry in a target or prerequisite name
 _MAKE_UNSAFE = re.compile(r"[\s:#$%=;\\*?\[\]'\"|&<>()`]")

@@ -328,3 +328,37 @@ def converter_curve(curve, samples, title: str, path: Path) -> Path:
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def tornado(sensitivity, labels: dict, study_pct: dict, band: dict, title: str, path: Path) -> Path:
+    """Per variant (a panel each, in the order of ``labels``), every assumption's fuel-mass reduction at its 2.5
+    and 97.5 % values as a bar about the nominal reduction, the widest on top, with the whole band (``band``:
+    variant -> (2.5 %, 97.5 %) of the joint draws) and the study's figure (a tornado figure)."""
+    variants = [v for v in labels if v in set(sensitivity["variant"])]
+    cols = 2 if len(variants) > 1 else 1
+    rows = math.ceil(len(variants) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(6.5 * cols, 0.5 + 2.3 * rows), squeeze=False)
+    for ax, v in zip(axes.flat, variants, strict=False):
+        t = sensitivity[sensitivity["variant"] == v].sort_values("swing_pct")
+        nom = float(t["reduction_nominal_pct"].iloc[0])
+        y = range(len(t))
+        lo = t[["reduction_at_low_pct", "reduction_at_high_pct"]].min(axis=1)
+        hi = t[["reduction_at_low_pct", "reduction_at_high_pct"]].max(axis=1)
+        ax.barh(list(y), (hi - lo).to_numpy(), left=lo.to_numpy(), color="tab:blue", alpha=0.6)
+        ax.set_yticks(list(y), t["label"].tolist(), fontsize=7)
+        lo_b, hi_b = band.get(v, (math.nan, math.nan))
+        if lo_b == lo_b and hi_b == hi_b:
+            ax.axvspan(lo_b, hi_b, color="0.85", zorder=0, label=f"band {lo_b:.2f} … {hi_b:.2f} %")
+        ax.axvline(nom, color="k", lw=1, label=f"nominal {nom:.2f} %")
+        s = study_pct.get(v, math.nan)
+        if s == s:
+            ax.axvline(s, color="tab:red", lw=1, ls="--", label=f"study {s:.2f} %")
+        ax.set_title(labels.get(v, v), fontsize=8)
+        ax.set_xlabel("fuel-mass reduction against the baseline [%]", fontsize=7)
+        ax.legend(fontsize=6, loc="lower right")
+        ax.grid(alpha=0.3, axis="x")
+    for ax in list(axes.flat)[len(variants):]:
+        ax.set_visible(False)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)

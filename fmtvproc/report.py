@@ -43,6 +43,7 @@ TABLES = {
     "gap_windows": ("gap/windows.parquet", "gap_windows", "gap"),
     "variants": ("sim/variants.parquet", "variants", "variants"),
     "variant_schedules": ("sim/variants_schedules.parquet", "variant_schedules", "variants"),
+    "variant_sensitivity": ("sim/variants_sensitivity.parquet", "variant_sensitivity", "variants"),
 }
 
 #: keys of an artifact's ``fmtvproc.config`` that name a config, and the config kind they name
@@ -841,7 +842,7 @@ def _gap(inp: ReportInputs, study: StudyTables) -> Section:
 
 def _amt(inp: ReportInputs, study: StudyTables) -> Section:
     title = "AMT comparison (transmission variants, study §7, Figure 52)"
-    keys = ("variants", "variant_schedules")
+    keys = ("variants", "variant_schedules", "variant_sensitivity")
     got, missing = _present(inp, keys)
     sv = study.values
     tables, paragraphs = [], []
@@ -901,7 +902,9 @@ def _amt(inp: ReportInputs, study: StudyTables) -> Section:
                                         sv[key], 2, f"mean of {len(camp_pct)} variants{own}"))
                 tables.append(comparison(f"Variants over {cycle} against study Figures 44/52", rows,
                                          note="Reduction = (baseline − variant) / baseline fuel mass, as in Figure "
-                                              "52; the band is the campaign's 95 % paired parameter band."))
+                                              "52; the band is the campaign's 95 % paired band of the fitted "
+                                              "parameters and of what the model assumes (the converter, the AMTs' "
+                                              "shift and launch, the gearbox efficiencies)."))
             body = [(str(x["variant"]), str(x.get("label", "")), _f(x["fuel_g"]), _f(x.get("delta_g")),
                      _pm(_f(x["reduction_pct"]), None, 2),
                      f"{fmt(_f(x.get('reduction_lo_pct')), 2)} … {fmt(_f(x.get('reduction_hi_pct')), 2)}",
@@ -916,6 +919,22 @@ def _amt(inp: ReportInputs, study: StudyTables) -> Section:
                                      collapsed=cycle != study_cycle,
                                      note="" if cycle == study_cycle else "The study ran FTP-72 only."))
         paragraphs += [f"note recorded by variants: {n}" for n in art.meta.get("notes") or []]
+    if "variant_sensitivity" in got:
+        sens = got["variant_sensitivity"].table
+        body = [(str(x["variant"]), str(x["label"]), f"{_f(x['sd']):.4g} {x['unit']}".strip(),
+                 _f(x["reduction_nominal_pct"]),
+                 _f(x["reduction_at_low_pct"]), _f(x["reduction_at_high_pct"]), _f(x["swing_pct"]),
+                 _f(x["mpg_gain_at_low_pct"]), _f(x["mpg_gain_at_high_pct"]), _f(x["sigmas_to_study"]))
+                for x in sens.to_dict(orient="records")]
+        if body:
+            tables.append(data_table(
+                f"What each assumption alone moves ({sens['cycle'].iloc[0]}, its 2.5 and 97.5 % values)",
+                ("variant", "assumption", "σ", "reduction [%]", "at 2.5 % [%]", "at 97.5 % [%]", "swing [%]",
+                 "mi/gal gain at 2.5 % [%]", "at 97.5 % [%]", "σ of it alone to the study's figure"), body,
+                (0, 0, 0, 2, 2, 2, 2, 2, 2, 1), collapsed=True,
+                note="Each assumption of the variant's or the baseline's gearbox moved alone, as the band draws it "
+                     "(per gearbox), the baseline run the same way where it is its gearbox; the widest swing first "
+                     "(figure tornado_*.png)."))
     if "variant_schedules" in got:
         s = got["variant_schedules"].table
         for variant in [v for v in dict.fromkeys(s["variant"].astype(str)) if v in study.optimized_schedules]:
@@ -1016,7 +1035,7 @@ _SECTION_TABLES = {"road_load": ("roadload", "roadload_runs", "anemometer"), "co
                    "fuel_economy": ("fuel_economy",), "bsfc": ("bsfc_fit", "bsfc_map"),
                    "shifts": ("shift_schedule",), "converter": ("converter", "driveline"),
                    "gap": ("gap_per_test", "gap_accepted", "gap_windows"),
-                   "amt": ("variants", "variant_schedules")}
+                   "amt": ("variants", "variant_schedules", "variant_sensitivity")}
 
 
 def _options(inp: ReportInputs, key: str) -> str | None:

@@ -41,6 +41,7 @@ from fmtvproc.optimize import (
     interpolated_schedule,
     optimize,
 )
+from fmtvproc.sim import assumptions as A
 from fmtvproc.sim.fitted import CampaignParams
 from fmtvproc.sim.model import SimModel
 from fmtvproc.sim.params import SimParams
@@ -215,8 +216,69 @@ def evaluate(study: VariantStudy, setups: dict, cycles: dict, *, campaign: Campa
             row["study_fuel_g"] = sf if sf is not None else math.nan
             row["study_reduction_pct"] = (100.0 * (study_base - sf) / study_base
                                           if sf is not None and study_base else math.nan)
+            # whether the band holds the study's figure (None where the study has none, or there is no band)
+            lo, hi, sp = row["reduction_lo_pct"], row["reduction_hi_pct"], row["study_reduction_pct"]
+            row["study_in_band"] = bool(lo <= sp <= hi) if math.isfinite(sp) and math.isfinite(lo) else None
             rows.append(row)
-    return pd.DataFrame(rows), draws, traces
+    out = pd.DataFrame(rows)
+    out["study_in_band"] = out["study_in_band"].astype("boolean")  # null where there is nothing to place
+    return out, draws, traces
+
+
+#: [σ] the sensitivity table moves each assumption to its 2.5 and 97.5 % values
+SENSITIVITY_Z = 1.959964
+
+
+def sensitivity(study: VariantStudy, setups: dict, cycle: DriveCycle, spreads: A.Spreads, table: pd.DataFrame,
+                *, workers: int = 2) -> pd.DataFrame:
+    """Each assumption (``fmtvproc.sim.assumptions``) of each gearbox alone at its 2.5 and 97.5 % values, the
+    rest nominal, as the band draws them (per gearbox: the Allison's efficiencies 2σ up and an AMT's 2σ down is
+    one of the band's draws, and it does not cancel as the two moved together would): every variant's fuel,
+    fuel-mass reduction and mi/gal gain on ``cycle`` against the baseline (run the same way where the gearbox is
+    the baseline's), the reduction's swing, and how many σ of that assumption alone would reach the study's
+    figure (linear between the two ends; ``table``: ``evaluate``'s, for the nominal runs). Sorted per variant,
+    the widest swing first; an assumption of a gearbox neither the variant's nor the baseline's is left out."""
+    boxes = {s.transmission: s.params for s in setups.values()}
+    moves = [(name, t) for name in A.NAMES for t in sorted(boxes) if A.concerns(name, boxes[t])]
+    jobs, keys = [], []
+    for name, t in moves:
+        for side, z in (("low", -SENSITIVITY_Z), ("high", SENSITIVITY_Z)):
+            for vname, s in setups.items():
+                if s.transmission == t:
+                    jobs.append((A.changed(s.params, name, z * spreads.sd(name, t)), cycle, s.model))
+                    keys.append((name, t, side, vname))
+    runs = dict(zip(keys, _pool_map(_run, jobs, workers), strict=True))
+    nominal = table[table.cycle == cycle.name].set_index("variant")
+    base = study.baseline
+
+    def run_of(key) -> tuple[float, float]:  # (fuel g, mi/gal), nominal where the move is not of its gearbox
+        vname = key[-1]
+        if key not in runs:
+            return float(nominal.loc[vname, "fuel_g"]), float(nominal.loc[vname, "fuel_economy_mpg"])
+        fuel, dist = runs[key]
+        return fuel, float(setups[vname].model.fuel.mpg(fuel, dist / 1e3))
+
+    rows = []
+    for name, t in moves:
+        for vname, s in setups.items():
+            if vname == base or t not in (s.transmission, setups[base].transmission):
+                continue
+            row = {"assumption": name, "transmission": t, "label": f"{A.LABELS[name]}, {t}", "unit": A.UNITS[name],
+                   "variant": vname, "cycle": cycle.name, "sd": spreads.sd(name, t), "source": spreads.source(name, t),
+                   "reduction_nominal_pct": float(nominal.loc[vname, "reduction_pct"])}
+            for side in ("low", "high"):
+                (fuel, mpg), (ref, ref_mpg) = run_of((name, t, side, vname)), run_of((name, t, side, base))
+                row[f"fuel_at_{side}_g"] = fuel
+                row[f"reduction_at_{side}_pct"] = 100.0 * (ref - fuel) / ref
+                row[f"mpg_gain_at_{side}_pct"] = 100.0 * (mpg / ref_mpg - 1.0)
+            row["swing_pct"] = abs(row["reduction_at_high_pct"] - row["reduction_at_low_pct"])
+            per_sd = (row["reduction_at_high_pct"] - row["reduction_at_low_pct"]) / (2.0 * SENSITIVITY_Z)
+            study_pct = float(nominal.loc[vname, "study_reduction_pct"])
+            row["sigmas_to_study"] = ((study_pct - row["reduction_nominal_pct"]) / per_sd
+                                      if per_sd != 0 and math.isfinite(study_pct) else math.nan)
+            rows.append(row)
+    out = pd.DataFrame(rows)
+    return out.sort_values(["variant", "swing_pct"], ascending=[True, False], ignore_index=True) if len(out) else out
 
 
 def schedule_from_config(schedule: ShiftSchedule, n_gears: int) -> Schedule:

@@ -13,6 +13,7 @@ from fmtvproc import artifacts
 from fmtvproc import bsfc as B
 from fmtvproc.config.fuel_map import FuelMap
 from fmtvproc.errors import InputDataError, NoResultError
+from fmtvproc.sim import assumptions as A
 from fmtvproc.sim import fitted as F
 from fmtvproc.sim.model import load_sim_model
 
@@ -161,8 +162,12 @@ def test_a_draw_of_the_correlated_model_adds_the_payload_once(tmp_path):
     assert p.mass_kg == pytest.approx(own.mass_kg + 1200.0)
     assert p.road_load_f0_n == pytest.approx(d.road_load.f0_n * k) and d.road_load.f0_n != 730.0
     eff, eff0 = np.asarray(p.gear_efficiency), np.asarray(own.gear_efficiency)
-    unclipped = eff < F.GEAR_EFFICIENCY_MAX
-    assert unclipped.any() and np.allclose(eff[unclipped] / eff0[unclipped], d.efficiency_factor["allison_3700sp"])
+    unclipped = eff < A.GEAR_EFFICIENCY_MAX
+    factor = 1.0 + d.assumptions.values[("gear_efficiency", "allison_3700sp")]
+    assert unclipped.any() and np.allclose(eff[unclipped] / eff0[unclipped], factor)
+    # the draw's converter is the configs' curve with the draw's capacity and multiplication
+    k = 1.0 + d.assumptions.values[("converter_capacity", "allison_3700sp")]
+    assert np.allclose(p.tc_capacity_factor, k * np.asarray(own.tc_capacity_factor))
 
 
 def test_a_gap_run_on_the_configs_parameters_does_not_correlate_the_fitted_model(tmp_path):

@@ -159,6 +159,17 @@ def _synthetic_build(root: Path) -> tuple[Path, Path]:
                          "from_gear": [5, 6], "to_gear": [6, 5], "speed_kph": [10.6875, 5.8608],
                          "engine_speed_from_rpm": [1772.7, 750.0]}), build / "sim" / "variants_schedules.parquet",
            "variant_schedules/1", sources=dsrc, config={"study": "study_s7"})
+    _write(pd.DataFrame({"assumption": ["converter_capacity", "amt_shift_s"],
+                         "transmission": ["allison_3700sp", "zf_astronic_12_implied"],
+                         "label": ["converter K, allison_3700sp", "AMT shift, zf_astronic_12_implied"],
+                         "unit": ["", "s"], "variant": ["zf_opt", "zf_opt"], "cycle": ["ftp72", "ftp72"],
+                         "sd": [0.08, 0.1], "source": ["stated", "stated"],
+                         "reduction_nominal_pct": [4.81, 4.81], "fuel_at_low_g": [3134.7, 3150.2],
+                         "fuel_at_high_g": [3134.7, 3141.0], "reduction_at_low_pct": [5.11, 4.16],
+                         "reduction_at_high_pct": [4.61, 3.82], "mpg_gain_at_low_pct": [4.2, 3.1],
+                         "mpg_gain_at_high_pct": [3.7, 3.3], "swing_pct": [0.5, 0.34],
+                         "sigmas_to_study": [-57.5, -83.0]}), build / "sim" / "variants_sensitivity.parquet",
+           "variant_sensitivity/1", sources=dsrc, config={"study": "study_s7"})
     _png(params / "bsfc_map.png", 1)
     _png(params / "figures" / "shift_schedule.png", 2)
     _png(build / "sim" / "variants" / "cumulative_fuel_ftp72.png", 3)
@@ -329,6 +340,11 @@ def test_tables_carry_the_campaigns_numbers(synthetic):
     assert cells[1:3] == [R.fmt(before.fuel_model_dynamic_g.mean(), 1), "3,921.26"]
     assert _row(page, "effects accepted")[1].startswith("accessory (power_kw=4.374)")
     assert _row(page, "significant disagreement windows")[1:3] == ["200-310 s, 95.5 g", "200-300"]
+    # the assumptions one at a time, widest first as the stage sorted them
+    assert "What each assumption alone moves (ftp72, its 2.5 and 97.5 % values)" in page
+    assert re.search(r"<td>zf_opt</td><td>converter K, allison_3700sp</td><td[^>]*>0.08</td><td[^>]*>4.81</td>"
+                     r"<td[^>]*>5.11</td>", page)
+    assert re.search(r"<td>zf_opt</td><td>AMT shift, zf_astronic_12_implied</td><td[^>]*>0.1 s</td>", page)
 
 
 def test_study_values_have_sources_and_missing_sections_are_named(synthetic):

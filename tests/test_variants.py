@@ -63,18 +63,77 @@ def test_directions_as_in_the_study(table):
 
 
 def test_uncertainty_band_brackets_the_nominal_and_is_paired(table, study_run):
-    """The band (2.5-97.5 % of the draws) contains the nominal reduction; pairing (the same draw for every
-    variant) makes it narrower than the band of the same draws unpaired (draws shuffled between variants)."""
+    """The band (2.5-97.5 % of the draws) contains the nominal reduction. Pairing: every variant runs with the
+    same draw, and two variants on one gearbox (the Allison's measured and optimized schedules) share all of it,
+    fitted parameters and assumptions: their paired band is less than half as wide as the same draws unpaired
+    (draws shuffled between the variants). The AMTs share the road load and the map with the baseline but not
+    their gearbox's assumptions, which are drawn per gearbox."""
     draws = artifacts.read_table(study_run[0] / "variants_draws.parquet", schema="variant_draws").table
-    for name in ("zf_opt", "eaton_fdr"):
+    width = lambda x: np.percentile(x, 97.5) - np.percentile(x, 2.5)  # noqa: E731
+    ref = draws[(draws.variant == "allison_opt") & (draws.cycle == "ftp72")].sort_values("draw").fuel_g.to_numpy()
+    for name in ("allison_exp", "zf_opt", "eaton_fdr"):
         r = _row(table, name)
-        assert r.reduction_lo_pct <= r.reduction_pct <= r.reduction_hi_pct
-        mine = draws[(draws.variant == name) & (draws.cycle == "ftp72")].sort_values("draw").fuel_g.to_numpy()
-        ref = draws[(draws.variant == "allison_opt") & (draws.cycle == "ftp72")].sort_values("draw").fuel_g.to_numpy()
-        paired = 100 * (ref - mine) / ref
-        unpaired = 100 * (np.roll(ref, 7) - mine) / np.roll(ref, 7)
-        width = lambda x: np.percentile(x, 97.5) - np.percentile(x, 2.5)  # noqa: E731
-        assert width(paired) < width(unpaired)
+        assert r.reduction_lo_pct <= r.reduction_pct <= r.reduction_hi_pct, name
+    mine = draws[(draws.variant == "allison_exp") & (draws.cycle == "ftp72")].sort_values("draw").fuel_g.to_numpy()
+    paired = 100 * (ref - mine) / ref
+    unpaired = 100 * (np.roll(ref, 7) - mine) / np.roll(ref, 7)
+    assert width(paired) < 0.5 * width(unpaired)
+
+
+@pytest.fixture(scope="module")
+def sensitivity(study_run):
+    return artifacts.read_table(study_run[0] / "variants_sensitivity.parquet", schema="variant_sensitivity").table
+
+
+def test_the_sensitivity_table_moves_each_assumption_alone(sensitivity, table):
+    """Every assumption of the variant's gearbox and of the baseline's, each alone at its 2.5 and 97.5 % value
+    with the rest nominal, and paired: the converter's assumptions move only the Allison runs, so two AMTs' fuel
+    ratio (1 - reduction of one over 1 - reduction of the other) stays the nominal one at both ends; an AMT's
+    shift and launch are not the Allison's; a gearbox 2σ more efficient burns less fuel than 2σ less (and
+    against a baseline of another gearbox, gains more)."""
+    from fmtvproc.sim.assumptions import NAMES, concerns
+    from fmtvproc.sim.model import load_sim_model
+
+    amt = load_sim_model("fmtv_zf_base_fd").params()
+    variants = set(table.variant) - {"allison_opt"}
+    assert set(sensitivity.variant) == variants
+    boxes = table[table.cycle == "ftp72"].set_index("variant").transmission
+    for v in variants:
+        mine = sensitivity[sensitivity.variant == v]
+        assert set(mine.transmission) == {boxes[v], "allison_3700sp"}, v
+        own = set(mine[mine.transmission == boxes[v]].assumption)
+        want = set(NAMES) - ({"converter_capacity", "converter_multiplication"} if boxes[v] != "allison_3700sp"
+                             else {n for n in NAMES if n.startswith("amt_") and concerns(n, amt)})
+        assert own == want, v
+    s = sensitivity.set_index(["assumption", "transmission", "variant"])
+    for name in ("converter_capacity", "converter_multiplication"):
+        for a, b in (("zf_opt", "eaton_opt"), ("zf_fdr", "eaton_fdr")):
+            nominal = (1 - _row(table, a).reduction_pct / 100) / (1 - _row(table, b).reduction_pct / 100)
+            for side in ("low", "high"):
+                ra = s.loc[(name, "allison_3700sp", a), f"reduction_at_{side}_pct"]
+                rb = s.loc[(name, "allison_3700sp", b), f"reduction_at_{side}_pct"]
+                assert (1 - ra / 100) / (1 - rb / 100) == pytest.approx(nominal, rel=1e-9), (name, a, side)
+        # the spread of the baseline's converter, from the sample's converter stage
+        assert "standard error" in s.loc[(name, "allison_3700sp", "zf_opt")].source, name
+    for v in variants:
+        e = s.loc[("gear_efficiency", boxes[v], v)]
+        assert e.fuel_at_high_g < e.fuel_at_low_g, v
+        if boxes[v] != "allison_3700sp":  # against a baseline that did not move
+            assert e.reduction_at_high_pct > e.reduction_at_low_pct, v
+    for v, t in sensitivity.groupby("variant"):
+        assert t.swing_pct.is_monotonic_decreasing, v
+
+
+def test_the_band_includes_the_assumptions_and_places_the_studys_figures(table, sensitivity):
+    """The band draws the assumptions beside the fitted parameters: it is at least as wide as the widest single
+    assumption's 2.5-97.5 % swing less a sampling margin (40 draws: the band's percentiles are the 2nd and 39th
+    values, so a normal spread's 95 % width comes out 15-20 % short about half the time); the study's figure
+    is placed in or out of it."""
+    for v in ("zf_opt", "eaton_opt", "zf_fdr", "eaton_fdr"):
+        r = _row(table, v)
+        widest = sensitivity[sensitivity.variant == v].swing_pct.max()
+        assert r.reduction_hi_pct - r.reduction_lo_pct >= 0.7 * widest, v
+        assert r.study_in_band == (r.reduction_lo_pct <= r.study_reduction_pct <= r.reduction_hi_pct)
 
 
 def test_other_cycles_are_compared_too(table):
@@ -109,11 +168,12 @@ def test_optimizations_converge_in_a_handful(study_run):
 
 def test_artifacts_follow_the_contract(study_run, check_artifact):
     files = sorted(study_run[0].glob("variants*.parquet"))
-    assert len(files) == 6
+    assert len(files) == 7
     code, text = check_artifact(*files)
     assert code == 0, text
     figs = sorted((study_run[0] / "variants").glob("*.png"))
     assert any("cumulative_fuel_ftp72" in f.name for f in figs) and any("road_load_power" in f.name for f in figs)
+    assert any(f.name == "tornado_ftp72.png" for f in figs)
 
 
 def test_optimize_shifts_writes_a_schedule_config_that_loads(params_dir, tmp_path, capsys):

@@ -26,6 +26,7 @@ from fmtvproc.config import load_cycle, load_shift_schedule, load_transmission, 
 from fmtvproc.errors import UsageError
 from fmtvproc.optimize import OptimizerSettings
 from fmtvproc.paths import campaign_paths
+from fmtvproc.sim import assumptions as A
 from fmtvproc.sim.model import load_sim_model
 
 #: [km/h] speeds of the road-load / wheel-power figure (study Figures 45/46 run to about 100 km/h)
@@ -85,6 +86,8 @@ def variants(
                           float(base_row.distance_km), campaign=campaign,
                           schedules=printed, transmissions=boxes, workers=workers)
     notes += V.following_notes(table)
+    spreads = campaign.spreads() if campaign is not None else A.Spreads({})
+    sensitivity = V.sensitivity(cfg, setups, drive_cycles[cfg.optimize_cycle], spreads, table, workers=workers)
     inputs = [cfg.path, *(m.path for m in models.values()), *(c.path for c in drive_cycles.values()), *sources,
               *(s.path for s in printed.values())]
     src = artifacts.source_entries(dict.fromkeys(inputs))
@@ -104,6 +107,14 @@ def variants(
             figures.append(plots.optimizer_curves(s.optimization.points, s.optimization.curves,
                                                   f"{s.variant.label}: last sweep per shift point",
                                                   folder / "variants" / f"optimizer_{n}.png"))
+    if len(sensitivity):
+        opt = table[table.cycle == cfg.optimize_cycle]
+        figures.append(plots.tornado(sensitivity, {n: s.variant.label for n, s in setups.items()},
+                                     dict(zip(opt.variant, opt.study_reduction_pct, strict=True)),
+                                     {r.variant: (r.reduction_lo_pct, r.reduction_hi_pct) for r in opt.itertuples()},
+                                     f"{cfg.name}: what each assumption alone moves (2.5-97.5 %), "
+                                     f"{cfg.optimize_cycle}, against {cfg.baseline}",
+                                     folder / "variants" / f"tornado_{cfg.optimize_cycle}.png"))
     power = V.power_figures(cfg, setups, POWER_SPEEDS_KPH)
     for n, t in power.items():
         figures.append(plots.road_load_power(t, f"{setups[n].variant.label}: road load and top-gear wheel power",
@@ -122,12 +133,15 @@ def variants(
                               sources=src, config=config),
         artifacts.write_table(draw_table, folder / "variants_draws.parquet", schema="variant_draws/1",
                               sources=src, config=config),
+        artifacts.write_table(sensitivity, folder / "variants_sensitivity.parquet", schema="variant_sensitivity/1",
+                              sources=src, config=config, meta={"z": V.SENSITIVITY_Z}),
     ]
     for note in notes:
         warn(note)
     summary = {"study": cfg.name, "baseline": cfg.baseline, "correlated": effects,
                "table": table.to_dict(orient="records"),
                "readings": readings.to_dict(orient="records"), "notes": notes,
+               "sensitivity": sensitivity.to_dict(orient="records"),
                "optimizations": {n: s.optimization.summary() for n, s in setups.items() if s.optimization},
                "artifacts": [str(w) for w in written], "figures": [str(f) for f in figures]}
     lines = [f"model: {V.model_words(fitted, effects, converter)}"]
@@ -141,6 +155,12 @@ def variants(
             study_pct = f"{r.study_reduction_pct:8.2f}" if r.study_reduction_pct == r.study_reduction_pct else ""
             lines.append(f"  {r.variant:12s} {r.fuel_g:8.1f} {r.delta_g:8.1f} {r.reduction_pct:12.2f} {band:>15s} "
                          f"{r.fuel_economy_mpg:7.2f} {r.mpg_gain_pct:7.2f} {study_pct}")
+    for vname, t in sensitivity.groupby("variant", sort=False):
+        lines.append(f"assumptions alone, {vname} on {cfg.optimize_cycle} (reduction at the 2.5 / 97.5 % value; "
+                     "σ of it alone to reach the study's figure):")
+        for r in t.itertuples():
+            lines.append(f"  {r.label:62s} {r.reduction_at_low_pct:6.2f} / {r.reduction_at_high_pct:6.2f} %  "
+                         f"swing {r.swing_pct:5.2f}  {r.sigmas_to_study:+6.1f} σ")
     for r in readings.itertuples():
         lines.append(f"reading {r.reading} {r.schedule} at {r.value}: printed rpm max error "
                      f"{r.printed_rpm_max_error_pct:.3f} %, fuel {r.fuel_g:.1f} g ({r.reduction_pct:.2f} %, study "

@@ -20,8 +20,9 @@ Uncertainty (``CampaignParams.draw``), for paired comparisons (the same draw for
   stage); the change of the polynomial is added at every fitted node, carried to the idle and extrapolated nodes
   of a speed row from its nearest fitted node (they are built from those nodes), never to the overrun edge;
   the map is then kept >= 0 and non-decreasing in torque as the bsfc stage keeps it;
-- gearbox: one efficiency factor per transmission, normal with ``GEAR_EFFICIENCY_SD``, applied to all its gears
-  (a systematic error of the published efficiencies, not gear-by-gear noise).
+- what the model assumes and the campaign does not measure (the converter, an AMT's shift and launch, the gearbox
+  efficiencies: ``fmtvproc.sim.assumptions``), per gearbox, applied after the campaign's parameters (the
+  converter's spread on the converter stage's curve where it ran, from its standard errors).
 
 Pure computation except the readers at the bottom, which take paths and raise our errors.
 """
@@ -42,15 +43,10 @@ from fmtvproc.config.fuel_map import FuelMap, fuel_map_from_artifact
 from fmtvproc.config.shift_schedule import order_problems
 from fmtvproc.errors import InputDataError, NoResultError
 from fmtvproc.optimize import Schedule
+from fmtvproc.sim import assumptions as A
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.params import SimParams, idle_set_point_rpm
 
-#: [-] standard deviation of a transmission's efficiency factor (assumed: study Figures 5-7 print efficiencies
-#: to two or three digits with no source; a 1 % systematic error is the spread between published figures for
-#: the same class of gearbox)
-GEAR_EFFICIENCY_SD = 0.01
-#: [-] no gear is drawn more efficient than this
-GEAR_EFFICIENCY_MAX = 0.995
 _RL_TERMS = ("A", "B", "C", "a0")
 
 
@@ -121,6 +117,9 @@ class FittedConverter:
     torque_ratio: np.ndarray
     k_factor_rpm_per_sqrt_nm: np.ndarray
     covered: np.ndarray
+    # relative standard errors of K and of TR - 1 over the covered speed ratios (NaN: the file has none)
+    k_rel_sd: float = math.nan
+    multiplication_rel_sd: float = math.nan
 
     def apply(self, p: SimParams, transmission: str) -> SimParams:
         """``p`` with this curve when its gearbox is the one measured; other gearboxes keep their own."""
@@ -151,15 +150,13 @@ class Draw:
 
     road_load: RoadLoad
     fuel_kgph: np.ndarray
-    efficiency_factor: dict  # transmission name -> factor
+    assumptions: A.AssumptionDraw
 
     def apply(self, p: SimParams, campaign: CampaignParams, transmission: str) -> SimParams:
-        """``campaign.apply`` with this draw's road load, map and gearbox efficiency, on a model's own
-        parameters ``p`` (before the campaign's: the payload's tyre load scales the drawn road load)."""
-        factor = self.efficiency_factor.get(transmission, 1.0)
-        eff = np.minimum(np.asarray(p.gear_efficiency) * factor, GEAR_EFFICIENCY_MAX)
-        return campaign.apply(p.with_(gear_efficiency=eff), transmission=transmission, road_load=self.road_load,
-                              fuel_kgph=self.fuel_kgph)
+        """``campaign.apply`` with this draw's road load and map on a model's own parameters ``p`` (the payload's
+        tyre load scales the drawn road load), then this draw's assumptions for the gearbox."""
+        p = campaign.apply(p, transmission=transmission, road_load=self.road_load, fuel_kgph=self.fuel_kgph)
+        return self.assumptions.apply(p, transmission)
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,9 +189,16 @@ class CampaignParams:
                      if a["effect"] in E.VEHICLE_EFFECTS)
         return replace(self, correlated=mine, sources=(*self.sources, source))
 
+    def spreads(self) -> A.Spreads:
+        """The assumptions' spreads, the converter's from the converter stage's fit where it has them."""
+        c = self.converter
+        fitted = {} if c is None or not (math.isfinite(c.k_rel_sd) and math.isfinite(c.multiplication_rel_sd)) \
+            else {c.transmission: (c.k_rel_sd, c.multiplication_rel_sd)}
+        return A.Spreads(fitted)
+
     def draw(self, rng: np.random.Generator, transmissions: list[str]) -> Draw:
         return Draw(road_load=self.road_load.drawn(rng), fuel_kgph=self.fitted_map.drawn_fuel_kgph(rng),
-                    efficiency_factor={t: float(rng.normal(1.0, GEAR_EFFICIENCY_SD)) for t in sorted(transmissions)})
+                    assumptions=A.draw(rng, transmissions, self.spreads()))
 
 
 def _carry_index(cells: np.ndarray) -> np.ndarray:
@@ -296,8 +300,14 @@ def read_converter(path: Path) -> FittedConverter:
     if not name:
         raise InputDataError("the converter curve names no transmission (fmtvproc.config)", path=path,
                              hint="rerun fmtvproc converter")
+    covered = t["covered"].to_numpy(bool)
+    # the multiplication's relative error where it is at least 0.1 (near the coupling point TR - 1 goes to 0)
+    sd = [A.relative_sd(v, t[c].to_numpy(float), t[cov].to_numpy(bool) if cov in t else covered, floor)
+          if c in t else math.nan
+          for v, c, cov, floor in ((k, "k_factor_se_rpm_per_sqrt_nm", "covered_k", 0.0),
+                                   (tr - 1.0, "tr_se", "covered_tr", 0.1))]
     return FittedConverter(transmission=str(name), sr=sr, torque_ratio=tr, k_factor_rpm_per_sqrt_nm=k,
-                           covered=t["covered"].to_numpy(bool))
+                           covered=covered, k_rel_sd=sd[0], multiplication_rel_sd=sd[1])
 
 
 def read_shift_timing(path: Path) -> FittedShiftTiming | None:
