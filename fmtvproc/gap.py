@@ -631,15 +631,22 @@ def own_measure_ss(name: str, tests: list[Measured], runs: list, density: float,
     return float(pl.r[pl.holdout] @ pl.r[pl.holdout])
 
 
+#: [%] an effect acts where its change of the measure is at least a tenth of this percentile of the change over
+#: the measure's samples (not of its largest: one sample where a shift or a lock-up moves by a step in one run
+#: and not in the other would leave almost no sample where the effect "acts", and its shrink unmeasured)
+ACTIVE_PERCENTILE = 99.0
+
+
 def _active(name: str, tests: list[Measured], base_runs: list, runs: list, density: float) -> list[np.ndarray]:
-    """Where an effect acts on its measure (``runs`` with it, ``base_runs`` without): |change| at least 10 % of
-    its largest value."""
+    """Where an effect acts on its measure (``runs`` with it, ``base_runs`` without): on the measure's samples,
+    |change| at least 10 % of its ``ACTIVE_PERCENTILE`` percentile."""
     out = []
     for m, base, rn in zip(tests, base_runs, runs, strict=True):
-        y0, _ = measure(name, m, base, density)
+        y0, mk = measure(name, m, base, density)
         y1, _ = measure(name, m, rn, density)
         s = np.abs(_residual(name, y1, y0) if name == "fuel_dynamics" else y1 - y0)
-        top = np.nanmax(s) if np.isfinite(s).any() else 0.0
+        s = np.where(mk, s, np.nan)
+        top = float(np.nanpercentile(s, ACTIVE_PERCENTILE)) if np.isfinite(s).any() else 0.0
         out.append(np.isfinite(s) & (s >= 0.1 * top) & (top > 0))
     return out
 

@@ -221,3 +221,28 @@ def test_screening_on_two_threads_gives_the_same_round():
             for w in (1, 2)]
     pd.testing.assert_frame_equal(runs[0].candidates, runs[1].candidates)
     assert [a.name for a in runs[0].accepted] == [a.name for a in runs[1].accepted] == ["accessory"]
+
+
+def test_where_an_effect_acts_is_not_set_by_one_stepped_sample():
+    """The own-measure shrink is taken where the effect acts: its change of the measure at least a tenth of
+    its 99th percentile over the measure's samples. An effect that moves the engine speed by 50 rpm everywhere
+    acts everywhere, even where its run takes one lock-up a sample earlier (a 1500 rpm step) or where the
+    measure does not look (a gear the truck was not in: 5000 rpm). Before, the tenth of the largest change
+    left that one sample, and an accessory of 3.1 kW on independent seed 206 was never accepted (its shrink
+    read 0 on an empty set)."""
+    from fmtvproc.config.cycle import DriveCycle
+
+    n = 600
+    t = pd.DataFrame({"time_s": np.arange(n) * 0.1, "vehicle_speed_kph": np.full(n, 12.0),
+                      "engine_speed_rpm": np.full(n, 1100.0), "gear_selected": np.full(n, 2.0)})
+    m = G.Measured(test="t", cycle=DriveCycle(name="c", time_s=t["time_s"].to_numpy(), speed_kph=np.full(n, 12.0),
+                                             path=None), table=t, temp_c=20.0, baro_kpa=98.21, start_lap_m=0.0)
+    base = pd.DataFrame({"engine_speed_rpm": np.full(n, 1000.0), "gear_selected": np.full(n, 2.0),
+                         "coupling_mode": np.zeros(n), "shifting": np.zeros(n)})
+    with_effect = base.copy()
+    with_effect["engine_speed_rpm"] += 50.0
+    with_effect.loc[300, "engine_speed_rpm"] += 1500.0
+    with_effect.loc[400, ["engine_speed_rpm", "gear_selected"]] = [6000.0, 3.0]
+    base.loc[400, "gear_selected"] = 3.0  # a gear the truck is not in: not the measure's sample
+    act = G._active("engine_speed", [m], [G.Runs(base, None)], [G.Runs(with_effect, None)], 0.84)[0]
+    assert act.sum() == n - 1 and not act[400]
