@@ -72,7 +72,7 @@ from fmtvproc.lag import first_order_lag
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.kernel import LOCKED
 from fmtvproc.sim.params import SimParams, air_density_kgpm3
-from fmtvproc.sim.simulate import Driver, simulate_cycle
+from fmtvproc.sim.simulate import Driver, simulate_columns
 
 #: [1/°C] K_m = 1 + 0.0081 (T - 20) (study §4.5): the road load is fitted at 20 °C
 MECH_TEMP_COEFF_PER_C = 0.0081
@@ -124,6 +124,22 @@ class Measured:
     baro_kpa: float
     start_lap_m: float
     alignment: Alignment | None = None  # where the cycle starts in the log and how well the truck followed it
+    # the table's channels as arrays, and what is derived from them alone, computed once (``col``, ``derived``)
+    _cache: dict = field(init=False, repr=False, compare=False, default_factory=dict)
+
+    def col(self, name: str) -> np.ndarray:
+        """The table's column ``name`` as a float array, read-only: computed once, the searches read it
+        thousands of times."""
+        return self.derived(("col", name), lambda: self.table[name].to_numpy(float))
+
+    def derived(self, key, compute: Callable[[], np.ndarray]) -> np.ndarray:
+        """``compute()``, a function of the table alone, computed once under ``key`` and read-only."""
+        got = self._cache.get(key)
+        if got is None:
+            got = np.asarray(compute())
+            got.flags.writeable = False
+            self._cache[key] = got
+        return got
 
     @property
     def follows_cycle(self) -> bool:
@@ -233,10 +249,14 @@ def test_params(p: SimParams, m: Measured) -> SimParams:
                    road_load_f2_aero_n_per_kph2=p.road_load_f2_aero_n_per_kph2 * rho)
 
 
+#: a simulated run's channels: name -> array per output sample (``simulate_columns``; a table's columns read the same)
+Trace = dict
+
+
 @dataclass(frozen=True, eq=False)
 class Runs:
-    kinematic: pd.DataFrame
-    dynamic: pd.DataFrame
+    kinematic: Trace | None
+    dynamic: Trace | None
 
 
 def simulate(p: SimParams, m: Measured, driver: Driver, dt_s: float, *, dynamic: bool = True,
@@ -248,9 +268,9 @@ def simulate(p: SimParams, m: Measured, driver: Driver, dt_s: float, *, dynamic:
     if kinematic:
         trace = DriveCycle(name=m.test, time_s=m.table["time_s"].to_numpy(),
                            speed_kph=m.table["vehicle_speed_kph"].to_numpy(), path=None)
-        kin = simulate_cycle(p, trace, driver=driver, dt_s=dt_s, method="kinematic").table
-        kin["meter_on_ecu_kgph"] = ecu_meter(m, p.fuel_density_kg_per_l, p.fuel_meter_lag_s, len(kin))
-    dyn = simulate_cycle(p, m.cycle, driver=driver, dt_s=dt_s).table if dynamic else None
+        kin = simulate_columns(p, trace, driver=driver, dt_s=dt_s, method="kinematic")
+        kin["meter_on_ecu_kgph"] = ecu_meter(m, p.fuel_density_kg_per_l, p.fuel_meter_lag_s, len(kin["time_s"]))
+    dyn = simulate_columns(p, m.cycle, driver=driver, dt_s=dt_s) if dynamic else None
     return Runs(kinematic=kin, dynamic=dyn)
 
 
@@ -261,25 +281,27 @@ def _runs_for(name: str, p1: SimParams, m: Measured, base: Runs, driver: Driver,
         return simulate(p1, m, driver, dt_s, dynamic=True, kinematic=False)
     if name == "fuel_dynamics" and "meter_on_ecu_kgph" in base.kinematic and \
             np.isfinite(base.kinematic["meter_on_ecu_kgph"]).any():
-        kin = base.kinematic.copy()
-        kin["meter_on_ecu_kgph"] = ecu_meter(m, p1.fuel_density_kg_per_l, p1.fuel_meter_lag_s, len(kin))
+        kin = dict(base.kinematic)
+        kin["meter_on_ecu_kgph"] = ecu_meter(m, p1.fuel_density_kg_per_l, p1.fuel_meter_lag_s,
+                                             len(kin["meter_on_ecu_kgph"]))
         return Runs(kinematic=kin, dynamic=base.dynamic)
     return simulate(p1, m, driver, dt_s, dynamic=False)
 
 
 def ecu_meter(m: Measured, density: float, time_constant_s: float, n: int) -> np.ndarray:
     """The truck's ECU fuel rate [kg/h] through a first-order meter lag; NaN without an ECU channel."""
-    ecu = m.table["fuel_rate_lph"].to_numpy(float)[:n] * density
+    ecu = m.col("fuel_rate_lph")[:n] * density
     if not np.isfinite(ecu).any():
         return np.full(n, np.nan)
-    filled = pd.Series(ecu).interpolate(limit_direction="both").to_numpy()
+    filled = m.derived(("ecu_filled", n, density),
+                       lambda: pd.Series(ecu).interpolate(limit_direction="both").to_numpy())
     out = first_order_lag(filled, SAMPLE_S, time_constant_s)
     out[~np.isfinite(ecu)] = np.nan
     return np.concatenate([out, np.full(max(0, n - out.size), np.nan)])
 
 
-def _aligned(model: pd.DataFrame, col: str, n: int) -> np.ndarray:
-    v = model[col].to_numpy(float)
+def _aligned(model: Trace, col: str, n: int) -> np.ndarray:
+    v = np.asarray(model[col], dtype=float)
     out = np.full(n, np.nan)
     out[:min(n, v.size)] = v[:n]
     return out
@@ -326,57 +348,56 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
     t = m.table
     n = len(t)
     kin = runs.kinematic
-    moving = t["vehicle_speed_kph"].to_numpy() > 1.0
+    moving = m.derived("moving", lambda: m.col("vehicle_speed_kph") > 1.0)
     if name == "speed":
         model = _aligned(runs.dynamic, "vehicle_speed_kph", n)
         return model, moving & np.isfinite(model) & m.follows_cycle
     if name == "torque":
         model = _aligned(kin, "engine_torque_nm", n)
-        gear_ok = _aligned(kin, "gear_selected", n) == t["gear_selected"].to_numpy(float)
-        fuelled = (t["accel_pedal_pct"].to_numpy(float) > 0.5) & (_aligned(kin, "accel_pedal_pct", n) > 0.5)
-        steady = (_aligned(kin, "shifting", n) < 0.5) & truck_not_shifting(t)
+        gear_ok = _aligned(kin, "gear_selected", n) == m.col("gear_selected")
+        fuelled = (m.col("accel_pedal_pct") > 0.5) & (_aligned(kin, "accel_pedal_pct", n) > 0.5)
+        steady = (_aligned(kin, "shifting", n) < 0.5) & m.derived("not_shifting", lambda: truck_not_shifting(t))
         # driveline closed: the kinematic solver's converter is quasi-static, the truck's is not (launches)
-        closed = (_aligned(kin, "coupling_mode", n) == LOCKED) & truck_locked(t)
-        measured = np.isfinite(t["engine_torque_nm"].to_numpy(float))
+        closed = (_aligned(kin, "coupling_mode", n) == LOCKED) & m.derived("locked", lambda: truck_locked(t))
+        measured = np.isfinite(m.col("engine_torque_nm"))
         return model, moving & gear_ok & fuelled & steady & closed & np.isfinite(model) & measured
     if name == "fuel_dynamics":
         model = _aligned(kin, "meter_on_ecu_kgph", n)
         if not np.isfinite(model).any():  # no ECU fuel rate: the model's own meter channel
             model = _aligned(kin, "fuel_flow_kgph", n)
-        return model, np.isfinite(model) & np.isfinite(t["fuel_flow_kgph"].to_numpy(float))
+        return model, np.isfinite(model) & np.isfinite(m.col("fuel_flow_kgph"))
     if name == "overrun_fuel":
         model = _aligned(kin, "fuel_rate_lph", n) * fuel_density_kg_per_l
         # the truck on overrun too (its pedal released): the timing of a pedal release is the driver's, not the
         # engine's fuel cut-off
         cut = (_aligned(kin, "accel_pedal_pct", n) <= 0.0) & (model <= 1e-9) & moving & \
-            (t["accel_pedal_pct"].to_numpy(float) <= 0.5)
+            (m.col("accel_pedal_pct") <= 0.5)
         return model, cut & np.isfinite(measured_value(name, m, fuel_density_kg_per_l))
     if name == "engine_speed":
         model = _aligned(kin, "engine_speed_rpm", n)
-        gear_ok = _aligned(kin, "gear_selected", n) == t["gear_selected"].to_numpy(float)
-        low = (t["vehicle_speed_kph"].to_numpy() < 30.0) & (_aligned(kin, "coupling_mode", n) >= 0)
+        gear_ok = _aligned(kin, "gear_selected", n) == m.col("gear_selected")
+        low = (m.col("vehicle_speed_kph") < 30.0) & (_aligned(kin, "coupling_mode", n) >= 0)
         # not shifting: the kinematic solver puts the engine on the new gear at once, the truck slips its lock-up
         # clutch through the shift; those samples are the solver's, not the lock-up schedule's
-        steady = (_aligned(kin, "shifting", n) < 0.5) & truck_not_shifting(t)
+        steady = (_aligned(kin, "shifting", n) < 0.5) & m.derived("not_shifting", lambda: truck_not_shifting(t))
         return model, (moving & gear_ok & low & steady & np.isfinite(model)
-                       & np.isfinite(t["engine_speed_rpm"].to_numpy(float)))
+                       & np.isfinite(m.col("engine_speed_rpm")))
     raise ValueError(f"unknown measure {name!r}")
 
 
 def measured_value(name: str, m: Measured, fuel_density_kg_per_l: float) -> np.ndarray:
-    t = m.table
     if name == "speed":
-        return t["vehicle_speed_kph"].to_numpy(float)
+        return m.col("vehicle_speed_kph")
     if name == "torque":
-        return t["engine_torque_nm"].to_numpy(float)
+        return m.col("engine_torque_nm")
     if name == "fuel_dynamics":
-        return t["fuel_flow_kgph"].to_numpy(float)
+        return m.col("fuel_flow_kgph")
     if name == "overrun_fuel":
-        if "fuel_rate_lph" in t and np.isfinite(t["fuel_rate_lph"]).any():
-            return t["fuel_rate_lph"].to_numpy(float) * fuel_density_kg_per_l
-        return t["fuel_flow_kgph"].to_numpy(float)
+        if "fuel_rate_lph" in m.table and np.isfinite(m.col("fuel_rate_lph")).any():
+            return m.col("fuel_rate_lph") * fuel_density_kg_per_l
+        return m.col("fuel_flow_kgph")
     if name == "engine_speed":
-        return t["engine_speed_rpm"].to_numpy(float)
+        return m.col("engine_speed_rpm")
     raise ValueError(f"unknown measure {name!r}")
 
 
@@ -453,16 +474,42 @@ class Screened:
 
 
 
+class ScreenCache:
+    """A candidate's measure at one test, by the model without and with it (``_screen_at``), kept for the
+    search's second pass: with a test left out it meets the first pass's points again, and the solver is
+    deterministic, so a kept value is the one a new run would give. Bounded at ``max_bytes``."""
+
+    def __init__(self, max_bytes: int = 400 * 2**20):
+        self._values: dict = {}
+        self._bytes = 0
+        self._max_bytes = max_bytes
+
+    def get(self, key, compute: Callable[[], np.ndarray]) -> np.ndarray:
+        got = self._values.get(key)
+        if got is None:
+            got = compute()
+            got.flags.writeable = False
+            if self._bytes + got.nbytes <= self._max_bytes:
+                self._values[key] = got
+                self._bytes += got.nbytes
+        return got
+
+
 def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measured], base_runs: list,
-               driver: Driver, dt_s: float, density: float, settings: GapSettings) -> tuple[float, Screened] | None:
+               driver: Driver, dt_s: float, density: float, settings: GapSettings,
+               cache: ScreenCache | None = None) -> tuple[float, Screened] | None:
     res, sens, masks = [], [], []
     for m, base in zip(tests, base_runs, strict=True):
         p0 = model_of(m)
         p1 = E.apply_all(p0, [cand.make(cand.reference_at(nl), {"start_lap_m": m.start_lap_m, "params": p0},
                                         **nl)])
-        runs = _runs_for(cand.measure, p1, m, base, driver, dt_s)
+
+        def with_effect(p1=p1, m=m, base=base):
+            return measure(cand.measure, m, _runs_for(cand.measure, p1, m, base, driver, dt_s), density)[0]
+
         y0, mk = measure(cand.measure, m, base, density)
-        y1, _ = measure(cand.measure, m, runs, density)
+        y1 = with_effect() if cache is None else cache.get(
+            (m.test, cand.measure, p0.fingerprint(), p1.fingerprint(), driver, dt_s, density), with_effect)
         res.append(_residual(cand.measure, measured_value(cand.measure, m, density), y0))
         sens.append(_residual(cand.measure, y1, y0) if cand.measure == "fuel_dynamics" else y1 - y0)
         masks.append(mk)
@@ -481,7 +528,7 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
     share = math.nan
     ok = cand.in_bounds(amp, a, nl)
     if cand.measure == "overrun_fuel":
-        total_g = sum(float(np.nansum(m.table["fuel_flow_kgph"].to_numpy(float))) for m in tests) * SAMPLE_S / 3.6
+        total_g = sum(float(np.nansum(m.col("fuel_flow_kgph"))) for m in tests) * SAMPLE_S / 3.6
         share = 100.0 * float(np.sum(a * pl.s)) * SAMPLE_S / 3.6 / total_g if total_g > 0 else 0.0
         ok = ok and share >= settings.overrun_material_pct
     sc = Screened(cand, nl, a, se, a / se if se > 0 else 0.0, gain, amp, ok, pl, share)
@@ -489,13 +536,13 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
 
 
 def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs: list, driver: Driver,
-           dt_s: float, density: float, settings: GapSettings) -> Screened | None:
+           dt_s: float, density: float, settings: GapSettings, cache: ScreenCache | None = None) -> Screened | None:
     """The candidate on top of the model so far (``model_of(test)`` gives its parameters at the test): the grid
     value that explains most of its measure (the grid refined twice around the best, to a quarter of its step),
     with slope, HAC z and held-out gain."""
     scored = {}
     for nl in cand.grid_points():
-        got = _screen_at(cand, nl, model_of, tests, base_runs, driver, dt_s, density, settings)
+        got = _screen_at(cand, nl, model_of, tests, base_runs, driver, dt_s, density, settings, cache)
         if got is not None:
             scored[tuple(nl.items())] = got
     if not scored:
@@ -509,7 +556,8 @@ def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs
                 if 0 <= j < len(known) and math.isfinite(known[i]) and math.isfinite(known[j]):
                     point = {**best, key: 0.5 * (known[i] + known[j])}
                     if tuple(point.items()) not in scored:
-                        got = _screen_at(cand, point, model_of, tests, base_runs, driver, dt_s, density, settings)
+                        got = _screen_at(cand, point, model_of, tests, base_runs, driver, dt_s, density, settings,
+                                         cache)
                         if got is not None:
                             scored[tuple(point.items())] = got
     best = max(scored.values(), key=lambda x: x[0])[1]
@@ -856,9 +904,10 @@ class SearchResult:
 
 def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
            settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None,
-           workers: int = 1) -> SearchResult:
+           workers: int = 1, cache: ScreenCache | None = None) -> SearchResult:
     """Screen, confirm, accept, add and repeat until nothing passes (module docstring). ``workers`` threads
-    screen the candidates side by side (the solver releases the GIL; the result is the same for any number)."""
+    screen the candidates side by side (the solver releases the GIL; the result is the same for any number);
+    ``cache`` keeps the screened measures for another search over the same tests."""
     lib = library(track)
     accepted: list[Accepted] = []
     rows = []
@@ -873,7 +922,7 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         todo = [cand for cand in lib if cand.name not in done]
 
         def screen_one(cand, model_of=model_of, base_runs=base_runs):
-            return screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings)
+            return screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings, cache)
 
         if workers > 1:
             with ThreadPoolExecutor(workers) as threads:
@@ -1034,7 +1083,7 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
         traces[m.test] = kin
         traces[(m.test, "dynamic")] = runs.dynamic
         n = len(m.table)
-        dyn_g = float(runs.dynamic["fuel_cum_g"].iloc[-1])
+        dyn_g = float(runs.dynamic["fuel_cum_g"][-1])
         dv, dv_mask = measure("speed", m, runs, density)
         dv = m.table["vehicle_speed_kph"].to_numpy(float) - dv
         rpm_model, rpm_mask = _aligned(kin, "engine_speed_rpm", n), m.table["vehicle_speed_kph"].to_numpy() > 1.0
@@ -1170,7 +1219,7 @@ SIGNATURES = {
 }
 
 
-def _shapes(p: SimParams, m: Measured, kin: pd.DataFrame, n: int) -> dict[str, np.ndarray]:
+def _shapes(p: SimParams, m: Measured, kin: Trace, n: int) -> dict[str, np.ndarray]:
     gear = _aligned(kin, "gear_selected", n)
     ok = np.isfinite(gear) & (gear >= 1)
     ratio = np.full(n, np.nan)
@@ -1287,7 +1336,8 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
     counts = pd.Series([m.cycle.name for m in tests]).value_counts()
     primary = str(sorted(counts[counts == counts.max()].index)[0])
     fit_tests = [m for m in tests if m.cycle.name == primary]
-    result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress, workers)
+    cache = ScreenCache()
+    result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress, workers, cache)
     # a test that keeps a constant force of its own once the campaign's effects are in is left out, and the search
     # runs again without it (campaign-wide effects such as the oval's climb differ between tests before)
     odd = anomalies(model_with(base_p, result.accepted), fit_tests, driver, dt_s, density, settings)
@@ -1295,7 +1345,7 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
         if progress:
             progress("test-specific anomalies, left out of the search: " + ", ".join(a["test"] for a in odd))
         fit_tests = [m for m in fit_tests if m.test not in {a["test"] for a in odd}]
-        result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress, workers)
+        result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress, workers, cache)
     before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, density, settings)
     after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, density, settings)
     left = unexplained(model_with(base_p, result.accepted), fit_tests, after, tr_a, density, settings)

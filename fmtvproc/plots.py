@@ -278,9 +278,9 @@ def gap_cumulative_fuel(tests, traces_before, traces_after, windows, title: str,
     t = tests[0].table["time_s"].to_numpy()[:n]
     meas = np.mean([np.nancumsum(np.nan_to_num(m.table["fuel_flow_kgph"].to_numpy(float)[:n])) * 0.1 / 3.6
                     for m in tests], axis=0)
-    before = np.mean([traces_before[m.test]["fuel_cum_g"].to_numpy()[:n] for m in tests], axis=0)
-    after = np.mean([traces_after[m.test]["fuel_cum_g"].to_numpy()[:n] for m in tests], axis=0)
-    dyn = np.mean([traces_before[(m.test, "dynamic")]["fuel_cum_g"].to_numpy()[:n] for m in tests], axis=0)
+    before = np.mean([np.asarray(traces_before[m.test]["fuel_cum_g"])[:n] for m in tests], axis=0)
+    after = np.mean([np.asarray(traces_after[m.test]["fuel_cum_g"])[:n] for m in tests], axis=0)
+    dyn = np.mean([np.asarray(traces_before[(m.test, "dynamic")]["fuel_cum_g"])[:n] for m in tests], axis=0)
     ax.plot(t, meas, "k", lw=1.5, label=f"measured (mean of {len(tests)}): {meas[-1]:.0f} g")
     ax.plot(t, dyn, "tab:orange", lw=1, ls=":", label=f"model driven over the cycle (study Figure 34): {dyn[-1]:.0f} g")
     ax.plot(t, before, "tab:red", lw=1, label=f"model on the measured speed: {before[-1]:.0f} g")

@@ -246,3 +246,32 @@ def test_where_an_effect_acts_is_not_set_by_one_stepped_sample():
     base.loc[400, "gear_selected"] = 3.0  # a gear the truck is not in: not the measure's sample
     act = G._active("engine_speed", [m], [G.Runs(base, None)], [G.Runs(with_effect, None)], 0.84)[0]
     assert act.sum() == n - 1 and not act[400]
+
+
+def test_the_second_search_reads_the_screening_the_first_kept(monkeypatch):
+    """With a test left out, the search runs again (``analyse``) and meets the first pass's points: a kept
+    screening gives the same candidates table, to the bit, as a search of its own, with fewer solver runs (one
+    round of three model-truth FTP-72 tests with a hidden accessory, the second search on two of them)."""
+    sm = load_sim_model("fmtv_allison_baseline")
+    p = sm.params()
+    track = load_track("apg_oval")
+    c = hidden_campaign(p, load_cycle("ftp72"), track, "accessory", seed=4)
+    one_round = G.GapSettings(max_rounds=1)
+    runs = {"n": 0}
+    solver = G.simulate_columns
+
+    def counted(*args, **kwargs):
+        runs["n"] += 1
+        return solver(*args, **kwargs)
+
+    monkeypatch.setattr(G, "simulate_columns", counted)
+    args = (sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, track, one_round)
+    cache = G.ScreenCache()
+    G.search(p, c.tests, *args, cache=cache)
+    runs["n"] = 0
+    kept = G.search(p, c.tests[1:], *args, cache=cache)
+    with_cache = runs["n"]
+    runs["n"] = 0
+    fresh = G.search(p, c.tests[1:], *args)
+    pd.testing.assert_frame_equal(kept.candidates, fresh.candidates, check_exact=True)
+    assert with_cache < 0.5 * runs["n"], (with_cache, runs["n"])

@@ -297,3 +297,30 @@ def test_both_solvers_idle_alike_under_the_converters_load(params):
     # the converter's stall law at that speed: T = (N / K)^2
     k0 = params.tc_capacity_factor[0]
     assert kin.engine_torque_nm.mean() == pytest.approx((kin.engine_speed_rpm.mean() / k0) ** 2, rel=0.02)
+
+
+def test_a_parameter_sets_fingerprint_follows_every_value(params):
+    """The gap keeps screened measures by the parameter sets' fingerprints: equal values give one fingerprint;
+    a change of one array element, one float by one ulp, a switch or the effects' names gives another."""
+    same = params.with_()
+    assert same.fingerprint() == params.fingerprint()
+    ratio = params.gear_ratio.copy()
+    ratio[2] = np.nextafter(ratio[2], np.inf)
+    changed = [params.with_(gear_ratio=ratio), params.with_(mass_kg=np.nextafter(params.mass_kg, 0.0)),
+               params.with_(effects=(*params.effects, "accessory")),
+               params.with_(overrun_fuel_cutoff=not params.overrun_fuel_cutoff)]
+    prints = {p.fingerprint() for p in changed}
+    assert len(prints) == len(changed) and params.fingerprint() not in prints
+
+
+def test_two_tables_on_one_grid_interpolate_as_two_single_calls():
+    """The converter reads K and TR at one speed ratio with one interval search (``kernel.interp2``): to the bit
+    what two ``interp1`` calls give, inside the grid, on its points and held at both ends."""
+    from fmtvproc.sim import kernel as K
+
+    rng = np.random.default_rng(3)
+    xs = np.sort(rng.uniform(0.0, 1.0, 12))
+    ys, zs = rng.normal(size=12), rng.normal(size=12)
+    for x in [*rng.uniform(-0.2, 1.2, 400), *xs, -1.0, 2.0]:
+        y, z = K.interp2(x, xs, ys, zs)
+        assert (y, z) == (K.interp1(x, xs, ys), K.interp1(x, xs, zs))

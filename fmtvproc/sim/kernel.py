@@ -62,6 +62,25 @@ def interp1(x, xs, ys):
 
 
 @njit(cache=True)
+def interp2(x, xs, ys, zs):
+    """:func:`interp1` of two tables on one grid, the interval searched once (the same values as two calls)."""
+    n = xs.size
+    if x <= xs[0]:
+        return ys[0], zs[0]
+    if x >= xs[n - 1]:
+        return ys[n - 1], zs[n - 1]
+    lo, hi = 0, n - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xs[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    w = (x - xs[lo]) / (xs[hi] - xs[lo])
+    return ys[lo] + w * (ys[hi] - ys[lo]), zs[lo] + w * (zs[hi] - zs[lo])
+
+
+@njit(cache=True)
 def fuel_kgph(speed_rpm, torque_nm, fs, ft, table):
     """Bilinear fuel rate [kg/h] in the speed x brake-torque map, inputs clamped to the grid."""
     n = min(max(speed_rpm, fs[0]), fs[fs.size - 1])
@@ -86,9 +105,8 @@ def converter(we, wt, sr_tab, tr_tab, k_tab):
         return 0.0, 0.0, 0.0
     sr = wt / we
     if sr <= 1.0:
-        k = interp1(sr, sr_tab, k_tab)
+        k, tr = interp2(sr, sr_tab, k_tab, tr_tab)
         tp = (we * RPM / k) ** 2
-        tr = interp1(sr, sr_tab, tr_tab)
         return tp, tr * tp, 2.0 * tp / we
     # overrun: the turbine drives the pump, coupling (torque ratio 1) at the reciprocal speed ratio
     k = interp1(1.0 / sr, sr_tab, k_tab)

@@ -8,8 +8,9 @@ vehicle's plus its wheel-end rotating inertia (study §5.2.2, 9099 kg for the M1
 
 from __future__ import annotations
 
+import hashlib
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -137,6 +138,20 @@ class SimParams:
 
     def with_(self, **changes) -> SimParams:
         return replace(self, **changes)
+
+    def fingerprint(self) -> bytes:
+        """A digest of every field's value (arrays by dtype, shape and bytes; the rest by repr, which round-trips
+        floats): two parameter sets with one fingerprint give the solvers identical inputs."""
+        h = hashlib.blake2b(digest_size=20)
+        for f in fields(self):
+            v = getattr(self, f.name)
+            h.update(f.name.encode())
+            if isinstance(v, np.ndarray):
+                h.update(f"{v.dtype.str}{v.shape}".encode())
+                h.update(np.ascontiguousarray(v).tobytes())
+            else:
+                h.update(repr(v).encode())
+        return h.digest()
 
 
 def idle_set_point_rpm(p: SimParams, standing_rpm: float, standing_torque_nm: float) -> float:

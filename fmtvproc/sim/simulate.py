@@ -84,12 +84,13 @@ def target_trace(cycle: DriveCycle, dt_s: float) -> np.ndarray:
     return np.interp(np.arange(n) * dt_s, cycle.time_s, cycle.speed_kph)
 
 
-def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:
-    """The solver output as a DESIGN.md §4 table (canonical names and units) plus model channels."""
+def trace_columns(p: SimParams, raw: np.ndarray) -> dict[str, np.ndarray]:
+    """The solver output as DESIGN.md §4 channels (canonical names and units) plus model channels, one array
+    each: what a caller running the solver thousands of times reads (the gap) without building a table."""
     torque = raw[:, K.C_TORQUE]
     friction = raw[:, K.C_FRICTION]
     fuel_kgph = raw[:, K.C_FUEL]
-    table = pd.DataFrame({
+    return {
         "time_s": np.round(raw[:, K.C_TIME], 6),
         "vehicle_speed_kph": raw[:, K.C_SPEED],
         "target_speed_kph": raw[:, K.C_TARGET],
@@ -112,8 +113,12 @@ def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:
         "at_full_load": raw[:, K.C_LIMITED].astype(np.int64),
         "shifting": raw[:, K.C_SHIFTING].astype(np.int64),
         "coupling_mode": raw[:, K.C_MODE].astype(np.int64),
-    })
-    return table
+    }
+
+
+def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:
+    """The solver output as a DESIGN.md §4 table (:func:`trace_columns`)."""
+    return pd.DataFrame(trace_columns(p, raw))
 
 
 ENERGY_CHANNELS = {
@@ -153,16 +158,24 @@ def simulate_cycle(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver()
     """Simulate ``cycle``; ``method`` is "dynamic" (driver PID, study §5) or "kinematic" (trace imposed).
 
     The truck starts at the cycle's first speed, in the schedule's launch gear (it upshifts from there)."""
+    return _result(p, _run(p, cycle, driver, dt_s, method))
+
+
+def simulate_columns(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(), dt_s: float = 0.05,
+                     method: str = "dynamic") -> dict[str, np.ndarray]:
+    """:func:`simulate_cycle`'s trace as arrays (:func:`trace_columns`), without its tables or energy book."""
+    return trace_columns(p, _run(p, cycle, driver, dt_s, method))
+
+
+def _run(p: SimParams, cycle: DriveCycle, driver: Driver, dt_s: float, method: str) -> np.ndarray:
     target = target_trace(cycle, dt_s)
     stride = _stride(dt_s)
     scalars = pack_scalars(p, driver, dt_s, initial_speed_kph=float(cycle.speed_kph[0]))
     if method == "dynamic":
-        raw = K.run_dynamic(*kernel_args(p, scalars, target, stride))
-    elif method == "kinematic":
-        raw = K.run_kinematic(*kernel_args(p, scalars, target, stride))
-    else:
-        raise ValueError(f"unknown method {method!r}")
-    return _result(p, raw)
+        return K.run_dynamic(*kernel_args(p, scalars, target, stride))
+    if method == "kinematic":
+        return K.run_kinematic(*kernel_args(p, scalars, target, stride))
+    raise ValueError(f"unknown method {method!r}")
 
 
 def coastdown_trace(p: SimParams, *, start_kph: float, duration_s: float, dt_s: float = 0.05) -> SimResult:
