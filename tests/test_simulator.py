@@ -324,3 +324,18 @@ def test_two_tables_on_one_grid_interpolate_as_two_single_calls():
     for x in [*rng.uniform(-0.2, 1.2, 400), *xs, -1.0, 2.0]:
         y, z = K.interp2(x, xs, ys, zs)
         assert (y, z) == (K.interp1(x, xs, ys), K.interp1(x, xs, zs))
+
+
+def test_the_idle_bisection_reads_the_governors_torque_as_the_engine_model_gives_it(params):
+    """The governed idle's bisection evaluates the engine with the pedal released thirty times a call
+    (``kernel._governor_spare``, without the slopes the dynamic solver needs): to the bit ``engine_torque``'s
+    torque to the driveline, below the governor's band, inside it, at idle and above the rated speed."""
+    from fmtvproc.sim import kernel as K
+
+    s = S.pack_scalars(params, S.Driver(), 0.05).copy()
+    s[K.S_ACC_W] = 2500.0  # an accessory load, so that its term is in the comparison
+    args = (np.ascontiguousarray(params.wot_speed_rpm), np.ascontiguousarray(params.wot_torque_nm),
+            np.ascontiguousarray(params.friction_speed_rpm), np.ascontiguousarray(params.friction_torque_nm))
+    for rpm in [*np.linspace(0.0, 3200.0, 641), params.idle_speed_rpm, params.max_speed_rpm + 10.0]:
+        we = rpm / K.RPM
+        assert K._governor_spare(we, s, *args) == K.engine_torque(we, 0.0, s, *args)[0], rpm

@@ -115,6 +115,26 @@ def converter(we, wt, sr_tab, tr_tab, k_tab):
 
 
 @njit(cache=True)
+def _governor_spare(we, s, wot_n, wot_t, fr_n, fr_t):
+    """:func:`engine_torque`'s torque to the driveline with the pedal released (the idle governor's alone), the
+    same arithmetic without the slopes: what the idle-speed bisection evaluates thirty times a call."""
+    n = we * RPM
+    twot = interp1(n, wot_n, wot_t)
+    tfr = interp1(n, fr_n, fr_t)
+    span = twot + tfr
+    gov = (s[S_IDLE] - n) / s[S_GOV_BAND]
+    if gov >= 1.0:
+        gov = 1.0
+    eff = 0.0
+    if gov > 0.0:
+        eff = gov
+    if n > s[S_MAXRPM] and eff > 0.0:
+        eff = max(0.0, eff * (1.0 - (n - s[S_MAXRPM]) / 50.0))
+    t_acc = s[S_ACC_W] / max(we, 10.0)
+    return (eff * span - tfr) - t_acc
+
+
+@njit(cache=True)
 def engine_torque(we, pedal, s, wot_n, wot_t, fr_n, fr_t):
     """Engine torque to the driveline [N·m] after accessories, its brake torque [N·m], friction [N·m], effective
     pedal [0-1] (driver or idle governor), the governor's stiffness -dT/dw [N·m·s] (study §5.1 idle control) and
@@ -453,7 +473,7 @@ def _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loa
     hi = s[S_IDLE] / RPM
     for _ in range(30):  # the 50 rpm band to 5e-8 rpm
         mid = 0.5 * (lo + hi)
-        spare = engine_torque(mid, 0.0, s, wot_n, wot_t, fr_n, fr_t)[0]  # the governor's torque less accessories
+        spare = _governor_spare(mid, s, wot_n, wot_t, fr_n, fr_t)  # the governor's torque less accessories
         if loaded:
             tp, _tt, _d = converter(mid, w_in, sr_tab, tr_tab, k_tab)
             spare -= tp
