@@ -483,6 +483,15 @@ class ScreenCache:
         self._values: dict = {}
         self._bytes = 0
         self._max_bytes = max_bytes
+        self._prints: dict[int, tuple[SimParams, bytes]] = {}  # id -> (the parameter set, kept alive; its print)
+
+    def fingerprint(self, p: SimParams) -> bytes:
+        """``p.fingerprint()``, once per parameter set: a round's model at a test serves every candidate."""
+        got = self._prints.get(id(p))
+        if got is None or got[0] is not p:
+            got = (p, p.fingerprint())
+            self._prints[id(p)] = got
+        return got[1]
 
     def get(self, key, compute: Callable[[], np.ndarray]) -> np.ndarray:
         got = self._values.get(key)
@@ -509,7 +518,7 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
 
         y0, mk = measure(cand.measure, m, base, density)
         y1 = with_effect() if cache is None else cache.get(
-            (m.test, cand.measure, p0.fingerprint(), p1.fingerprint(), driver, dt_s, density), with_effect)
+            (m.test, cand.measure, cache.fingerprint(p0), p1.fingerprint(), driver, dt_s, density), with_effect)
         res.append(_residual(cand.measure, measured_value(cand.measure, m, density), y0))
         sens.append(_residual(cand.measure, y1, y0) if cand.measure == "fuel_dynamics" else y1 - y0)
         masks.append(mk)
