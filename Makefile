@@ -2,7 +2,7 @@
 #   make all   [CAMPAIGN=<name or folder>] [JOBS=2]   create .venv, install, run the pipeline on the campaign
 #                                             (only the steps whose inputs changed)
 #   make test                                 same set-up, then pytest and ruff
-#   make bench                                benchmarks (medians and ratios against simple baselines)
+#   make bench [SECTIONS="gap variants"]      benchmarks (medians and ratios against simple baselines), all or some
 #   make sample                               regenerate the shipped sample campaign (fmtvproc synth, seed 2009)
 #   make clean / make distclean               remove build outputs / also the virtual environment
 PYTHON ?= python3
@@ -36,7 +36,7 @@ lint: setup
 	$(BIN)/ruff check fmtvproc tests pipelines
 
 bench: setup
-	$(BIN)/python pipelines/bench.py
+	$(BIN)/python pipelines/bench.py $(SECTIONS)
 
 sample: setup
 	rm -rf sample_logs/fmtv_m1078_2009

@@ -435,12 +435,11 @@ def bench_pipeline(repeats: int = 3) -> dict:
     return {"one_s": one, "make_s": by_make, "batch_s": by_batch, "current_s": current, "touched_s": one_test}
 
 
-def main() -> None:
-    load = os.getloadavg()
-    print(f"machine: {os.cpu_count()} cores, load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1/5/15 min) "
-          "at the start", flush=True)
+def _print_start_up() -> None:
     print(bench_start_up(), flush=True)
-    bench_decode_real_traffic()
+
+
+def _print_artifacts() -> None:
     w = bench_artifact_write()
     print(f"artifact write, {w['rows']} rows x 16 cols: {w['write_ms']:.1f} ms median of {REPEATS} "
           f"(atomic + metadata) vs plain pyarrow {w['plain_write_ms']:.1f} ms: ratio "
@@ -449,40 +448,81 @@ def main() -> None:
           f"ratio {w['read_ms'] / w['plain_read_ms']:.2f}")
     c = bench_config_load()
     print(f"load and validate every config: {c['load_all_ms']:.1f} ms median of {REPEATS}")
+
+
+def _print_simulator() -> None:
     b = bench_simulator()
     fast, slow = b["compiled"], b["plain"]
     print(f"dynamic FTP-72, baseline Allison model, step {fast['time_step_s']} s ({fast['steps']} steps): "
           f"{fast['median_s'] * 1e3:.2f} ms median of 21 (numba, warm) vs plain-Python step loop of the same "
           f"code {slow['median_s'] * 1e3:.0f} ms median of 3: ratio {slow['median_s'] / fast['median_s']:.0f}x")
+
+
+def _print_coastdown() -> None:
     cd = bench_coastdown()
     print(f"coastdown, {cd['runs']} runs (calibration on {cd['tests']} whole tests, filters, fits per "
           "run/day/campaign, analytical check): "
           f"{cd['full_s']:.2f} s median of 5 (issue 6: under 2 s) vs one numpy quadratic per run "
           f"{cd['baseline_s'] * 1e3:.1f} ms: ratio {cd['full_s'] / cd['baseline_s']:.0f}x")
+
+
+def _print_converter() -> None:
     cv = bench_converter()
     print(f"converter on the sample campaign ({cv['tests']} drive cycles and the coast-downs' neutral idle: samples, "
           f"output mass, curve with 400 bootstrap resamples, lock-up): {cv['analyse_s']:.2f} s median of 5, the "
           f"command with its figure and tables {cv['command_s']:.2f} s, vs reading the decoded tables with pyarrow "
           f"{cv['baseline_s']:.2f} s: ratio {cv['analyse_s'] / cv['baseline_s']:.1f}x")
+
+
+def _print_gap() -> None:
     gp = bench_gap()
     print(f"gap on the sample campaign ({gp['tests']} FTP-72 tests, search to 'nothing passes', before/after, "
           f"windows, artifacts, figure): {gp['gap_s']:.1f} s median of 3 on 2 threads (issue 18: at most 60 s; "
           f"{gp['gap_one_thread_s']:.1f} s on one) vs one kinematic and one dynamic run per test "
           f"{gp['baseline_s']:.2f} s: ratio {gp['gap_s'] / gp['baseline_s']:.0f}x; vs one kinematic run of one test "
           f"{gp['kinematic_s'] * 1e3:.1f} ms: ratio {gp['gap_s'] / gp['kinematic_s']:.0f}x")
+
+
+def _print_variants() -> None:
     va = bench_variants()
     print(f"variants study (5 optimizations, {va['optimizer_runs']} optimizer runs, 6 variants x 3 cycles x 40 "
           f"draws): {va['two_s']:.1f} s median of 3 on 2 threads (issue 10: under 60 s) vs {va['one_s']:.1f} s on "
           f"one: ratio {va['one_s'] / va['two_s']:.2f}x")
+
+
+def _print_pipeline() -> None:
     pl = bench_pipeline()
     print(f"decode the sample campaign (9 tests): one fmtvproc decode {pl['one_s']:.1f} s vs make -j2 "
           f"{pl['make_s']:.1f} s (ratio {pl['one_s'] / pl['make_s']:.2f}x) vs fmtvproc batch, 2 workers, "
           f"{pl['batch_s']:.1f} s (ratio {pl['one_s'] / pl['batch_s']:.2f}x), medians of 3; make with nothing to "
           f"do {pl['current_s']:.2f} s, after touching one test's file {pl['touched_s']:.1f} s (a process per "
           f"step pays its start-up, the line above: the gain is in what is not rerun)")
+
+
+def _print_synthetic_decode() -> None:
     print("the same decode on synthetic frames (random ids, most of which the DBC lacks, so the decoder skips them "
           "cheaply: a second line, not the campaign's traffic):")
     bench_decode_end_to_end()
+
+
+#: the bench's sections in the order ``make bench`` runs them; ``pipelines/bench.py NAME ...`` runs some
+SECTIONS = {"start-up": _print_start_up, "decode": bench_decode_real_traffic, "artifacts": _print_artifacts,
+            "simulator": _print_simulator, "coastdown": _print_coastdown, "converter": _print_converter,
+            "gap": _print_gap, "variants": _print_variants, "pipeline": _print_pipeline,
+            "synthetic-decode": _print_synthetic_decode}
+
+
+def main(names: list[str]) -> None:
+    unknown = [n for n in names if n not in SECTIONS]
+    if unknown:
+        raise SystemExit(f"bench: no section {', '.join(unknown)}; the sections are {', '.join(SECTIONS)}")
+    load = os.getloadavg()
+    print(f"machine: {os.cpu_count()} cores, load average {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f} (1/5/15 min) "
+          "at the start", flush=True)
+    for name, section in SECTIONS.items():
+        if not names or name in names:
+            section()
+            sys.stdout.flush()
     load = os.getloadavg()
     print(f"machine load average at the end {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f}")
 
@@ -491,4 +531,4 @@ if __name__ == "__main__":
     if "--plain-sim" in sys.argv:
         print(json.dumps(sim_kernel_run(3)))
     else:
-        main()
+        main(sys.argv[1:])
