@@ -43,6 +43,19 @@ RPM = 30.0 / math.pi  # rad/s -> rpm
 
 
 @njit(cache=True)
+def _interval(x, xs):
+    """The interval ``lo`` with xs[lo] <= x < xs[lo + 1] (bisection), for xs[0] < x < xs[-1]."""
+    lo, hi = 0, xs.size - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xs[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
 def interp1(x, xs, ys):
     """Linear interpolation, held at the ends."""
     n = xs.size
@@ -50,15 +63,9 @@ def interp1(x, xs, ys):
         return ys[0]
     if x >= xs[n - 1]:
         return ys[n - 1]
-    lo, hi = 0, n - 1
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if xs[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
-    w = (x - xs[lo]) / (xs[hi] - xs[lo])
-    return ys[lo] + w * (ys[hi] - ys[lo])
+    lo = _interval(x, xs)
+    w = (x - xs[lo]) / (xs[lo + 1] - xs[lo])
+    return ys[lo] + w * (ys[lo + 1] - ys[lo])
 
 
 @njit(cache=True)
@@ -69,15 +76,9 @@ def interp2(x, xs, ys, zs):
         return ys[0], zs[0]
     if x >= xs[n - 1]:
         return ys[n - 1], zs[n - 1]
-    lo, hi = 0, n - 1
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if xs[mid] <= x:
-            lo = mid
-        else:
-            hi = mid
-    w = (x - xs[lo]) / (xs[hi] - xs[lo])
-    return ys[lo] + w * (ys[hi] - ys[lo]), zs[lo] + w * (zs[hi] - zs[lo])
+    lo = _interval(x, xs)
+    w = (x - xs[lo]) / (xs[lo + 1] - xs[lo])
+    return ys[lo] + w * (ys[lo + 1] - ys[lo]), zs[lo] + w * (zs[lo + 1] - zs[lo])
 
 
 @njit(cache=True)
