@@ -143,40 +143,52 @@ def bsfc_map(table, path: Path, points=None) -> Path:
     return _save(fig, path)
 
 
-def coastdown_run(run, res, path: Path) -> Path:
-    """Study Appendix 3: a run's raw and processed speed, and its drag split into mechanical, aerodynamic and
-    gravitational parts (the run's own fit where it has one, else the selected pooled fit), with the total
-    from the measured deceleration."""
+def coastdown_runs(res, day: str, path: Path) -> Path:
+    """Study Appendix 3 as small multiples: one panel per run of a day, its drag against speed — the measured
+    M_e · deceleration (grey where analysed, red where filtered out) and the fit's mechanical, aerodynamic and
+    gravitational parts and total (the run's own fit where it has one, else the selected pooled fit), on shared
+    axes so the runs compare at a glance."""
     from fmtvproc.coastdown.check import drag_n
     from fmtvproc.coastdown.fit import KPH, aero_density_kg_m3
 
-    name = run.source.name
-    f = res.run_fits.get(name)
-    if f is None or f.refused:
-        f = res.scope_fits[res.selected]
-    cond = res.conditions[run.source.day]
+    runs = [r for r in res.prepared if r.source.day == day and r.source.name in res.run_fits
+            and not res.run_fits[r.source.name].refused]
+    cols = min(5, max(len(runs), 1))
+    rows = max(1, math.ceil(len(runs) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(2.3 * cols + 0.6, 2.0 * rows + 0.9), sharex=True, sharey=True,
+                             squeeze=False)
+    cond = res.conditions[day]
     rho = aero_density_kg_m3(cond, res.settings)
-    mech, aero, grav = drag_n(f, cond, res.vehicle, rho, run.speed_kph / KPH, run.rel_wind_kph / KPH, run.yaw_deg,
-                              run.grade_pct)
-    measured = res.vehicle.effective_mass_kg * run.decel_mps2
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
-    a1.plot(run.time_s, run.speed_raw_kph, color="0.6", lw=1, label="raw")
-    a1.plot(run.time_s, run.speed_kph, color="tab:blue", lw=1.2, label="processed (centred moving average)")
-    a1.plot(run.time_s[run.outlier], run.speed_raw_kph[run.outlier], "rx", ms=4, label="outliers")
-    a1.set_ylabel("vehicle speed [km/h]")
-    a1.legend(fontsize=8)
-    a1.set_title(f"{name}: {int(run.valid.sum())} of {run.counts['samples']} points analysed", fontsize=9)
-    a2.plot(run.time_s, measured, color="0.6", lw=0.8, label="M_e · deceleration (measured)")
-    valid = run.valid
-    a2.plot(run.time_s, mech + aero + grav, color="k", lw=1.2, label="polynomial model (total)")
-    a2.plot(run.time_s, mech, color="tab:green", lw=1, label="mechanical")
-    a2.plot(run.time_s, aero, color="tab:blue", lw=1, label="aerodynamic")
-    a2.plot(run.time_s, grav, color="tab:brown", lw=1, label="gravitational")
-    a2.plot(run.time_s[~valid], measured[~valid], ".", color="tab:red", ms=1.5, label="filtered out")
-    a2.set_xlabel("time [s]")
-    a2.set_ylabel("drag [N]")
-    a2.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
+    for ax, run in zip(axes.flat, runs, strict=False):
+        f = res.run_fits[run.source.name]
+        mech, aero, grav = drag_n(f, cond, res.vehicle, rho, run.speed_kph / KPH, run.rel_wind_kph / KPH,
+                                  run.yaw_deg, run.grade_pct)
+        measured = res.vehicle.effective_mass_kg * run.decel_mps2
+        ok = run.valid
+        ax.plot(run.speed_kph[ok], measured[ok], ".", color="0.6", ms=1.2)
+        ax.plot(run.speed_kph[~ok], measured[~ok], ".", color="tab:red", ms=1.2)
+        ax.plot(run.speed_kph, mech + aero + grav, color="k", lw=1.0)
+        ax.plot(run.speed_kph, mech, color="tab:green", lw=0.8)
+        ax.plot(run.speed_kph, aero, color="tab:blue", lw=0.8)
+        ax.plot(run.speed_kph, grav, color="tab:brown", lw=0.8)
+        ax.set_title(f"run {run.source.run}: {int(ok.sum())} of {run.counts['samples']} points", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.grid(alpha=0.3)
+    if runs:
+        axes.flat[0].invert_xaxis()  # shared: a coast runs from high speed to low
+    for ax in list(axes.flat)[len(runs):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("vehicle speed [km/h]", fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("drag [N]", fontsize=7)
+    handles = [plt.Line2D([], [], color=c, lw=lw, marker=m, ls=ls, ms=4) for c, lw, m, ls in
+               (("0.6", 0, ".", ""), ("tab:red", 0, ".", ""), ("k", 1.0, "", "-"), ("tab:green", 0.8, "", "-"),
+                ("tab:blue", 0.8, "", "-"), ("tab:brown", 0.8, "", "-"))]
+    fig.legend(handles, ["M_e · deceleration, analysed", "filtered out", "fit: total", "mechanical",
+                         "aerodynamic", "gravitational"], loc="lower center", ncol=6, fontsize=7, frameon=False)
+    fig.suptitle(f"{day}: coast-down runs, drag against speed ({len(runs)} runs with their own fit)", fontsize=9)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
     return _save(fig, path)
 
 

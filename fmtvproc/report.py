@@ -961,11 +961,77 @@ def _amt(inp: ReportInputs, study: StudyTables) -> Section:
                    _figures_under(inp, "sim/variants/"))
 
 
-def _gallery(inp: ReportInputs) -> Section:
+def _gallery(inp: ReportInputs, sections: Sequence[Section]) -> Section:
+    """The figures no section shows (a stage's figure the report has no place for), so none is left out."""
     if not inp.figures:
-        return Section("figures", "Figures", MISSING, (f"no figure (no PNG under {inp.build_label}/)",))
-    return Section("figures", "Figures", PRESENT, (),
-                   (f"Every PNG under {inp.build_label}/, sorted by path ({len(inp.figures)} figures).",))
+        return Section("figures", "Other figures", MISSING, (f"no figure (no PNG under {inp.build_label}/)",))
+    shown = {f for s in sections for f in s.figures}
+    rest = tuple(f.path for f in inp.figures if f.path not in shown)
+    text = (f"The PNGs under {inp.build_label}/ that no section above shows, sorted by path ({len(rest)} of "
+            f"{len(inp.figures)})." if rest else f"Every PNG under {inp.build_label}/ is shown in its section "
+            f"({len(inp.figures)} figures).")
+    return Section("figures", "Other figures", PRESENT, (), (text,), (), rest)
+
+
+#: what each figure of a build shows and the study figure it answers: (path pattern, caption, study figure); the
+#: pattern's named groups fill the caption. A figure no pattern matches is captioned by its path.
+FIGURE_CAPTIONS = (
+    (r"params/coastdown/runs_(?P<day>[^/]+)\.png",
+     "The coast-down runs of {day}, a panel each: drag against speed, the measured M_e · deceleration (red where "
+     "filtered out) and the fit's total, mechanical, aerodynamic and gravitational parts", "study Appendix 3"),
+    (r"params/coastdown/(?P<day>[^/]+)_run(?P<run>\d+)\.png",
+     "Coast-down {day}, run {run}: raw and processed speed, and the drag split into its parts", "study Appendix 3"),
+    (r"params/coastdown/drag_(?P<day>[^/]+)\.png",
+     "Mechanical and aerodynamic drag against speed of every run of {day} at standard conditions (zero yaw, still "
+     "air), with the day's pooled fit and the selected one", "study Appendix 4"),
+    (r"params/bsfc_map\.png",
+     "The fitted fuel map: BSFC [g/kWh] contours over engine speed and torque; hatched cells extrapolated, dotted "
+     "cells the idle and overrun rules, grey dots the steady-state points of the fit", "study Figure 12"),
+    (r"params/bsfc_residuals\.png",
+     "The fuel-rate regression's residuals: normal probability, against the fitted value, histogram, against "
+     "the order", "study Appendix 1"),
+    (r"params/figures/shift_histograms\.png",
+     "Vehicle speed at every shift, a histogram per gear pair with its mean", "study Figures 13/14, Appendix 2"),
+    (r"params/figures/shift_schedule\.png",
+     "The shift schedule mined from the tests: up- and downshift speed per gear pair", "study Figure 28"),
+    (r"params/figures/gear_comparison\.png",
+     "Gear position over the cycle, measured against simulated, with the speed trace", "study Figure 29"),
+    (r"params/figures/converter\.png",
+     "The torque converter from the tests' launches: torque ratio and capacity factor against speed ratio, the "
+     "samples, the fit with its 95 % band where the data cover it, and the configs' assumed curve",
+     "study Figure 20"),
+    (r"gap/cumulative_fuel\.png",
+     "Cumulative fuel over the cycle: the tests' mean meter reading against the model before and after the "
+     "accepted effects; shaded, the windows where the mean fuel-rate residual changes significantly",
+     "study Figure 34"),
+    (r"sim/variants/cumulative_fuel_(?P<cycle>[^/]+)\.png",
+     "Cumulative fuel of every variant over {cycle}", "study Figures 42, 43, 51"),
+    (r"sim/variants/optimizer_(?P<variant>[^/]+)\.png",
+     "Shift-schedule optimization of {variant}: the cycle fuel against each shift point's speed in the last "
+     "sweep, relative to the point's best, with the chosen speed and the flat band",
+     "study Figures 35–41, 47–50"),
+    (r"sim/variants/road_load_power_(?P<variant>[^/]+)\.png",
+     "Road-load power and the wheel power available in top gear against speed, {variant}", "study Figures 45/46"),
+    (r"sim/variants/tornado_(?P<cycle>[^/]+)\.png",
+     "Which assumption moves each AMT's fuel reduction over {cycle} how much: every assumption at its 2.5 and "
+     "97.5 % values, the joint 95 % band and the study's figure", "no study figure: the study gives no band"),
+)
+
+
+def figure_caption(path: str) -> tuple[str, str]:
+    """(what the figure shows, the study figure it answers) for a figure's path in the build; unknown: (path, "")."""
+    for pattern, caption, study in FIGURE_CAPTIONS:
+        m = re.fullmatch(pattern, path)
+        if m:
+            return caption.format(**m.groupdict()), study
+    return path, ""
+
+
+def png_width_px(data: bytes) -> int | None:
+    """A PNG's width from its header (None: not a PNG)."""
+    if data[:8] != b"\x89PNG\r\n\x1a\n" or data[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(data[16:20], "big")
 
 
 def _short_list(items: Sequence[str], n: int = 3) -> str:
@@ -1071,7 +1137,7 @@ def build_report(inp: ReportInputs, study: StudyTables, version: str) -> Report:
             files = "" if where else f" in {', '.join(names) or inp.build_label}"
             raise InputDataError(f"unexpected content{files}: {type(exc).__name__}: {exc}", path=where,
                                  hint=f"rerun the stage that writes it ({key.replace('_', ' ')} section)") from exc
-    sections.append(_gallery(inp))
+    sections.append(_gallery(inp, sections))
     sections.append(_provenance(inp, study))
     return Report(title=f"fmtvproc report: {inp.campaign}", campaign=inp.campaign, build_label=inp.build_label,
                   version=version, sections=tuple(sections), figures=inp.figures,
@@ -1094,9 +1160,10 @@ td.num{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 .status{display:inline-block;padding:.05em .5em;border-radius:3px;font-size:.8em;color:#fff;margin-left:.5em}
 .present{background:#2e7d32}.partial{background:#b26a00}.missing{background:#9e2a2b}
 .notrun{color:#9e2a2b}.tnote{font-size:.85em;color:#4a5561;margin:0 0 .8em}
-.gallery{display:flex;flex-wrap:wrap;gap:1em}
-figure{margin:0;border:1px solid #c8d1db;padding:.4em;background:#fafbfc;width:590px;max-width:100%}
-figure img{max-width:100%;height:auto;display:block}figcaption{font-size:.8em;color:#4a5561;margin-top:.3em}
+figure{margin:.8em 0 1.2em;border:1px solid #c8d1db;padding:.5em;background:#fafbfc;max-width:100%;
+box-sizing:border-box;width:fit-content}
+figure img{max-width:100%;height:auto;display:block}figcaption{font-size:.85em;color:#4a5561;margin-top:.4em}
+figcaption code{font-size:.9em}
 code{background:#eef2f6;padding:0 .25em;border-radius:2px}
 details{margin:.4em 0}summary{cursor:pointer;font-weight:bold}
 """.strip()
@@ -1128,6 +1195,21 @@ def _html_table(t: Table) -> str:
     return f"<h3>{html.escape(t.title)}</h3>{body}{note}"
 
 
+def _html_figure(path: str, data: bytes) -> str:
+    """A figure at its own size up to the page's width, captioned with what it shows, the study figure it
+    answers and its file."""
+    caption, study = figure_caption(path)
+    width = png_width_px(data)
+    size = f' width="{width}"' if width else ""
+    text = html.escape(caption) if caption != path else ""
+    if study:
+        text += f" ({html.escape(study)})"
+    text += (". " if text else "") + f"<code>{html.escape(path)}</code>"
+    return (f'<figure id="{figure_anchor(path)}"><img alt="{html.escape(caption)}"{size} '
+            f'src="data:image/png;base64,{base64.b64encode(data).decode("ascii")}"><figcaption>{text}</figcaption>'
+            "</figure>")
+
+
 def _status_class(status: str) -> str:
     return {PRESENT: "present", PARTIAL: "partial"}.get(status, "missing")
 
@@ -1144,23 +1226,20 @@ def render_html(report: Report) -> str:
         out.append(f'<li><a href="#sec-{s.key}">{html.escape(s.title)}</a> '
                    f'<span class="status {_status_class(s.status)}">{html.escape(s.status)}</span></li>')
     out.append("</ol></nav>")
+    by_path = {f.path: f.data for f in report.figures}
+    shown: set[str] = set()
     for s in report.sections:
         out.append(f'<section id="sec-{s.key}"><h2>{html.escape(s.title)}'
                    f'<span class="status {_status_class(s.status)}">{html.escape(s.status)}</span></h2>')
         out += [f'<p class="notrun">{_inline(m)}</p>' for m in s.missing]
         out += [f"<p>{_inline(p)}</p>" for p in s.paragraphs]
         out += [_html_table(t) for t in s.tables]
-        if s.figures:
-            links = ", ".join(f'<a href="#{figure_anchor(f)}">{html.escape(f)}</a>' for f in s.figures)
-            out.append(f"<p>Figures: {links}</p>")
-        if s.key == "figures" and report.figures:
-            out.append('<div class="gallery">')
-            for f in report.figures:
-                data = base64.b64encode(f.data).decode("ascii")
-                out.append(f'<figure id="{figure_anchor(f.path)}"><img alt="{html.escape(f.path)}" '
-                           f'src="data:image/png;base64,{data}"><figcaption>{html.escape(f.path)}</figcaption>'
-                           "</figure>")
-            out.append("</div>")
+        for path in s.figures:
+            if path in shown:  # a figure two sections claim is embedded once
+                out.append(f'<p>Figure: <a href="#{figure_anchor(path)}">{html.escape(path)}</a></p>')
+                continue
+            shown.add(path)
+            out.append(_html_figure(path, by_path[path]))
         out.append("</section>")
     out += ["</body>", "</html>", ""]
     return "\n".join(out)
@@ -1203,9 +1282,12 @@ def render_markdown(report: Report) -> str:
         out += [p for par in s.paragraphs for p in (_md_text(par), "")]
         for t in s.tables:
             out += _md_table(t)
-        if s.figures:
-            out += ["Figures: " + ", ".join(link(f) for f in s.figures), ""]
-        if s.key == "figures":
-            out += [f"- {link(f.path)}" for f in report.figures]
-            out.append("")
+        for path in s.figures:
+            caption, study = figure_caption(path)
+            text = _md_text(caption if caption != path else "") + (f" ({_md_text(study)})" if study else "")
+            if report.figure_link_prefix is None:
+                out += [(f"{text}: " if text else "") + f"`{path}`", ""]
+            else:
+                out += [f"![{_md_cell(caption)}]({report.figure_link_prefix}{path})", "",
+                        f"_{text}._ {link(path)}" if text else link(path), ""]
     return "\n".join(out).rstrip("\n") + "\n"

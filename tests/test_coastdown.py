@@ -394,6 +394,25 @@ def test_bad_runs_are_reported_and_the_others_processed(runs_dir, tmp_path, caps
     assert (per_run.status == "rejected").sum() == 3
 
 
+def test_figures_are_one_per_day_and_stale_ones_go(runs_dir, tmp_path):
+    """The runs of a day as one small-multiples figure beside the day's drag figure (issue 23: twenty near-identical
+    per-run figures filled the report); figures of runs the stage no longer has are removed, another file kept."""
+    from fmtvproc.cli.main import run
+
+    out = tmp_path / "p"
+    (out / "coastdown").mkdir(parents=True)
+    for name in ("021709_0020_run01.png", "runs_2001-01-01.png", "mine.png"):
+        (out / "coastdown" / name).write_bytes(b"old")
+    assert run(["coastdown", str(runs_dir / "*.parquet"), "--out", str(out)]) == 0
+    days = sorted(artifacts.read_table(out / "roadload_runs.parquet").table["day"].astype(str).unique())
+    assert sorted(p.name for p in (out / "coastdown").glob("*.png")) == sorted(
+        ["mine.png"] + [f"{kind}_{d}.png" for d in days for kind in ("drag", "runs")])
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(out / "coastdown" / f"runs_{days[0]}.png")
+    assert img.shape[1] > 1000 and img.shape[0] > 400  # a grid of panels, not one run
+
+
 def test_no_valid_run_exits_1(runs_dir, tmp_path, capsys):
     from fmtvproc.cli.main import run
 

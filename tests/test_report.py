@@ -366,13 +366,48 @@ def test_every_figure_is_embedded_and_nothing_external(synthetic):
     page = _page(build)
     pngs = sorted(p.relative_to(build).as_posix() for p in build.rglob("*.png"))
     assert page.count(DATA_URI) == len(pngs) == 3
-    for rel in pngs:  # embedded as the file is, captioned by its path
+    for rel in pngs:  # embedded as the file is, captioned with what it shows and its path
         data = base64.b64encode((build / rel).read_bytes()).decode()
-        assert f'src="{DATA_URI}{data}"><figcaption>{rel}</figcaption>' in page
+        assert re.search(f'src="{re.escape(DATA_URI + data)}"><figcaption>[^<]*<code>{re.escape(rel)}</code>'
+                         "</figcaption>", page), rel
     assert not re.search(r'(src|href)="(?!data:image/png;base64,|#)', page)
     assert not re.search(r"<script|<link|@import|url\(|https?://", page, re.I)
     md = (build / "report" / "summary.md").read_text(encoding="utf-8")
     assert all(f"[{rel}](../{rel})" in md for rel in pngs)
+
+
+def _section(page: str, key: str) -> str:
+    m = re.search(f'<section id="sec-{key}">(.*?)</section>', page, re.S)
+    assert m, key
+    return m.group(1)
+
+
+def test_figures_sit_in_their_sections_with_what_they_show(synthetic, tmp_path):
+    """Each figure in the section whose results it shows, captioned with what it shows and the study figure it
+    answers, at its own pixel width; a figure no section shows is kept under "Other figures" (issue 23)."""
+    build, _ = synthetic
+    page = _page(build)
+    for key, rel, study in (("bsfc", "params/bsfc_map.png", "study Figure 12"),
+                            ("shifts", "params/figures/shift_schedule.png", "study Figure 28"),
+                            ("amt", "sim/variants/cumulative_fuel_ftp72.png", "study Figures 42, 43, 51")):
+        sec = _section(page, key)
+        assert f'<figure id="{R.figure_anchor(rel)}">' in sec and f"({study}). <code>{rel}</code>" in sec, key
+        assert 'width="16"' in sec  # the test PNGs are 16 px wide: shown at their size, not stretched
+    assert "is shown in its section (3 figures)" in _section(page, "figures")
+    assert R.figure_caption("sim/variants/optimizer_zf_fdr.png")[0].startswith("Shift-schedule optimization of "
+                                                                               "zf_fdr:")
+    caption, study = R.figure_caption("params/coastdown/runs_2009-02-17.png")
+    assert caption.startswith("The coast-down runs of 2009-02-17, a panel each") and study == "study Appendix 3"
+    assert R.figure_caption("misc/x.png") == ("misc/x.png", "")
+    copy = tmp_path / "build" / CAMPAIGN
+    shutil.copytree(build, copy)
+    _png(copy / "extra" / "odd.png", 4)
+    assert run(["report", str(copy)]) == 0
+    other = _section(_page(copy), "figures")
+    assert "(1 of 4)" in other and '<figure id="fig-extra-odd-png">' in other and "<code>extra/odd.png</code>" in other
+    md = (copy / "report" / "summary.md").read_text(encoding="utf-8")
+    fuel_map = next(s for s in md.split("\n## ") if s.startswith("Fuel map"))
+    assert "![The fitted fuel map: BSFC [g/kWh] contours" in fuel_map and "(../params/bsfc_map.png)" in fuel_map
 
 
 def test_provenance_lists_inputs_configs_and_versions(synthetic):
@@ -473,6 +508,39 @@ def test_page_renders_in_a_headless_browser(synthetic, tmp_path):
     img = mpimg.imread(shot)
     colours = np.unique(img.reshape(-1, img.shape[-1]), axis=0)
     assert img.shape[:2] == (2000, 1280) and len(colours) > 16  # text, table shading and badges, not a blank page
+
+
+def test_figures_render_inside_the_page_at_a_legible_size(synthetic, tmp_path):
+    """In a 1280 px window a figure wider than the page (the optimizer grids are 1100-1650 px) fills the page's
+    width and no more; a small one keeps its own size (issue 23: every figure was 590 px before)."""
+    browser = _chromium()
+    if browser is None:
+        pytest.skip("Chromium not installed: apt-get install chromium to run the browser check")
+    build, _ = synthetic
+    copy = tmp_path / "build" / CAMPAIGN
+    shutil.copytree(build, copy)
+    wide, small = np.zeros((300, 1650, 3)), np.zeros((120, 400, 3))
+    wide[..., [0, 2]] = 1.0  # magenta
+    small[..., [1, 2]] = 1.0  # cyan
+    mpimg.imsave(copy / "sim" / "variants" / "cumulative_fuel_ftp72.png", wide)
+    mpimg.imsave(copy / "params" / "bsfc_map.png", small)
+    assert run(["report", str(copy)]) == 0
+    shot = tmp_path / "shot.png"
+    proc = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", f"--screenshot={shot}",
+                           "--window-size=1280,12000", "--hide-scrollbars",
+                           (copy / "report" / "index.html").resolve().as_uri()],
+                          capture_output=True, text=True, timeout=120)
+    assert shot.is_file(), proc.stderr[-2000:]
+    img = mpimg.imread(shot)[..., :3]
+
+    def extent(rgb):
+        cols = np.flatnonzero(np.all(np.abs(img - np.array(rgb)) < 0.05, axis=2).any(axis=0))
+        return (int(cols[0]), int(cols[-1])) if cols.size else None
+
+    left, right = extent((1, 0, 1))
+    assert right < 1280 - 16 and right - left + 1 >= 1100, (left, right)  # inside the page, near its width
+    left, right = extent((0, 1, 1))
+    assert right - left + 1 == 400, (left, right)
 
 
 # ---------------------------------------------------------------------------------------------------------------

@@ -76,7 +76,8 @@ def coastdown(
     = S.CAMPAIGN,
     out: Annotated[Path | None, typer.Option("--out", help="params folder (default build/<campaign>/params)")]
     = None,
-    figures: Annotated[bool, typer.Option("--figures/--no-figures", help="write the per-run and per-day PNGs")]
+    figures: Annotated[bool, typer.Option("--figures/--no-figures",
+                                          help="write the per-day PNGs (the runs, and the drag against speed)")]
     = True,
     calibration_data: Annotated[list[str] | None, typer.Option(
         "--calibration-data", help="whole decoded coast-down tests for the anemometer calibration (default: "
@@ -143,11 +144,13 @@ def coastdown(
         from fmtvproc import plots
 
         fig_dir = target_dir / "coastdown"
-        for p in res.prepared:
-            if p.source.name in res.run_fits and not res.run_fits[p.source.name].refused:
-                plots.coastdown_run(p, res, fig_dir / f"{Path(p.source.name).stem}.png")
+        drawn = set()
         for day in res.conditions:
-            plots.coastdown_day(res, day, fig_dir / f"drag_{day}.png")
+            drawn.add(plots.coastdown_runs(res, day, fig_dir / f"runs_{day}.png").name)
+            drawn.add(plots.coastdown_day(res, day, fig_dir / f"drag_{day}.png").name)
+        for old in fig_dir.glob("*.png"):  # the stage's own figures of another run set are stale
+            if old.name not in drawn and re.fullmatch(r"(runs_|drag_).*\.png|.*_run\d+\.png", old.name):
+                old.unlink()
     written = {}
     for name, (table, schema) in tables.items():
         written[name] = artifacts.write_table(table, target_dir / f"{name}.parquet", schema=schema, sources=sources,
