@@ -51,18 +51,53 @@ def shift_histograms(analysis, path: Path) -> Path:
     return _save(fig, path)
 
 
-def shift_schedule(table, path: Path) -> Path:
-    """The extracted schedule: shift speed per gear pair, up and down (study Figure 28)."""
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for direction, marker in (("up", "^"), ("down", "v")):
-        t = table[table["direction"] == direction]
-        gears = t["from_gear"] if direction == "up" else t["to_gear"]
-        ax.errorbar(t["speed_kph"], gears + (0.5 if direction == "up" else 0.5), xerr=t["std_kph"], fmt=marker,
-                    label=f"{direction}shift", capsize=3)
+def shift_schedule(table, path: Path, reference=None) -> Path:
+    """The extracted schedule as a shift map (study Figure 28): the gear held against vehicle speed, a staircase
+    up through the upshift speeds and one down through the downshift speeds, each speed with its spread (± SD)
+    and count; ``reference`` = (label, up_kph, down_kph) in the simulator's form (index = gear shifted out of - 1,
+    inf / -inf: no shift), the configs' schedule drawn beside it."""
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(9, 4.8))
+    up = table[table["direction"] == "up"].sort_values("from_gear")
+    down = table[table["direction"] == "down"].sort_values("to_gear")
+
+    def stairs(speeds, low_gears, **kw):
+        """A vertical step at each speed from the lower gear of its pair to the next, joined where the pairs
+        follow each other (a skipped pair breaks the line)."""
+        xs, ys = [], []
+        for i, (v, g) in enumerate(zip(speeds, low_gears, strict=True)):
+            if i and g != low_gears[i - 1] + 1:
+                xs.append(np.nan)
+                ys.append(np.nan)
+            xs += [v, v]
+            ys += [g, g + 1]
+        if xs:
+            ax.plot(xs, ys, **kw)
+
+    stairs(up["speed_kph"].to_numpy(float), up["from_gear"].to_numpy(), color="tab:blue", lw=1.6,
+           label="upshift (this campaign)")
+    stairs(down["speed_kph"].to_numpy(float), down["to_gear"].to_numpy(), color="tab:orange", lw=1.6,
+           label="downshift (this campaign)")
+    for t, colour, side in ((up, "tab:blue", 1), (down, "tab:orange", -1)):
+        mid = (t["from_gear"] + t["to_gear"]) / 2.0
+        ax.errorbar(t["speed_kph"], mid, xerr=t["std_kph"], fmt="o", ms=3, color=colour, capsize=3, lw=0.8)
+        for v, y, n in zip(t["speed_kph"], mid, t["count"], strict=True):
+            ax.annotate(f"{v:.1f} (n={n})", (v, y), xytext=(6 * side, 0), textcoords="offset points", fontsize=7,
+                        ha="left" if side > 0 else "right", va="center", color=colour)
+    if reference is not None:
+        label, ref_up, ref_down = reference
+        g = np.arange(1, len(ref_up) + 1)
+        k = np.isfinite(ref_up)
+        stairs(np.asarray(ref_up)[k], g[k], color="tab:blue", lw=0.9, ls="--", label=f"upshift ({label})")
+        k = np.isfinite(ref_down)
+        stairs(np.asarray(ref_down)[k], g[k] - 1, color="tab:orange", lw=0.9, ls="--", label=f"downshift ({label})")
     ax.set_xlabel("vehicle speed [km/h]")
-    ax.set_ylabel("gear pair (lower gear + 0.5)")
+    ax.set_ylabel("gear")
+    ax.yaxis.get_major_locator().set_params(integer=True)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title("shift map: the gear shifted into at each speed (mean ± SD of the requested shifts)", fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -106,8 +141,8 @@ def bsfc_residuals(fit, path: Path) -> Path:
     axes[1, 1].set_xlabel("observation order")
     axes[1, 1].set_ylabel("residual [kg/h]")
     axes[1, 1].set_title("versus order", fontsize=9)
-    fig.suptitle(f"fuel rate regression: S = {fit.s_kgph:.3f} kg/h, R² = {100 * fit.r_squared:.1f} %, "
-                 f"adj. {100 * fit.r_squared_adj:.1f} %", fontsize=10)
+    fig.suptitle(f"fuel rate regression: S = {fit.s_kgph:.3f} kg/h, R² = {100 * fit.r_squared:.2f} %, "
+                 f"adj. {100 * fit.r_squared_adj:.2f} %", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -188,6 +223,39 @@ def coastdown_runs(res, day: str, path: Path) -> Path:
     fig.legend(handles, ["M_e · deceleration, analysed", "filtered out", "fit: total", "mechanical",
                          "aerodynamic", "gravitational"], loc="lower center", ncol=6, fontsize=7, frameon=False)
     fig.suptitle(f"{day}: coast-down runs, drag against speed ({len(runs)} runs with their own fit)", fontsize=9)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    return _save(fig, path)
+
+
+def coastdown_check(traces: list[dict], day: str, path: Path) -> Path:
+    """Study Figures 26/27 for every run of a day, a panel each: the measured speed against time, the run
+    re-simulated at its own conditions with the fitted road load, and the still-air coast at standard
+    conditions; the check's window marked, with the times the check compares."""
+    cols = min(5, max(len(traces), 1))
+    rows = max(1, math.ceil(len(traces) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(2.3 * cols + 0.6, 2.0 * rows + 0.9), sharex=True, sharey=True,
+                             squeeze=False)
+    for ax, tr in zip(axes.flat, traces, strict=False):
+        ax.plot(tr["time_s"], tr["speed_kph"], color="k", lw=1.0)
+        ax.plot(tr["analytical_time_s"], tr["analytical_kph"], color="tab:blue", lw=0.8, ls="--")
+        ax.plot(tr["still_air_time_s"], tr["still_air_kph"], color="tab:orange", lw=0.8, ls=":")
+        for v in tr["window_kph"]:
+            ax.axhline(v, color="0.7", lw=0.5)
+        ax.set_title(f"run {tr['run']}: {tr['experimental_s']:.1f} s measured, {tr['analytical_s']:.1f} s "
+                     "analytical", fontsize=6.5)
+        ax.tick_params(labelsize=6)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(traces):]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("time [s]", fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("vehicle speed [km/h]", fontsize=7)
+    handles = [plt.Line2D([], [], color=c, lw=lw, ls=ls) for c, lw, ls in
+               (("k", 1.0, "-"), ("tab:blue", 0.8, "--"), ("tab:orange", 0.8, ":"), ("0.7", 0.5, "-"))]
+    fig.legend(handles, ["measured", "analytical, the run's own conditions (the fit)", "still air, standard "
+                         "conditions", "the check's window"], loc="lower center", ncol=4, fontsize=7, frameon=False)
+    fig.suptitle(f"{day}: experimental against analytical coast-down, every checked run", fontsize=9)
     fig.tight_layout(rect=(0, 0.06, 1, 0.97))
     return _save(fig, path)
 
@@ -282,10 +350,12 @@ def road_load_power(table, title: str, path: Path) -> Path:
 
 def gap_cumulative_fuel(tests, traces_before, traces_after, windows, title: str, path: Path) -> Path:
     """Cumulative fuel [g], the tests' mean meter reading against the model before and after the accepted
-    effects, with the significant windows shaded (study Figure 34)."""
+    effects, the difference, and the torque variation of the first test, measured against the model after
+    (study Figure 34); the significant windows of the fuel-rate residual shaded."""
     import numpy as np
 
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
+    fig, (ax, ax2, ax3) = plt.subplots(3, 1, figsize=(11, 7.5), sharex=True,
+                                       gridspec_kw={"height_ratios": [3, 1.3, 1.6]})
     n = min(len(m.table) for m in tests)
     t = tests[0].table["time_s"].to_numpy()[:n]
     meas = np.mean([np.nancumsum(np.nan_to_num(m.table["fuel_flow_kgph"].to_numpy(float)[:n])) * 0.1 / 3.6
@@ -300,15 +370,175 @@ def gap_cumulative_fuel(tests, traces_before, traces_after, windows, title: str,
     ax2.plot(t, before - meas, "tab:red", lw=1)
     ax2.plot(t, after - meas, "tab:blue", lw=1, ls="--")
     ax2.axhline(0, color="k", lw=0.5)
+    first = tests[0]
+    ax3.plot(t, first.table["engine_torque_nm"].to_numpy(float)[:n], "k", lw=0.6, label=f"{first.test} measured")
+    ax3.plot(t, np.asarray(traces_after[first.test]["engine_torque_nm"], float)[:n], "tab:blue", lw=0.6,
+             alpha=0.8, label="model + accepted effects")
+    shaded = False
     for w in windows.itertuples():
         if w.significant:
-            for a in (ax, ax2):
+            for a in (ax, ax2, ax3):
                 a.axvspan(w.start_s, w.end_s, color="0.9", zorder=0)
+            shaded = True
     ax.set_ylabel("cumulative fuel [g]")
-    ax2.set_ylabel("model - measured [g]")
-    ax2.set_xlabel("time [s]")
-    ax.set_title(title, fontsize=9)
+    ax2.set_ylabel("model − measured [g]")
+    ax3.set_ylabel("engine torque [N·m]")
+    ax3.set_xlabel("time [s]")
+    ax.set_title(title + (" — shaded: windows where the fuel-rate residual's mean changes significantly"
+                          if shaded else ""), fontsize=9)
     ax.legend(fontsize=8)
+    ax3.legend(fontsize=7, ncol=2, loc="upper right")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def gap_regions(regions, cycle: str, fuel_measured_g: float, title: str, path: Path) -> Path:
+    """Where the fuel gap lies: model − measured fuel of the cycle's tests by speed band, gear and phase, before
+    and after the accepted effects, as a share of the measured fuel (the ``regions`` table of the gap)."""
+    import numpy as np
+
+    kinds = [k for k in ("speed_band", "gear", "phase") if (regions["kind"] == k).any()]
+    fig, axes = plt.subplots(1, max(len(kinds), 1), figsize=(4.2 * max(len(kinds), 1) + 0.8, 3.8), sharey=True,
+                             squeeze=False)
+    r = regions[(regions["cycle"] == cycle) & (regions["samples"] > 0)]
+    for ax, kind in zip(axes[0], kinds, strict=False):
+        part = r[r["kind"] == kind]
+        names = list(dict.fromkeys(part["region"]))
+        x = np.arange(len(names))
+        for dx, model, colour in ((-0.2, "before", "tab:red"), (0.2, "after", "tab:blue")):
+            g = part[part["model"] == model].set_index("region").reindex(names)["fuel_gap_g"].to_numpy(float)
+            ax.bar(x + dx, 100.0 * g / fuel_measured_g, width=0.4, color=colour, label=f"{model} the effects")
+        ax.set_xticks(x, names, rotation=30, ha="right", fontsize=7)
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_title(kind.replace("_", " "), fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    axes[0, 0].set_ylabel("model − measured fuel [% of the measured]")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def gap_engine_traces(test, trace_after, trace_dynamic, title: str, path: Path) -> Path:
+    """Engine speed and torque against time, the truck against the model (study Figures 30–33): the model on
+    the measured speed with the accepted effects, and the model driven over the cycle (the study's analytical
+    run), over the whole test."""
+    import numpy as np
+
+    t = test.table["time_s"].to_numpy(float)
+    n = t.size
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(13, 6), sharex=True)
+    for ax, col, unit in ((a1, "engine_speed_rpm", "engine speed [rpm]"), (a2, "engine_torque_nm",
+                                                                          "engine torque [N·m]")):
+        ax.plot(t, test.table[col].to_numpy(float), "k", lw=0.7, label="measured")
+        for trace, colour, label in ((trace_dynamic, "tab:orange", "model driven over the cycle"),
+                                     (trace_after, "tab:blue", "model on the measured speed + accepted effects")):
+            if trace is None:
+                continue
+            v = np.full(n, np.nan)
+            got = np.asarray(trace[col], float)[:n]
+            v[:got.size] = got
+            ax.plot(t, v, color=colour, lw=0.6, alpha=0.85, label=label)
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3)
+    a1.legend(fontsize=7, ncol=3, loc="upper right")
+    a2.set_xlabel("time [s]")
+    a1.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def cycle_alignment(tests, title: str, path: Path) -> Path:
+    """The drive cycle's speed trace (study Figure 8) and each test's measured speed moved onto the cycle's time
+    by the start found in its data, with the offset and how well it follows."""
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(13, 4.2))
+    cyc = tests[0].cycle
+    ax.plot(cyc.time_s, cyc.speed_kph, color="0.6", lw=2.6, label=f"{cyc.name} (the cycle)", zorder=1)
+    for m in tests:
+        a = m.alignment
+        t = m.table["time_s"].to_numpy(float) - (a.offset_s if a is not None else 0.0)
+        label = m.test if a is None else (f"{m.test}: start {a.offset_s:.1f} s, RMSE {a.speed_rmse_kph:.2f} km/h"
+                                          + ("" if a.follows else ", does not follow"))
+        k = (t >= -5.0) & (t <= float(np.max(cyc.time_s)) + 5.0)
+        ax.plot(t[k], m.table["vehicle_speed_kph"].to_numpy(float)[k], lw=0.6, alpha=0.8, label=label)
+    ax.set_xlabel("time from the cycle's start [s]")
+    ax.set_ylabel("vehicle speed [km/h]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6.5, ncol=2, loc="upper right")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fuel_economy_tests(table, summary, path: Path) -> Path:
+    """Fuel economy per test with the campaign's mean ± SD, the test Grubbs' test marks and the mean without the
+    most extreme test (study §4.4)."""
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    mpg = table["fuel_economy_mpg"].to_numpy(float)
+    x = np.arange(mpg.size)
+    g = summary["grubbs"]
+    extreme = g["index"]
+    colours = ["tab:red" if (i == extreme and g["outlier"]) else "tab:blue" for i in x]
+    ax.bar(x, mpg, color=colours, width=0.6)
+    a = summary["all"]
+    ax.axhline(a["mean_mpg"], color="k", lw=1, label=f"mean {a['mean_mpg']:.2f} mi/gal (n = {a['n']})")
+    ax.axhspan(a["mean_mpg"] - a["std_mpg"], a["mean_mpg"] + a["std_mpg"], color="0.85", zorder=0,
+               label=f"± SD {a['std_mpg']:.3f} (COV {a['cov_pct']:.2f} %)")
+    w = summary.get("without_most_extreme")
+    if extreme is not None and w:
+        ax.axhline(w["mean_mpg"], color="tab:green", lw=1, ls="--",
+                   label=f"without {g['test']}: {w['mean_mpg']:.2f} (COV {w['cov_pct']:.2f} %)")
+    for i, v in zip(x, mpg, strict=True):
+        ax.annotate(f"{v:.2f}", (i, v), xytext=(0, 3), textcoords="offset points", ha="center", fontsize=7)
+    ax.set_xticks(x, table["test"], rotation=30, ha="right", fontsize=7)
+    lo = float(np.nanmin(mpg))
+    ax.set_ylim(lo - 0.15 * (float(np.nanmax(mpg)) - lo + 0.1) - 0.2, float(np.nanmax(mpg)) + 0.25)
+    ax.set_ylabel("fuel economy [mi/gal]")
+    verdict = "" if extreme is None else (f"; Grubbs G = {g['statistic']:.2f} (critical {g['critical']:.2f}): "
+                                          f"{g['test']} {'is an outlier (red)' if g['outlier'] else 'not an outlier'}")
+    ax.set_title(f"fuel economy per drive-cycle test{verdict}", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def variants_fuel(table, cycle: str, baseline_label: str, title: str, path: Path) -> Path:
+    """End-of-cycle fuel of every variant (study Figures 43/51) and its fuel-mass reduction against the baseline
+    with the 95 % band (study Figures 44/52), the study's values beside them."""
+    import numpy as np
+
+    t = table[table["cycle"] == cycle]
+    x = np.arange(len(t))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.6))
+    a1.bar(x - 0.2, t["fuel_g"], width=0.4, color="tab:blue", label="this campaign's model")
+    study = t["study_fuel_g"].to_numpy(float)
+    if np.isfinite(study).any():
+        a1.bar(x + 0.2, study, width=0.4, color="0.6", label="study")
+    for i, v in zip(x, t["fuel_g"], strict=True):
+        a1.annotate(f"{v:.0f}", (i - 0.2, v), xytext=(0, 2), textcoords="offset points", ha="center", fontsize=6.5)
+    a1.set_ylabel(f"fuel over {cycle} [g]")
+    a1.legend(fontsize=7, loc="upper right")
+    red = t["reduction_pct"].to_numpy(float)
+    lo, hi = t["reduction_lo_pct"].to_numpy(float), t["reduction_hi_pct"].to_numpy(float)
+    err = np.vstack([red - lo, hi - red])
+    a2.bar(x - 0.2, red, width=0.4, color="tab:blue", label="this campaign's model, 95 % band")
+    if np.isfinite(err).all():
+        a2.errorbar(x - 0.2, red, yerr=np.maximum(err, 0.0), fmt="none", ecolor="k", capsize=3, lw=0.8)
+    sred = t["study_reduction_pct"].to_numpy(float)
+    if np.isfinite(sred).any():
+        a2.bar(x + 0.2, sred, width=0.4, color="0.6", label="study")
+    a2.axhline(0, color="k", lw=0.6)
+    a2.set_ylabel(f"fuel-mass reduction against {baseline_label} [%]")
+    a2.legend(fontsize=7)
+    for ax in (a1, a2):
+        ax.set_xticks(x, t["variant"], rotation=20, ha="right", fontsize=7)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return _save(fig, path)
 

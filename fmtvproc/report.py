@@ -423,7 +423,7 @@ def _road_load(inp: ReportInputs, study: StudyTables) -> Section:
                                  note="The study applied no anemometer calibration it reports (§4.3, §4.5)."))
     present = len(got)
     return Section("road_load", "Road load (coast-down, SAE J2263)", _status(present, len(keys)), missing, (),
-                   tuple(tables), _figures_under(inp, "params/coastdown/drag_"))
+                   tuple(tables), _figures_under(inp, "params/coastdown/drag_", "params/coastdown/runs_"))
 
 
 def _coastdown_times(inp: ReportInputs, study: StudyTables) -> Section:
@@ -486,7 +486,7 @@ def _coastdown_times(inp: ReportInputs, study: StudyTables) -> Section:
                              ("day", "run", "experimental [s]", "analytical [s]", "Δ [s]", "Δ [%]"), body,
                              (0, 0, 1, 3, 3, 1), collapsed=True))
     return Section("coastdown_times", "Coast-down times (study §6.1, Figures 24/25)", PRESENT, (), (),
-                   tuple(tables), _figures_under(inp, "params/coastdown/", exclude=("/drag_",)))
+                   tuple(tables), _figures_under(inp, "params/coastdown/", exclude=("/drag_", "/runs_")))
 
 
 def _fuel_economy(inp: ReportInputs, study: StudyTables) -> Section:
@@ -529,7 +529,7 @@ def _fuel_economy(inp: ReportInputs, study: StudyTables) -> Section:
             Row("without the most extreme test: coefficient of variation", "%", _f(w.get("cov_pct")),
                 sv["fuel_economy.without_outlier_cov_pct"], 2)]
     tables.insert(0, comparison("Campaign statistics against study §4.4", rows))
-    return Section("fuel_economy", title, PRESENT, (), (), tuple(tables))
+    return Section("fuel_economy", title, PRESENT, (), (), tuple(tables), _figures_under(inp, "params/fuel_economy"))
 
 
 def _bsfc(inp: ReportInputs, study: StudyTables) -> Section:
@@ -723,6 +723,51 @@ def _simulations(inp: ReportInputs, study: StudyTables) -> Section:
                              body, (0, 0, 0, 0, 1, 3, 2, 2, 1)))
     return Section("simulations", title, PRESENT, (), (), tuple(tables),
                    _figures_under(inp, "sim/", exclude=("sim/variants/",)))
+
+
+def _models(inp: ReportInputs, study: StudyTables) -> Section:
+    """Which model each section ran, with its fuel of the study's baseline over the study's cycle: the sections
+    compare different models with the study's one GT-Drive figure (issue 23: three baselines, unnamed)."""
+    title = "Which model is which"
+    cycle, variant = study.correlation_cycle, study.correlation_variant
+    study_g = study.values.get(f"variants.{variant}.fuel_g")
+    rows = []
+    for a in inp.artifacts:
+        if a.schema.split("/")[0] != "sim_trace" or str(a.config.get("cycle", "")) != cycle or \
+                str(a.config.get("method", "")) != "dynamic" or study.simulations.get(
+                    (str(a.config.get("model", "")), cycle)) != variant:
+            continue
+        rows.append(Row(f"Simulations: {a.config.get('model')} (`{a.path}`)", "g",
+                        _f((a.meta.get("summary") or {}).get("fuel_g")), study_g, 1,
+                        "the model config as shipped (configs' road load, fuel map and schedule), the cycle driven "
+                        "at standard conditions"))
+    if "gap_per_test" in inp.tables:
+        art = inp.tables["gap_per_test"]
+        t = art.table
+        fitted = art.config.get("fitted", True)
+        params = "the campaign's fitted road load, fuel map and schedule" if fitted else "the configs' parameters"
+        for model, words in (("before", f"{params}, each test's own conditions (weather, mass), averaged over the "
+                                        "tests"),
+                             ("after", "the same with the effects the gap accepted")):
+            part = t[(t["cycle"].astype(str) == cycle) & (t["model"].astype(str) == model)]
+            if len(part) and "fuel_model_dynamic_g" in part.columns:
+                rows.append(Row(f"Correlation gap, {model} (`{TABLES['gap_per_test'][0]}`)", "g",
+                                float(part["fuel_model_dynamic_g"].mean()), study_g, 1, words))
+    if "variants" in inp.tables:
+        art = inp.tables["variants"]
+        t = art.table
+        base = t[(t["cycle"].astype(str) == cycle) & (t["variant"].astype(str) == variant)]
+        if len(base):
+            rows.append(Row(f"AMT comparison: {variant} (`{TABLES['variants'][0]}`)", "g",
+                            float(base["fuel_g"].iloc[0]), study_g, 1,
+                            str(art.meta.get("model", "")) + ", the cycle driven at standard conditions"))
+    if not rows:
+        return Section("models", title, MISSING, ("no model run yet (run `fmtvproc simulate`, `fmtvproc gap` or "
+                                                  "`fmtvproc variants`)",))
+    return Section("models", title, PRESENT, (), (
+        f"Each section runs its own model of the study's baseline ({variant}); all are set against the study's one "
+        f"GT-Drive figure over {cycle}. Read a section's difference from the study with its model in mind.",),
+        (comparison(f"The study's baseline over {cycle} in each section", rows),))
 
 
 def _gap(inp: ReportInputs, study: StudyTables) -> Section:
@@ -981,6 +1026,10 @@ FIGURE_CAPTIONS = (
      "filtered out) and the fit's total, mechanical, aerodynamic and gravitational parts", "study Appendix 3"),
     (r"params/coastdown/(?P<day>[^/]+)_run(?P<run>\d+)\.png",
      "Coast-down {day}, run {run}: raw and processed speed, and the drag split into its parts", "study Appendix 3"),
+    (r"params/coastdown/check_(?P<day>[^/]+)\.png",
+     "Experimental against analytical coast-down of every checked run of {day}, a panel each: the measured speed "
+     "against time, the run re-simulated at its own conditions with the fitted road load, and the still-air coast "
+     "at standard conditions; the check's window marked", "study Figures 26/27"),
     (r"params/coastdown/drag_(?P<day>[^/]+)\.png",
      "Mechanical and aerodynamic drag against speed of every run of {day} at standard conditions (zero yaw, still "
      "air), with the day's pooled fit and the selected one", "study Appendix 4"),
@@ -993,7 +1042,11 @@ FIGURE_CAPTIONS = (
     (r"params/figures/shift_histograms\.png",
      "Vehicle speed at every shift, a histogram per gear pair with its mean", "study Figures 13/14, Appendix 2"),
     (r"params/figures/shift_schedule\.png",
-     "The shift schedule mined from the tests: up- and downshift speed per gear pair", "study Figure 28"),
+     "The shift map mined from the tests: the gear against vehicle speed, stepping up at the upshift speeds and "
+     "down at the downshift speeds (mean ± SD, count), the model config's schedule dashed", "study Figure 28"),
+    (r"params/fuel_economy\.png",
+     "Fuel economy per drive-cycle test with the campaign's mean ± SD; red, the test Grubbs' test finds an "
+     "outlier; dashed, the mean without the most extreme test", "study §4.4"),
     (r"params/figures/gear_comparison\.png",
      "Gear position over the cycle, measured against simulated, with the speed trace", "study Figure 29"),
     (r"params/figures/converter\.png",
@@ -1002,8 +1055,21 @@ FIGURE_CAPTIONS = (
      "study Figure 20"),
     (r"gap/cumulative_fuel\.png",
      "Cumulative fuel over the cycle: the tests' mean meter reading against the model before and after the "
-     "accepted effects; shaded, the windows where the mean fuel-rate residual changes significantly",
-     "study Figure 34"),
+     "accepted effects, their difference, and the first test's engine torque against the model's; shaded, the "
+     "windows where the mean fuel-rate residual changes significantly", "study Figure 34"),
+    (r"gap/regions\.png",
+     "Where the fuel gap lies: model − measured fuel by speed band, gear and phase, before and after the accepted "
+     "effects, as a share of the measured fuel (regions.parquet)", "no study figure: the study gives the 200–300 s "
+     "window only"),
+    (r"gap/engine_traces\.png",
+     "Engine speed and torque of the first test against time: the truck, the model driven over the cycle, and the "
+     "model on the measured speed with the accepted effects", "study Figures 30–33"),
+    (r"gap/cycle_alignment\.png",
+     "The drive cycle's speed trace, and each test's measured speed moved onto it by the cycle start found in its "
+     "data, with the start and the speed RMSE", "study Figure 8"),
+    (r"sim/variants/fuel_(?P<cycle>[^/]+)\.png",
+     "End-of-cycle fuel of every variant over {cycle}, and its fuel-mass reduction against the baseline with the "
+     "95 % band, the study's values beside them", "study Figures 43, 44, 51, 52"),
     (r"sim/variants/cumulative_fuel_(?P<cycle>[^/]+)\.png",
      "Cumulative fuel of every variant over {cycle}", "study Figures 42, 43, 51"),
     (r"sim/variants/optimizer_(?P<variant>[^/]+)\.png",
@@ -1093,7 +1159,8 @@ def _provenance(inp: ReportInputs, study: StudyTables) -> Section:
     return Section("provenance", "Provenance", PRESENT, (), tuple(paragraphs), tuple(tables))
 
 
-SECTIONS = (("overview", _overview), ("road_load", _road_load), ("coastdown_times", _coastdown_times),
+SECTIONS = (("overview", _overview), ("models", _models), ("road_load", _road_load),
+            ("coastdown_times", _coastdown_times),
             ("fuel_economy", _fuel_economy), ("bsfc", _bsfc), ("shifts", _shifts), ("converter", _converter),
             ("simulations", _simulations),
             ("gap", _gap), ("amt", _amt))

@@ -406,7 +406,7 @@ def test_figures_are_one_per_day_and_stale_ones_go(runs_dir, tmp_path):
     assert run(["coastdown", str(runs_dir / "*.parquet"), "--out", str(out)]) == 0
     days = sorted(artifacts.read_table(out / "roadload_runs.parquet").table["day"].astype(str).unique())
     assert sorted(p.name for p in (out / "coastdown").glob("*.png")) == sorted(
-        ["mine.png"] + [f"{kind}_{d}.png" for d in days for kind in ("drag", "runs")])
+        ["mine.png"] + [f"{kind}_{d}.png" for d in days for kind in ("check", "drag", "runs")])
     import matplotlib.image as mpimg
 
     img = mpimg.imread(out / "coastdown" / f"runs_{days[0]}.png")

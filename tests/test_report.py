@@ -410,6 +410,21 @@ def test_figures_sit_in_their_sections_with_what_they_show(synthetic, tmp_path):
     assert "![The fitted fuel map: BSFC [g/kWh] contours" in fuel_map and "(../params/bsfc_map.png)" in fuel_map
 
 
+def test_which_model_is_which(synthetic):
+    """Every section's model of the study's baseline, named and set against the study's one figure (issue 23:
+    three baselines compared with 3921.26 g without saying which is which)."""
+    build, _ = synthetic
+    page = _unescape(_page(build))
+    sec = _section(page, "models")
+    gap = artifacts.read_table(build / "gap" / "gap_per_test.parquet").table
+    for model in ("before", "after"):
+        cells = _row(sec, f"Correlation gap, {model} (<code>gap/gap_per_test.parquet</code>)")
+        mean = gap[gap.model == model].fuel_model_dynamic_g.mean()
+        assert cells[1:3] == [R.fmt(mean, 1), "3,921.26"], cells
+    assert "each test's own conditions" in sec and "the same with the effects the gap accepted" in sec
+    assert "AMT comparison" not in sec  # the synthetic variants have no allison_exp row: nothing is made up
+
+
 def test_provenance_lists_inputs_configs_and_versions(synthetic):
     build, manifest = synthetic
     page = _unescape(_page(build))

@@ -148,8 +148,11 @@ def coastdown(
         for day in res.conditions:
             drawn.add(plots.coastdown_runs(res, day, fig_dir / f"runs_{day}.png").name)
             drawn.add(plots.coastdown_day(res, day, fig_dir / f"drag_{day}.png").name)
+            traces = S.check_traces(res, day)
+            if traces:
+                drawn.add(plots.coastdown_check(traces, day, fig_dir / f"check_{day}.png").name)
         for old in fig_dir.glob("*.png"):  # the stage's own figures of another run set are stale
-            if old.name not in drawn and re.fullmatch(r"(runs_|drag_).*\.png|.*_run\d+\.png", old.name):
+            if old.name not in drawn and re.fullmatch(r"(runs_|drag_|check_).*\.png|.*_run\d+\.png", old.name):
                 old.unlink()
     written = {}
     for name, (table, schema) in tables.items():

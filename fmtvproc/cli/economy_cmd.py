@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from fmtvproc import artifacts
+from fmtvproc import artifacts, plots
 from fmtvproc.cli.inputs import stage_inputs
 from fmtvproc.cli.output import OPTIONS, FileErrors, emit
 from fmtvproc.config import load_fuel
@@ -43,6 +43,8 @@ def economy(
     skipped.report(used)
     campaign = given.campaign(configs, used, folder)
     table, summary = campaign_economy(rows)
+    # the figure before the table: make's target is the table, so a step stopped in between is redone
+    figure = plots.fuel_economy_tests(table, summary, folder / "fuel_economy.png")
     target = artifacts.write_table(table, folder / "fuel_economy.parquet",
                                    schema="fuel_economy/1", sources=artifacts.source_entries(used),
                                    config={"fuel": fuel_cfg.name, "density_kg_per_l": fuel_cfg.density_kg_per_l},
@@ -60,4 +62,6 @@ def economy(
                      f"{g['critical']:.2f}: {'OUTLIER' if g['outlier'] else 'not an outlier'}; without it mean "
                      f"{w['mean_mpg']:.2f}, std {w['std_mpg']:.3f}, COV {w['cov_pct']:.2f} %")
     lines.append(f"table: {target}")
-    emit({"tests": table.to_dict(orient="records"), **summary, "artifact": str(target)}, lines)
+    lines.append(f"figure: {figure}")
+    emit({"tests": table.to_dict(orient="records"), **summary, "artifact": str(target), "figure": str(figure)},
+         lines)

@@ -189,6 +189,16 @@ def gap(
                                        rep.windows[rep.windows.cycle == rep.primary_cycle],
                                        f"{sim_model.name} against {len(primary)} tests over {rep.primary_cycle}",
                                        folder / "cumulative_fuel.png")
+    cycle_fuel_g = float(rep.before.loc[rep.before.cycle == rep.primary_cycle, "fuel_measured_g"].sum())
+    plots.gap_regions(regions, rep.primary_cycle, cycle_fuel_g, f"{sim_model.name} over {rep.primary_cycle}: where "
+                      f"the fuel gap lies ({len(primary)} tests, {cycle_fuel_g:.0f} g measured)",
+                      folder / "regions.png")
+    plots.cycle_alignment(primary, f"{rep.primary_cycle}: the cycle and each test's speed from the start found in "
+                          "its data (cross-correlation)", folder / "cycle_alignment.png")
+    first = primary[0]
+    plots.gap_engine_traces(first, rep.traces_after[first.test], rep.traces_after[(first.test, "dynamic")],
+                            f"{first.test} over {rep.primary_cycle}: engine speed and torque, the truck against "
+                            f"{sim_model.name} with the accepted effects", folder / "engine_traces.png")
     model_path = _write_model(sim_model, rep.search.accepted, trk, folder, p) if rep.search.accepted else None
     written = [
         artifacts.write_table(cand, folder / "candidates.parquet", schema="gap_candidates/1", sources=src,

@@ -69,10 +69,14 @@ def shifts(
     keys = {"campaign": given.campaign([t.config for t in tables], used, folder)}
     # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
     plots.shift_histograms(result, folder / "figures" / "shift_histograms.png")
-    plots.shift_schedule(result.table, folder / "figures" / "shift_schedule.png")
+    sim_model = load_sim_model(model)
+    params = sim_model.params()
+    reference = None
+    if sim_model.parts.schedule is not None and params.gear_ratio.size == box.n_gears:
+        reference = (f"configs: {sim_model.parts.schedule.name}", params.up_kph, params.down_kph)
+    plots.shift_schedule(result.table, folder / "figures" / "shift_schedule.png", reference)
     # study Figure 29: measured vs simulated gear over the correlation test (021909_0003 in the study)
     up, down = schedule_arrays(result.table, box.n_gears)
-    params = load_sim_model(model).params()
     compare = next((a for a in tables if a.config.get("test") == "021909_0003"), tables[0])
     gears, agreement = gear_agreement(params, compare.table, up, down)
     plots.gear_comparison(gears.time_s, gears.vehicle_speed_kph, gears.measured_gear, gears.simulated_gear,

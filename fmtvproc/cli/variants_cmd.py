@@ -98,7 +98,11 @@ def variants(
     points, iterations, curves = V.optimizer_tables(setups)
     # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
     figures = []
+    base_label = setups[cfg.baseline].variant.label
     for cname in drive_cycles:
+        figures.append(plots.variants_fuel(table, cname, base_label, f"{cfg.name} over {cname}: end-of-cycle fuel "
+                                           f"and the reduction against {base_label}",
+                                           folder / "variants" / f"fuel_{cname}.png"))
         figures.append(plots.cumulative_fuel({s.variant.label: traces[(n, cname)] for n, s in setups.items()},
                                              f"{cfg.name}: cumulative fuel over {cname}",
                                              folder / "variants" / f"cumulative_fuel_{cname}.png"))

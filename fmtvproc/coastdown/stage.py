@@ -168,6 +168,29 @@ def analytical_check(res: CoastdownResult, accepted: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def check_traces(res: CoastdownResult, day: str) -> list[dict]:
+    """Per run of ``day`` with a row in the analytical check: its measured (raw) speed against time and the two
+    simulations the check times (study Figures 26/27): at the run's own conditions with the selected fit, and the
+    still-air coast at standard conditions from the same start; with the check's window."""
+    fit_sel = res.scope_fits[res.selected]
+    rl = res.road_load
+    checked = set(res.check["file"]) if len(res.check) else set()
+    out = []
+    for p in res.prepared:
+        if p.source.day != day or p.source.name not in checked:
+            continue
+        cond = res.conditions[day]
+        ts, vs = C.simulate_run(p, fit_sel, cond, res.vehicle, aero_density_kg_m3(cond, res.settings))
+        t_std, v_std = C.simulate_still_air(rl["f0_n"], rl["f1_n_per_kph"], rl["f2_n_per_kph2"],
+                                            res.vehicle.effective_mass_kg, float(vs[0]), float(p.duration_s))
+        row = res.check[res.check["file"] == p.source.name].iloc[0]
+        out.append({"run": p.source.run, "time_s": p.time_s, "speed_kph": p.speed_raw_kph, "analytical_time_s": ts,
+                    "analytical_kph": vs, "still_air_time_s": t_std, "still_air_kph": v_std,
+                    "window_kph": (float(row.window_hi_kph), float(row.window_lo_kph)),
+                    "experimental_s": float(row.experimental_s), "analytical_s": float(row.analytical_s)})
+    return out
+
+
 def _precision_pct(values: list[float]) -> float:
     """Half-width of the 95 % confidence interval of the mean, in % of the mean (t statistic, n − 1)."""
     v = np.asarray([x for x in values if np.isfinite(x)])
