@@ -69,6 +69,7 @@ from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
 from fmtvproc.cycle_alignment import Alignment, align
 from fmtvproc.errors import InputDataError
 from fmtvproc.lag import first_order_lag
+from fmtvproc.progress import Progress, counted
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.kernel import LOCKED
 from fmtvproc.sim.params import SimParams, air_density_kgpm3
@@ -912,7 +913,7 @@ class SearchResult:
 
 
 def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
-           settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None,
+           settings: GapSettings = GapSettings(), progress: Progress | None = None,
            workers: int = 1, cache: ScreenCache | None = None) -> SearchResult:
     """Screen, confirm, accept, add and repeat until nothing passes (module docstring). ``workers`` threads
     screen the candidates side by side (the solver releases the GIL; the result is the same for any number);
@@ -933,11 +934,12 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         def screen_one(cand, model_of=model_of, base_runs=base_runs):
             return screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings, cache)
 
+        label = f"round {rnd}: screening candidates"
         if workers > 1:
             with ThreadPoolExecutor(workers) as threads:
-                got = list(threads.map(screen_one, todo))
+                got = list(counted(threads.map(screen_one, todo), len(todo), label, progress))
         else:
-            got = [screen_one(cand) for cand in todo]
+            got = list(counted(map(screen_one, todo), len(todo), label, progress))
         screened = [sc for sc in got if sc is not None]
         wins = win_rates([sc for sc in screened if sc.candidate.measure not in JOINT_MEASURES], settings)
         rpm_by_key = np.concatenate([m.table["engine_speed_rpm"].to_numpy(float) for m in tests])
@@ -1328,17 +1330,25 @@ class GapReport:
     unexplained: dict = field(default_factory=dict)  # what the accepted effects leave (``unexplained``)
     anomalies: list = field(default_factory=list)  # test-specific anomalies, left out of the search
 
-    def summary(self, table: pd.DataFrame) -> dict:
-        """Mean over tests per cycle: fuel gap [g, %], torque and fuel-rate RMSE (overall and held-out)."""
+    @staticmethod
+    def summary(table: pd.DataFrame) -> dict:
+        """Mean over tests per cycle: fuel [g], torque and fuel-rate RMSE (overall and held-out); the fuel gaps [%]
+        are those of the totals (the mean model over the mean measured − 1, on the tests that have both), as the
+        report gives them, not a mean of the tests' percentages."""
         out = {}
         for cycle, t in table.groupby("cycle", sort=True):
             out[cycle] = {k: float(t[k].mean()) for k in t.columns if k not in ("test", "cycle")}
+            for model, pct in (("fuel_model_g", "fuel_gap_pct"), ("fuel_model_dynamic_g", "fuel_gap_dynamic_pct")):
+                if model in t.columns and pct in t.columns:
+                    both = t[np.isfinite(t[model]) & np.isfinite(t["fuel_measured_g"])]
+                    out[cycle][pct] = (100.0 * (float(both[model].sum()) / float(both["fuel_measured_g"].sum())
+                                                - 1.0) if len(both) else math.nan)
             out[cycle]["tests"] = int(len(t))
         return out
 
 
 def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
-            settings: GapSettings = GapSettings(), progress: Callable[[str], None] | None = None,
+            settings: GapSettings = GapSettings(), progress: Progress | None = None,
             workers: int = 1) -> GapReport:
     """Search on the tests of the most common cycle; the gap before and after on every test (tests of other
     cycles are the second-cycle check: the effects are never fitted on them)."""

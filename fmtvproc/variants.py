@@ -20,7 +20,6 @@ single cycle. Runs are independent and go to a thread pool. Pure computation: no
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -41,6 +40,7 @@ from fmtvproc.optimize import (
     interpolated_schedule,
     optimize,
 )
+from fmtvproc.progress import Progress, counted
 from fmtvproc.sim import assumptions as A
 from fmtvproc.sim.fitted import CampaignParams
 from fmtvproc.sim.model import SimModel
@@ -90,7 +90,7 @@ def _restricted(sched: Schedule, gears: tuple[int, int] | None) -> Schedule:
 
 def prepare(study: VariantStudy, models: dict, optimize_cycle: DriveCycle, *, campaign: CampaignParams | None,
             measured: dict, settings: OptimizerSettings | None = None, workers: int = 2,
-            progress: Callable[[str], None] | None = None) -> tuple[dict, list]:
+            progress: Progress | None = None) -> tuple[dict, list]:
     """Every variant's parameters and schedule, optimizing where the study says so. ``measured`` maps a
     transmission name to its measured ``Schedule`` (the shifts stage's); a variant without one falls back to its
     model's schedule, with a note."""
@@ -149,15 +149,16 @@ def _run(job) -> tuple[float, float]:
     return CycleFuel(p, cycle, model.driver, model.time_step_s, workers=1).run(Schedule.of(p))
 
 
-def _pool_map(fn, jobs: list, workers: int) -> list:
+def _pool_map(fn, jobs: list, workers: int, label: str = "", progress: Progress | None = None) -> list:
+    """``fn`` over ``jobs`` in order, on ``workers`` threads, counting the runs done to ``progress``."""
     if workers > 1 and len(jobs) > 1:
         with ThreadPoolExecutor(workers) as pool:
-            return list(pool.map(fn, jobs))
-    return [fn(j) for j in jobs]
+            return list(counted(pool.map(fn, jobs), len(jobs), label, progress))
+    return list(counted(map(fn, jobs), len(jobs), label, progress))
 
 
 def evaluate(study: VariantStudy, setups: dict, cycles: dict, *, campaign: CampaignParams | None,
-             workers: int = 2) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+             workers: int = 2, progress: Progress | None = None) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """The Figure 52 table on every cycle, its uncertainty band, the draws and the nominal traces."""
     traces, nominal = {}, {}
     for name, s in setups.items():
@@ -177,7 +178,8 @@ def evaluate(study: VariantStudy, setups: dict, cycles: dict, *, campaign: Campa
                 for cname, cycle in cycles.items():
                     jobs.append((pk, cycle, s.model))
                     keys.append((k, name, cname))
-        for (k, name, cname), (fuel, dist) in zip(keys, _pool_map(_run, jobs, workers), strict=True):
+        runs = _pool_map(_run, jobs, workers, f"variants: {len(jobs)} runs of the draws", progress)
+        for (k, name, cname), (fuel, dist) in zip(keys, runs, strict=True):
             s = setups[name]
             draw_rows.append({"draw": k, "variant": name, "cycle": cname, "fuel_g": fuel, "distance_km": dist / 1e3,
                               "fuel_economy_mpg": float(s.model.fuel.mpg(fuel, dist / 1e3))})
@@ -230,7 +232,7 @@ SENSITIVITY_Z = 1.959964
 
 
 def sensitivity(study: VariantStudy, setups: dict, cycle: DriveCycle, spreads: A.Spreads, table: pd.DataFrame,
-                *, workers: int = 2) -> pd.DataFrame:
+                *, workers: int = 2, progress: Progress | None = None) -> pd.DataFrame:
     """Each assumption (``fmtvproc.sim.assumptions``) of each gearbox alone at its 2.5 and 97.5 % values, the
     rest nominal, as the band draws them (per gearbox: the Allison's efficiencies 2σ up and an AMT's 2σ down is
     one of the band's draws, and it does not cancel as the two moved together would): every variant's fuel,
@@ -247,7 +249,7 @@ def sensitivity(study: VariantStudy, setups: dict, cycle: DriveCycle, spreads: A
                 if s.transmission == t:
                     jobs.append((A.changed(s.params, name, z * spreads.sd(name, t)), cycle, s.model))
                     keys.append((name, t, side, vname))
-    runs = dict(zip(keys, _pool_map(_run, jobs, workers), strict=True))
+    runs = dict(zip(keys, _pool_map(_run, jobs, workers, "assumptions one at a time", progress), strict=True))
     nominal = table[table.cycle == cycle.name].set_index("variant")
     base = study.baseline
 
@@ -287,7 +289,8 @@ def schedule_from_config(schedule: ShiftSchedule, n_gears: int) -> Schedule:
 
 def readings(study: VariantStudy, setups: dict, models: dict, cycle: DriveCycle, baseline_fuel_g: float,
              baseline_distance_km: float, *,
-             campaign: CampaignParams | None, schedules: dict, transmissions: dict, workers: int = 2) -> pd.DataFrame:
+             campaign: CampaignParams | None, schedules: dict, transmissions: dict, workers: int = 2,
+             progress: Progress | None = None) -> pd.DataFrame:
     """Each reading's printed schedules under each alternative: fuel on ``cycle``, reduction against the
     baseline's ``baseline_fuel_g``, the study's reduction, and the printed rpm column's error."""
     jobs, rows = [], []
@@ -316,7 +319,7 @@ def readings(study: VariantStudy, setups: dict, models: dict, cycle: DriveCycle,
                              "study_reduction_pct": (100.0 * (study_base - v.study_fuel_g) / study_base
                                                      if v.study_fuel_g and study_base else math.nan)})
                 jobs.append((sched.apply(p), cycle, model))
-    results = _pool_map(_run, jobs, workers)
+    results = _pool_map(_run, jobs, workers, "readings of the printed schedules", progress)
     base_distance_km = baseline_distance_km
     for row, (fuel, dist) in zip(rows, results, strict=True):
         row["fuel_g"] = fuel

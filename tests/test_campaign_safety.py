@@ -239,6 +239,9 @@ def test_shifts_needs_a_gearbox_when_the_table_names_no_vehicle(tmp_path):
     _one_error_line(proc, "names no vehicle", "--transmission")
     proc = _fmtvproc("gap", build / "decoded" / "021709_0003.parquet", "--out", tmp_path / "g", "--cycle", "ftp72",
                      "--no-fitted")
+    _one_error_line(proc, "name no vehicle", "--model")  # never the study's truck in its place
+    proc = _fmtvproc("gap", build / "decoded" / "021709_0003.parquet", "--out", tmp_path / "g", "--cycle", "ftp72",
+                     "--no-fitted", "--model", "fmtv_allison_baseline")
     _one_error_line(proc, "name no track", "--track")
 
 
@@ -572,7 +575,8 @@ def test_a_full_disk_is_one_error_and_leaves_no_file(two_campaigns, tmp_path, mo
     out = tmp_path / "p"
     assert run(["economy", str(two_campaigns["truck_b"] / "decoded" / "*.parquet"), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith(f"error: {out / 'fuel_economy.parquet'}: cannot write the file: No space left")
+    # the figure is written first (make's target is the table), so it is the file the full disk stops
+    assert err[-1].startswith(f"error: {out / 'fuel_economy.png'}: cannot write the file: No space left")
     assert not out.exists() or not any(out.iterdir())
 
 

@@ -163,3 +163,37 @@ def test_shell_completion_completes_commands_and_a_commands_options():
     assert complete("fmtvproc ga") == ["gap"]
     assert complete("fmtvproc config s") == ["show"]
     assert "--workers" in complete("fmtvproc gap --wo")
+
+
+def test_progress_bars_count_and_lines_pass_above(tmp_path):
+    """A counted step is a bar with done/total and the time left, gone when complete; a line printed meanwhile
+    appears above it; nothing is drawn off a terminal (issue 23: minutes of silence on gap and variants)."""
+    import io
+
+    from rich.console import Console
+
+    from fmtvproc.cli.output import Bars
+    from fmtvproc.progress import Step, counted
+
+    out = io.StringIO()
+    bars = Bars(Console(file=out, force_terminal=True, width=100))
+    seen = list(counted(iter("abcd"), 4, "screening", bars))
+    assert seen == list("abcd")
+    bars("accepted accessory")
+    text = out.getvalue()
+    assert "screening" in text and "4/4" in text and "left" in text and "accepted accessory" in text
+    assert bars._live is None  # closed when its count completed
+    bars(Step("runs", 1, 3))
+    bars("a line while the bar is drawn")
+    bars.close()
+    assert "1/3" in out.getvalue() and "a line while the bar is drawn" in out.getvalue()
+    calls = []
+    assert list(counted([1, 2], 2, "x", None)) == [1, 2] and calls == []
+
+
+def test_a_stage_off_a_terminal_prints_no_progress(capsys):
+    """Under capture (a pipe, make's log, CI) no bar and no timing line reach stderr."""
+    assert run(["config", "check"]) == 0
+    run(["--json", "economy", "/nonexistent/*.parquet"])
+    err = capsys.readouterr().err
+    assert "\x1b[" not in err and " s\n" not in err.replace("error:", "")

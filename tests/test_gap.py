@@ -275,3 +275,15 @@ def test_the_second_search_reads_the_screening_the_first_kept(monkeypatch):
     fresh = G.search(p, c.tests[1:], *args)
     pd.testing.assert_frame_equal(kept.candidates, fresh.candidates, check_exact=True)
     assert with_cache < 0.5 * runs["n"], (with_cache, runs["n"])
+
+
+def test_the_summary_gives_the_gap_of_the_totals():
+    """The CLI's and JSON's gap per cycle is the report's: mean model over mean measured − 1 (issue 23: the CLI
+    printed a mean of the tests' percentages, −8.08 % where the report showed −8.21 %); a test without a dynamic
+    run is left out of the dynamic gap on both sides."""
+    t = pd.DataFrame({"test": ["a", "b"], "cycle": ["ftp72"] * 2, "fuel_measured_g": [1000.0, 3000.0],
+                      "fuel_model_g": [900.0, 3000.0], "fuel_gap_pct": [-10.0, 0.0],
+                      "fuel_model_dynamic_g": [950.0, math.nan], "fuel_gap_dynamic_pct": [-5.0, math.nan]})
+    s = G.GapReport.summary(t)["ftp72"]
+    assert s["fuel_gap_pct"] == pytest.approx(100.0 * (3900.0 / 4000.0 - 1.0))  # -2.5 %, not the tests' -5 %
+    assert s["fuel_gap_dynamic_pct"] == pytest.approx(-5.0) and s["tests"] == 2

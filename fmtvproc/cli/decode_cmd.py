@@ -12,7 +12,7 @@ import typer
 
 from fmtvproc import artifacts, j1939
 from fmtvproc.atomic import atomic_write
-from fmtvproc.cli.output import OPTIONS, emit, warn
+from fmtvproc.cli.output import OPTIONS, emit, progress, warn
 from fmtvproc.config import load_engine, load_track, load_vehicle
 from fmtvproc.decode.lapdaq import read_lapdaq
 from fmtvproc.decode.manifest import load_manifest
@@ -21,6 +21,7 @@ from fmtvproc.decode.stage import add_weather, table_from_decoded
 from fmtvproc.decode.weather import read_weather, test_window
 from fmtvproc.errors import UsageError
 from fmtvproc.paths import campaign_paths
+from fmtvproc.progress import counted
 
 
 def _expand(inputs: list[str]) -> list[Path]:
@@ -93,7 +94,7 @@ def decode(
             raise UsageError("no test of the manifest selected", hint="check the --tests ids")
         weather_cache = {}
         manifest_sha = artifacts.sha256_of(manifest.path)
-        for test in selected:
+        for test in counted(selected, len(selected), "decode: tests", progress):
             counts = StreamCounts(ReadReport(path=str(test.can_log)))
             chunks = decoded_chunks(test.can_log, db, skip_bad=skip_bad, counts=counts)
             lap = read_lapdaq(test.lapdaq, track, vane_offset_deg=manifest.vane_offset_deg) if test.lapdaq else None
@@ -121,7 +122,7 @@ def decode(
                       "dbc": Path(db.path).stem if db.path else None, "track": track.name, "test": test.id,
                       "kind": test.kind, "cycle": test.cycle,
                       "date": None if test.date is None else test.date.isoformat(),
-                      "manifest_sha256": manifest_sha}
+                      "manifest_sha256": manifest_sha, **({"model": manifest.model} if manifest.model else {})}
             keys = {"campaign": manifest.name, "test": test.id}
             target = build / "decoded" / f"{test.id}.parquet"
             # the runs first and the decoded table last, so that a decoded table newer than its recordings
@@ -157,7 +158,7 @@ def decode(
         db = j1939.load_database(dbc)
         build = out or Path("build") / "files"
         engine = load_engine("cat_c7")
-        for path in paths:
+        for path in counted(paths, len(paths), "decode: files", progress):
             counts = StreamCounts(ReadReport(path=str(path)))
             res = table_from_decoded(decoded_chunks(path, db, skip_bad=skip_bad, counts=counts), start_epoch_s=None,
                                      lapdaq=None, engine=engine, lap_length_m=1.0, period_s=period_s, can_path=path)

@@ -18,6 +18,7 @@ from fmtvproc.cli.inputs import (
     FittedOption,
     ParamsOption,
     WorkersOption,
+    analysis_model,
     changed_options,
     fitted_inputs,
     one_campaign,
@@ -119,8 +120,8 @@ def read_tests(files: list[Path], cycle: str | None) -> tuple[list, list[Path], 
 def gap(
     inputs: Annotated[list[str] | None, typer.Argument(help="decoded drive-cycle tables (default "
                                                        "build/<campaign>/decoded)")] = None,
-    model: Annotated[str, typer.Option("--model", help="the analysis model (configs/models)")]
-    = "fmtv_allison_baseline",
+    model: Annotated[str | None, typer.Option("--model", help="the analysis model (configs/models; default: the "
+                                              "manifest's, or the one model of the campaign's vehicle)")] = None,
     cycle: Annotated[str | None, typer.Option("--cycle", help="the cycle of tests whose decoded table names "
                                               "none (decoded from CAN log files)")] = None,
     fitted: FittedOption = True,
@@ -137,12 +138,13 @@ def gap(
         raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
     paths = campaign_paths(OPTIONS.campaign)
     given = stage_inputs(inputs, paths)
-    folder = given.output(out, "gap", option=changed_options(
-        ("--no-fitted", not fitted), ("--model", model != "fmtv_allison_baseline"), ("--track", track is not None),
-        ("--params", params is not None)))
-    sim_model = load_sim_model(model)
     tests, used, notes, configs = read_tests(given.files, cycle)
     identity = one_campaign(configs, used)
+    model, other_model = analysis_model(model, identity)
+    folder = given.output(out, "gap", option=changed_options(
+        ("--no-fitted", not fitted), ("--model", other_model), ("--track", track is not None),
+        ("--params", params is not None)))
+    sim_model = load_sim_model(model)
     if track is None and "track" not in identity:
         raise UsageError("the decoded tables name no track", hint="give --track (a config under configs/tracks)")
     trk = load_track(track or identity["track"])

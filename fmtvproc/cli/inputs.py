@@ -105,11 +105,11 @@ def inputs_of(files: list[Path], folder: str) -> StageInputs:
 
 
 def one_campaign(configs: list[dict], files: list[Path]) -> dict:
-    """What the decoded tables say of their campaign (``campaign``, ``vehicle``, ``track``: the values all of them
-    that carry one agree on); tables of two campaigns are a usage error."""
+    """What the decoded tables say of their campaign (``campaign``, ``vehicle``, ``track``, ``model``: the values
+    all of them that carry one agree on); tables of two campaigns are a usage error."""
     found: dict = {}
     for cfg, f in zip(configs, files, strict=True):
-        for key in ("campaign", "vehicle", "track"):
+        for key in ("campaign", "vehicle", "track", "model"):
             value = cfg.get(key)
             if value is None:
                 continue
@@ -157,3 +157,24 @@ def correlated_inputs(campaign: CampaignParams | None, gap_dir: Path, correlated
         warn(f"{path}: no gap result (run fmtvproc gap): the fitted model runs without the truck's own effects")
         return campaign
     return campaign.correlated_by(read_correlation(path), path)
+
+
+def analysis_model(option: str | None, identity: dict) -> tuple[str, bool]:
+    """The analysis model of a stage, and whether it is the option's rather than the campaign's own: ``--model``
+    when given; else the model the manifest names (``[campaign] model``, carried by the decoded tables); else the
+    one model config of the tables' vehicle with its own gearbox (``fmtvproc.sim.model.model_for_vehicle``)."""
+    from fmtvproc.sim.model import model_for_vehicle
+
+    own = identity.get("model")
+    if own is None and "vehicle" in identity:
+        try:
+            own = model_for_vehicle(identity["vehicle"])
+        except UsageError:
+            if option is None:
+                raise
+    if option is None:
+        if own is None:
+            raise UsageError("the decoded tables name no vehicle, so the analysis model is unknown",
+                             hint="give --model (a config under configs/models)")
+        return own, False
+    return option, option != own

@@ -11,6 +11,7 @@ import importlib.util
 import inspect
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -18,8 +19,10 @@ import typer
 
 from fmtvproc import __version__
 from fmtvproc.cli.flags import FlagCommand, FlagGroup
-from fmtvproc.cli.output import OPTIONS
+from fmtvproc.cli.output import OPTIONS, close_progress, progress
 from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError
+
+_STARTED = time.perf_counter()  # the process's start, near enough: this module is the first the command loads
 
 #: command name -> (module, the function, or the typer app of a command group), in the listing's order
 COMMANDS = {
@@ -102,6 +105,7 @@ def _version(value: bool):
 
 @app.callback()
 def main(
+    ctx: typer.Context,
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                           help="print the version and exit")] = False,
     debug: Annotated[bool, typer.Option("--debug", help="show the traceback of an error")] = False,
@@ -110,6 +114,9 @@ def main(
                                                  help="campaign name (sample_logs/<name>) or folder")] = None,
 ):
     OPTIONS.debug, OPTIONS.json, OPTIONS.campaign = debug, json_out, campaign
+    if ctx.invoked_subcommand and ctx.invoked_subcommand not in ("config",):
+        # a stage's time, on a terminal: make shows a line per step
+        ctx.call_on_close(lambda: progress(f"{ctx.invoked_subcommand}: {time.perf_counter() - _STARTED:.1f} s"))
 
 
 def run(argv: list[str] | None = None) -> int:
@@ -120,6 +127,7 @@ def run(argv: list[str] | None = None) -> int:
     try:
         app(args=argv, prog_name="fmtvproc", standalone_mode=True)
     except FmtvprocError as exc:
+        close_progress()
         if OPTIONS.debug or "--debug" in argv:
             raise
         sys.stderr.write(f"error: {exc.message()}\n")
@@ -127,8 +135,11 @@ def run(argv: list[str] | None = None) -> int:
             sys.stdout.write(json.dumps({"error": exc.message(), "exit_code": exc.exit_code}) + "\n")
         return exc.exit_code
     except SystemExit as exc:
+        close_progress()
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else EXIT_BAD_INPUT)
+    finally:
+        close_progress()  # an interrupt: no bar left on the terminal
     return 0
 
 

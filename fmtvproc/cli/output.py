@@ -56,7 +56,69 @@ class FileErrors:
             raise first
 
 
-def progress(text: str) -> None:
-    """A long step's progress line: on a terminal only, never in batch or with --json (DESIGN.md §5)."""
+class Bars:
+    """Progress on a terminal: a line for text, a bar with counts, elapsed time and the time left for each
+    label of :class:`fmtvproc.progress.Step` (rich), gone when its count is complete. ``console`` (a
+    ``rich.console.Console``) is for tests; by default stderr."""
+
+    def __init__(self, console=None) -> None:
+        self._console = console
+        self._live = None
+        self._tasks: dict[str, int] = {}
+
+    def _bars(self):
+        if self._live is None:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._live = Progress(TextColumn("  {task.description}"), BarColumn(), MofNCompleteColumn(),
+                                  TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(),
+                                  console=self._console or Console(stderr=True), transient=True)
+            self._live.start()
+        return self._live
+
+    def __call__(self, item) -> None:
+        if isinstance(item, str):
+            if self._live is not None:
+                self._live.console.print(f"  {item}", markup=False, highlight=False)
+            else:
+                (self._console.file if self._console is not None else sys.stderr).write(f"  {item}\n")
+            return
+        bars = self._bars()
+        task = self._tasks.get(item.label)
+        if task is None:
+            task = self._tasks[item.label] = bars.add_task(item.label, total=max(item.total, 1))
+        bars.update(task, completed=item.done, total=max(item.total, 1), refresh=True)
+        if item.done >= item.total:
+            bars.remove_task(task)
+            del self._tasks[item.label]
+            if not self._tasks:
+                self.close()
+
+    def close(self) -> None:
+        if self._live is not None:
+            self._live.stop()
+            self._live = None
+            self._tasks.clear()
+
+
+_BARS = Bars()
+
+
+def progress(item) -> None:
+    """A long step's progress, a line or a counted step (``fmtvproc.progress``): on a terminal only, never in
+    batch or with --json (DESIGN.md §5)."""
     if not OPTIONS.json and sys.stderr.isatty():
-        sys.stderr.write(f"  {text}\n")
+        _BARS(item)
+
+
+def close_progress() -> None:
+    """Take a bar that is still drawn off the terminal (a step that stopped early, an error)."""
+    _BARS.close()

@@ -9,7 +9,7 @@ import pandas as pd
 import typer
 
 from fmtvproc import artifacts, plots
-from fmtvproc.cli.inputs import stage_inputs
+from fmtvproc.cli.inputs import analysis_model, one_campaign, stage_inputs
 from fmtvproc.cli.output import OPTIONS, FileErrors, emit, warn
 from fmtvproc.config import load_transmission, load_vehicle
 from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
@@ -28,8 +28,8 @@ def shifts(
                                                      "vehicle's)")] = None,
     out: Annotated[Path | None, typer.Option("--out", help="params folder (default build/<campaign>/params)")]
     = None,
-    model: Annotated[str, typer.Option("--model", help="model for the gear comparison (Figure 29)")]
-    = "fmtv_allison_baseline",
+    model: Annotated[str | None, typer.Option("--model", help="model for the gear comparison (Figure 29; default: "
+                                              "the manifest's, or the one model of the campaign's vehicle)")] = None,
 ):
     """Extract the shift schedule (study §4.4): requested shifts per gear pair, the mean speed after removing the
     request latency, skipped pairs, the order check, and whether the schedule depends on load."""
@@ -69,6 +69,7 @@ def shifts(
     keys = {"campaign": given.campaign([t.config for t in tables], used, folder)}
     # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
     plots.shift_histograms(result, folder / "figures" / "shift_histograms.png")
+    model, _ = analysis_model(model, one_campaign([t.config for t in tables], used))
     sim_model = load_sim_model(model)
     params = sim_model.params()
     reference = None

@@ -78,16 +78,18 @@ def variants(
     setups, notes = V.prepare(cfg, models, drive_cycles[cfg.optimize_cycle], campaign=campaign, measured=measured,
                               settings=OptimizerSettings(), workers=workers, progress=progress)
     progress(f"{len(setups)} variants over {', '.join(drive_cycles)}, {cfg.draws if campaign else 0} draws")
-    table, draw_table, traces = V.evaluate(cfg, setups, drive_cycles, campaign=campaign, workers=workers)
+    table, draw_table, traces = V.evaluate(cfg, setups, drive_cycles, campaign=campaign, workers=workers,
+                                           progress=progress)
     base_row = table[(table.cycle == cfg.optimize_cycle) & (table.variant == cfg.baseline)].iloc[0]
     printed = {n: load_shift_schedule(n) for rd in cfg.readings for n in rd.schedules}
     boxes = {t: load_transmission(t) for rd in cfg.readings for t in rd.transmissions}
     readings = V.readings(cfg, setups, models, drive_cycles[cfg.optimize_cycle], float(base_row.fuel_g),
                           float(base_row.distance_km), campaign=campaign,
-                          schedules=printed, transmissions=boxes, workers=workers)
+                          schedules=printed, transmissions=boxes, workers=workers, progress=progress)
     notes += V.following_notes(table)
     spreads = campaign.spreads() if campaign is not None else A.Spreads({})
-    sensitivity = V.sensitivity(cfg, setups, drive_cycles[cfg.optimize_cycle], spreads, table, workers=workers)
+    sensitivity = V.sensitivity(cfg, setups, drive_cycles[cfg.optimize_cycle], spreads, table, workers=workers,
+                                progress=progress)
     inputs = [cfg.path, *(m.path for m in models.values()), *(c.path for c in drive_cycles.values()), *sources,
               *(s.path for s in printed.values())]
     src = artifacts.source_entries(dict.fromkeys(inputs))

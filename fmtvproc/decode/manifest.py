@@ -62,6 +62,7 @@ class Manifest:
     tests: tuple[TestEntry, ...]
     path: Path
     files_outside: bool = False
+    model: str | None = None  # the truck's analysis model (configs/models); None: the one its vehicle names
 
     @property
     def folder(self) -> Path:
@@ -98,6 +99,10 @@ def load_manifest(path: str | Path) -> Manifest:
         raise InputDataError(f"key 'installation.vane_offset_deg' must be a finite number of degrees, got {vane!r}",
                              path=path, hint="give the anemometer vane's offset, e.g. vane_offset_deg = 180.0")
     vane = float(vane)
+    model = campaign.get("model")
+    if model is not None and (not isinstance(model, str) or not model):
+        raise InputDataError(f"key 'campaign.model' must be a model config's name, got {model!r}", path=path,
+                             hint="name a config under configs/models, e.g. model = \"my_truck\"")
     outside = campaign.get("files_outside", False)
     if not isinstance(outside, bool):
         raise InputDataError(f"key 'campaign.files_outside' must be true or false, got {outside!r}", path=path)
@@ -139,7 +144,7 @@ def load_manifest(path: str | Path) -> Manifest:
         tests.append(TestEntry(id=test_id, kind=kind, date=date, cycle=cycle, **files))
     return Manifest(name=need(campaign, "name", "campaign."), vehicle=need(campaign, "vehicle", "campaign."),
                     dbc=need(campaign, "dbc", "campaign."), track=need(campaign, "track", "campaign."),
-                    vane_offset_deg=vane, tests=tuple(tests), path=path, files_outside=outside)
+                    vane_offset_deg=vane, tests=tuple(tests), path=path, files_outside=outside, model=model)
 
 
 __all__ = ["TEST_ID", "TEST_ID_RULE", "Manifest", "TestEntry", "check_test_id", "inside_folder", "load_manifest"]

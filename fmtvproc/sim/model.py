@@ -77,3 +77,29 @@ def load_sim_model(ref: str | Path) -> SimModel:
     return SimModel(name=name, description=description, parts=parts, fuel_map=fuel_map, fuel=fuel, driver=driver,
                     time_step_s=dt, axle_ratio_overall=axle, effects=tuple(effects),
                     provenance=MappingProxyType(root.provenance), path=path)
+
+
+def model_for_vehicle(vehicle: str) -> str:
+    """The one model config of ``vehicle`` with the vehicle's own gearbox (no other transmission named): the
+    analysis model of a campaign whose manifest names none. None or several is a usage error that says what to
+    write."""
+    import tomllib
+
+    from fmtvproc.config.registry import available
+    from fmtvproc.config.vehicle import load_vehicle
+    from fmtvproc.errors import UsageError
+
+    own_box = load_vehicle(vehicle).transmission
+    found = []
+    for name in available("models"):
+        try:
+            raw = tomllib.loads(resolve("models", name).read_text(encoding="utf-8"))
+        except (OSError, tomllib.TOMLDecodeError):
+            continue  # a broken model config is load_sim_model's error when it is the one asked for
+        if raw.get("vehicle") == vehicle and raw.get("transmission", own_box) == own_box:
+            found.append(name)
+    if len(found) == 1:
+        return found[0]
+    what = "no model config" if not found else f"{len(found)} model configs ({', '.join(found)})"
+    raise UsageError(f"{what} of vehicle '{vehicle}' with its own gearbox '{own_box}'",
+                     hint="name the analysis model in the manifest ([campaign] model = \"...\") or give --model")
