@@ -89,3 +89,53 @@ def test_the_readme_in_order_keeps_make_alls_results(tmp_path):
         {k: made[k] for k in made if k.startswith("report/")}
     for out in re.findall(r"--out /tmp/(\S+)", (work / "README.md").read_text()):
         assert (aside / out).exists(), out
+
+
+def readme_block(text: str, heading: str) -> str:
+    """The first ```sh block under a README heading, as it is (continuation lines and comments kept)."""
+    return text.split(heading, 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="the README's own truck: set FMTVPROC_SLOW=1")
+@pytest.mark.skipif(MAKE is None, reason="GNU make not installed")
+def test_your_own_truck_as_the_readme_says(tmp_path):
+    """The README's "Your own truck and DBC" block run as written (its /tmp/ paths moved into the test's folder;
+    `make all` is the campaign make file with this environment's fmtvproc, as make all runs it after its set-up):
+    a new vehicle, engine, gearbox, schedule, model and DBC under FMTVPROC_CONFIGS, a campaign that names them,
+    the whole pipeline. Checked: every command succeeds; the decoded tables name the new vehicle and DBC; the gap
+    ran the new model; and it names the mass the config overstates, its interval covering the difference between
+    the config's 8902 kg and the synthetic truck's mass from its truth.toml (written by the emulator, not by the
+    gap), issue 23."""
+    import tomllib
+
+    from fmtvproc import artifacts
+
+    work = tmp_path / "repo"
+    files = subprocess.run(["git", "ls-files", "configs", "pipelines", "fmtvproc"], cwd=REPO, capture_output=True,
+                           text=True, check=True).stdout.split()
+    for f in files:
+        if (REPO / f).is_file():
+            (work / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / f, work / f)
+    (work / ".venv" / "bin").mkdir(parents=True)
+    (work / ".venv" / "bin" / "fmtvproc").symlink_to(FMTVPROC)
+    block = readme_block((REPO / "README.md").read_text(), "## Your own truck and DBC")
+    aside = tmp_path / "aside"
+    aside.mkdir()
+    script = (f'make() {{ if [ "$1" = all ]; then shift; command make -f pipelines/campaign.mk '
+              f'FMTVPROC={FMTVPROC} -j2 "$@"; else command make "$@"; fi; }}\n'
+              + block.replace("/tmp/", f"{aside}/"))
+    env = {k: v for k, v in os.environ.items() if k != "FMTVPROC_CONFIGS"}
+    proc = subprocess.run(["bash", "-e", "-c", script], cwd=work, capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    build = work / "build" / "my_campaign"
+    decoded = artifacts.read_table(build / "decoded" / "021709_0003.parquet")
+    assert decoded.config["vehicle"] == "my_truck" and decoded.config["dbc"] == "my_truck"
+    gap = artifacts.read_table(build / "gap" / "accepted.parquet")
+    assert artifacts.read_table(build / "gap" / "gap_per_test.parquet").config["model"] == "my_truck_model"
+    truth = tomllib.loads((aside / "my_campaign" / "truth.toml").read_text())["truth"]
+    found = {a["effect"]: a for a in gap.meta["accepted"]}
+    lo, hi = found["payload"]["interval"]["mass_kg"]
+    assert lo <= truth["test_mass_kg"] - 8902.0 <= hi, (lo, hi, truth["test_mass_kg"])
+    assert (build / "report" / "index.html").is_file()
