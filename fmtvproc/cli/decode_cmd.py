@@ -8,6 +8,7 @@ from datetime import UTC
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 
 from fmtvproc import artifacts, j1939
@@ -60,6 +61,47 @@ def _report_reading(path: Path, report) -> None:
              f"{report.first_backwards}, by up to {report.largest_backwards_s:.6f} s")
 
 
+def _export_all(path: Path, db, build: Path, skip_bad: bool) -> dict:
+    """Every message of the DBC found in one log to its own table (``fmtvproc.decode.export``); the folder's
+    tables of messages this log no longer has are removed, so none is stale."""
+    import pandas as pd
+
+    from fmtvproc.canlog.read import ReadReport, iter_log
+    from fmtvproc.decode import export as X
+
+    specs = X.message_specs(db.db)
+    report = ReadReport(path=str(path))
+    parts: dict[str, list[dict]] = {}
+    frames, epoch = 0, False
+    for chunk in iter_log(path, skip_bad=skip_bad, report=report):
+        frames += len(chunk)
+        epoch = epoch or bool(chunk.epoch)
+        for name, cols in X.decode_all(chunk, specs).items():
+            parts.setdefault(name, []).append(cols)
+    _report_reading(path, report)
+    folder = build / "signals" / path.name.split(".")[0]
+    sources = artifacts.source_entries([path, db.path])
+    written = set()
+    for spec in specs:
+        if spec.name not in parts:
+            continue
+        table = pd.DataFrame({k: np.concatenate([p[k] for p in parts[spec.name]]) for k in parts[spec.name][0]})
+        units = {**spec.units, X.TIME: "s", X.SOURCE: ""}
+        target = artifacts.write_table(
+            table, folder / f"{spec.name}.parquet", schema="signals/1", sources=sources, units=units,
+            config={"dbc": Path(db.path).stem, "message": spec.name},
+            meta={"frame_id": spec.frame_id, "extended": spec.extended, "pgn": spec.pgn, "j1939": spec.j1939,
+                  "choices": {k: {str(v): n for v, n in c.items()} for k, c in spec.choices.items()},
+                  "epoch": epoch, "read": {**report.as_dict(), "path": path.name}})
+        written.add(target.name)
+    if folder.is_dir():
+        for old in folder.glob("*.parquet"):
+            if old.name not in written:
+                old.unlink()
+    return {"file": path.name, "frames": frames, "messages": sorted(parts), "messages_in_dbc": len(specs),
+            "folder": str(folder)}
+
+
 def decode(
     inputs: Annotated[list[str] | None, typer.Argument(help="manifest.toml / campaign folder, or CAN log files")]
     = None,
@@ -69,6 +111,8 @@ def decode(
     skip_bad: Annotated[bool, typer.Option("--skip-bad", help="skip garbled lines/records and count them")] = False,
     tests: Annotated[list[str] | None, typer.Option("--tests", help="only these test ids (repeatable)")] = None,
     period_s: Annotated[float, typer.Option("--period-s", help="time base period [s]")] = 0.1,
+    all_signals: Annotated[bool, typer.Option("--all-signals", help="CAN log files: every message of the DBC to "
+                                              "its own table, <out>/signals/<file>/<message>.parquet")] = False,
 ):
     """Decode J1939 CAN logs, LapDAQ channels and weather into the decoded tables of DESIGN.md §4, 10 Hz by default,
     and split coast-down recordings into runs (build/<campaign>/decoded/, runs/)."""
@@ -157,6 +201,12 @@ def decode(
             raise UsageError("CAN log files need --dbc", hint="e.g. --dbc fmtv_j1939, or give a manifest.toml")
         db = j1939.load_database(dbc)
         build = out or Path("build") / "files"
+        if all_signals:
+            results = [_export_all(path, db, build, skip_bad) for path in counted(paths, len(paths),
+                                                                                  "decode: files", progress)]
+            emit({"exported": results}, [f"{r['file']}: {r['frames']} frames, {len(r['messages'])} of "
+                                         f"{r['messages_in_dbc']} messages -> {r['folder']}" for r in results])
+            return
         engine = load_engine("cat_c7")
         for path in counted(paths, len(paths), "decode: files", progress):
             counts = StreamCounts(ReadReport(path=str(path)))

@@ -1,0 +1,180 @@
+"""Every signal of a DBC to a table per message (`decode FILE --dbc X --all-signals`, fmtvproc.decode.export,
+issue 21), checked against cantools decoding each frame on its own: on real CANedge J1939 recordings published by
+CSS Electronics (tests/data/can, MIT) and on random frames of a DBC of 11- and 29-bit messages that are not
+J1939 (Motorola and Intel order, signed, float, multiplexed, value tables, short frames)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cantools
+import numpy as np
+import pandas as pd
+import pytest
+
+from fmtvproc import artifacts
+from fmtvproc.canlog.frames import FrameArrays
+from fmtvproc.canlog.read import read_log, write_log
+from fmtvproc.cli.main import run
+from fmtvproc.decode import export as X
+
+DATA = Path(__file__).resolve().parent / "data" / "can"
+CSS_DBC = DATA / "CSS-Electronics-SAE-J1939-DEMO.dbc"
+CSS_LOGS = sorted(DATA.glob("*.MF4"))
+
+#: a non-J1939 database: 11-bit Motorola, signed and float signals, a multiplexed message, value tables, and a
+#: 29-bit message that is not J1939 (no protocol attribute: matched by its exact id)
+PLAIN_DBC = '''VERSION ""
+NS_ :
+BS_:
+BU_: ECU
+BO_ 291 Body: 8 ECU
+ SG_ DoorState : 0|2@1+ (1,0) [0|3] "" ECU
+ SG_ Temp : 15|12@0- (0.1,-20) [-220|200] "degC" ECU
+ SG_ Level : 16|4@1+ (2,1) [1|31] "%" ECU
+ SG_ Pressure : 39|16@0+ (0.01,0) [0|655.35] "bar" ECU
+BO_ 1024 Mux: 8 ECU
+ SG_ Page M : 0|8@1+ (1,0) [0|255] "" ECU
+ SG_ A m1 : 8|16@1- (0.5,0) [-16384|16383] "V" ECU
+ SG_ B m2 : 8|32@1+ (1,0) [0|0] "" ECU
+ SG_ C m2 : 40|8@1+ (1,-40) [-40|215] "degC" ECU
+BO_ 2566848000 Wide: 8 ECU
+ SG_ Speed : 0|32@1- (0.001,0) [0|0] "m/s" ECU
+ SG_ Ratio : 32|32@1+ (1,0) [0|0] "" ECU
+SIG_VALTYPE_ 2566848000 Ratio : 1;
+VAL_ 291 DoorState 0 "closed" 1 "open" 2 "ajar" 3 "error" ;
+'''
+
+
+def _plain_db(tmp_path: Path) -> Path:
+    path = tmp_path / "plain.dbc"
+    path.write_text(PLAIN_DBC)
+    return path
+
+
+def _random_frames(db, n: int, seed: int) -> FrameArrays:
+    """Frames of every message of ``db`` with random payloads and data lengths, and frames of other ids."""
+    rng = np.random.default_rng(seed)
+    ids = [(m.frame_id, m.is_extended_frame) for m in db.messages] + [(0x7FF, False), (0x18FEF100, True)]
+    pick = rng.integers(0, len(ids), n)
+    can_id = np.array([ids[k][0] for k in pick], np.uint32)
+    extended = np.array([ids[k][1] for k in pick], bool)
+    dlc = np.where(rng.random(n) < 0.1, rng.integers(0, 8, n), 8).astype(np.uint8)
+    data = rng.integers(0, 256, (n, 8), dtype=np.uint8)
+    data[np.arange(8)[None, :] >= dlc[:, None]] = 0
+    return FrameArrays(np.cumsum(rng.random(n) * 0.01), can_id, extended, dlc, data)
+
+
+def _cantools_rows(db, frames: FrameArrays, message, *, by_pgn: bool) -> list[dict]:
+    """cantools' decode of each frame of ``message`` (raw numbers, no value-table names); by PGN for J1939."""
+    from fmtvproc.j1939 import pgn_of
+
+    out = []
+    want = pgn_of(message.frame_id)[0] if by_pgn else None
+    for i in range(len(frames)):
+        ext = bool(frames.extended[i])
+        cid = int(frames.can_id[i])
+        if by_pgn:
+            if not ext or pgn_of(cid)[0] != want:
+                continue
+        elif ext != message.is_extended_frame or cid != message.frame_id:
+            continue
+        data = bytes(frames.data[i, :frames.dlc[i]])
+        try:
+            out.append(message.decode(data, decode_choices=False, scaling=True, allow_truncated=True,
+                                      allow_excess=True))
+        except cantools.database.errors.DecodeError:  # a page the DBC does not define: only the page itself,
+            out.append({"Page": data[0]} if data else {})  # an unsigned byte 0 (the test DBC's Mux message)
+    return out
+
+
+def _compare(ours: dict, theirs: list[dict], message, *, j1939: bool) -> int:
+    """Every sample equal to cantools' (to 1e-12 relative), missing exactly where cantools gives no value or,
+    for J1939 unsigned signals, where the raw value is in the J1939 error / not-available / indicator ranges."""
+    n_checked = 0
+    assert len(ours[X.TIME]) == len(theirs)
+    for sig in message.signals:
+        mine = ours[sig.name]
+        for k, row in enumerate(theirs):
+            if sig.name not in row:
+                assert math.isnan(mine[k]), (sig.name, k)
+                continue
+            value = float(row[sig.name])
+            if j1939 and not sig.is_signed and not sig.is_float:
+                raw = round((value - sig.offset) / sig.scale)
+                top = raw >> (sig.length - 8) if sig.length >= 8 else raw
+                flagged = top >= 0xFB if sig.length >= 8 else (sig.length >= 2 and raw >= (1 << sig.length) - 2)
+                if flagged:
+                    assert math.isnan(mine[k]), (sig.name, k, raw)
+                    continue
+            if math.isnan(value):  # random float bits: a NaN pattern is a value like any other
+                assert math.isnan(mine[k]), (sig.name, k)
+            else:
+                assert mine[k] == pytest.approx(value, rel=1e-12, abs=1e-12), (sig.name, k)
+            n_checked += 1
+    return n_checked
+
+
+@pytest.mark.parametrize("log", CSS_LOGS, ids=[p.name for p in CSS_LOGS])
+def test_real_j1939_recordings_decode_as_cantools_does(log):
+    """Every frame of the DBC's PGNs, from every source address: the same values as cantools (which matches one
+    exact id, so here each frame is decoded with its message), the J1939 ranges as missing."""
+    db = cantools.database.load_file(str(CSS_DBC))
+    frames, _ = read_log(log)
+    specs = X.message_specs(db)
+    assert all(s.j1939 for s in specs)
+    got = X.decode_all(frames, specs)
+    assert set(got) == {m.name for m in db.messages}  # both messages are in both recordings
+    checked = 0
+    for message in db.messages:
+        checked += _compare(got[message.name], _cantools_rows(db, frames, message, by_pgn=True), message, j1939=True)
+        assert X.SOURCE in got[message.name]
+    assert checked > 1000
+
+
+def test_a_plain_database_decodes_as_cantools_does(tmp_path):
+    """Random frames of every message (and of ids the DBC lacks): exact ids, Motorola and Intel, signed, float,
+    multiplexed signals missing where their page does not select them, short frames missing what they lack,
+    and no J1939 range rule (a plain DBC's 0xFF is a value)."""
+    db = cantools.database.load_file(str(_plain_db(tmp_path)))
+    frames = _random_frames(db, 8000, seed=3)
+    specs = X.message_specs(db)
+    assert not any(s.j1939 for s in specs)
+    got = X.decode_all(frames, specs)
+    checked = 0
+    for message in db.messages:
+        checked += _compare(got[message.name], _cantools_rows(db, frames, message, by_pgn=False), message,
+                            j1939=False)
+        assert X.SOURCE not in got[message.name]
+    assert checked > 10_000
+    body = next(s for s in specs if s.name == "Body")
+    assert body.choices["DoorState"] == {0: "closed", 1: "open", 2: "ajar", 3: "error"}
+    assert body.units["Temp"] == "degC"
+
+
+def test_the_cli_writes_a_table_per_message_with_units_and_choices(tmp_path, capsys):
+    """`decode LOG --dbc X --all-signals`: one Parquet table per message found, units and value tables in its
+    metadata, the same values as the pure decode; a second export of a log without one of the messages removes
+    that message's old table."""
+    dbc = _plain_db(tmp_path)
+    db = cantools.database.load_file(str(dbc))
+    frames = _random_frames(db, 3000, seed=5)
+    log = write_log(tmp_path / "bus.log", frames)
+    out = tmp_path / "out"
+    assert run(["decode", str(log), "--dbc", str(dbc), "--all-signals", "--out", str(out)]) == 0
+    folder = out / "signals" / "bus"
+    assert sorted(p.name for p in folder.glob("*.parquet")) == ["Body.parquet", "Mux.parquet", "Wide.parquet"]
+    art = artifacts.read_table(folder / "Body.parquet", schema="signals")
+    assert art.units["Temp"] == "degC" and art.units["time_s"] == "s"
+    assert art.meta["choices"]["DoorState"] == {"0": "closed", "1": "open", "2": "ajar", "3": "error"}
+    assert art.meta["frame_id"] == 291 and art.meta["j1939"] is False
+    frames_back, _ = read_log(log)
+    want = X.decode_message(frames_back, next(s for s in X.message_specs(db) if s.name == "Body"))
+    pd.testing.assert_frame_equal(art.table[["time_s", "Temp", "Pressure"]],
+                                  pd.DataFrame({k: want[k] for k in ("time_s", "Temp", "Pressure")}))
+    body_only = frames.select(frames.can_id == 291)
+    write_log(tmp_path / "bus.log", body_only)
+    capsys.readouterr()
+    assert run(["--json", "decode", str(log), "--dbc", str(dbc), "--all-signals", "--out", str(out)]) == 0
+    assert sorted(p.name for p in folder.glob("*.parquet")) == ["Body.parquet"]
