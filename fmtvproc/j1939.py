@@ -231,11 +231,13 @@ class SignalSpec:
     layout: BitLayout
     multiplexer: str | None = None  # name of the multiplexer signal (same message), when multiplexed
     multiplexer_ids: tuple[int, ...] = ()
+    j1939: bool = True  # a J1939 parameter: its message of the J1939 protocol, an SPN attribute, or a §3 row
 
     @property
     def j1939_ranges(self) -> bool:
-        """True if the J1939 data ranges apply (unsigned integer signals)."""
-        return not (self.is_signed or self.is_float)
+        """True if the J1939 data ranges apply (unsigned integer signals of J1939 parameters: a plain DBC's
+        0xFF is a value, issue 21)."""
+        return self.j1939 and not (self.is_signed or self.is_float)
 
 
 @dataclass(frozen=True, eq=False)
@@ -377,7 +379,8 @@ def prepare_database(db: cantools.database.can.Database, *, path: str | None = N
             is_float=bool(signal.is_float),
             is_state=row.is_state if row is not None else (signal.length <= 4 or bool(signal.choices)),
             layout=BitLayout.of(signal.start, signal.length, signal.byte_order),
-            multiplexer=signal.multiplexer_signal if mux_ids else None, multiplexer_ids=mux_ids))
+            multiplexer=signal.multiplexer_signal if mux_ids else None, multiplexer_ids=mux_ids,
+            j1939=message.protocol == "j1939" or r["spn"] is not None or row is not None))
     return J1939Database(db=db, messages=messages, signals=tuple(specs), path=path, notes=tuple(notes))
 
 

@@ -13,6 +13,10 @@ import study_text
 REPO = Path(__file__).resolve().parents[1]
 
 
+#: the real CANedge recordings and their DBC, copied into the project with their licence (tests/data/can/README.md)
+CAN_DATA = Path(__file__).resolve().parent / "data" / "can"
+
+
 def shared_dir() -> Path:
     env = os.environ.get("FMTVPROC_SHARED")
     return Path(env) if env else REPO.parent / "shared"

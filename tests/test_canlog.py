@@ -18,7 +18,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from conftest import shared_dir
+from conftest import CAN_DATA
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -186,14 +186,11 @@ def test_python_can_reads_our_files(tmp_path, fmt):
 
 
 # --------------------------------------------------------------------------------------------------------------
-# real CANedge MF4 files (CSS Electronics, MIT licence; see shared/data/README.md)
+# real CANedge MF4 files (CSS Electronics, MIT licence; see tests/data/can/README.md)
 # --------------------------------------------------------------------------------------------------------------
 
 def real_mf4(name: str) -> Path:
-    path = shared_dir() / "data" / "can" / name
-    if not path.is_file():
-        pytest.skip(f"{path} not found (set FMTVPROC_SHARED)")
-    return path
+    return CAN_DATA / name
 
 
 def test_real_mf4_asammdf_basics():

@@ -12,6 +12,7 @@ import cantools
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import CAN_DATA
 
 from fmtvproc import artifacts
 from fmtvproc.canlog.frames import FrameArrays
@@ -19,9 +20,8 @@ from fmtvproc.canlog.read import read_log, write_log
 from fmtvproc.cli.main import run
 from fmtvproc.decode import export as X
 
-DATA = Path(__file__).resolve().parent / "data" / "can"
-CSS_DBC = DATA / "CSS-Electronics-SAE-J1939-DEMO.dbc"
-CSS_LOGS = sorted(DATA.glob("*.MF4"))
+CSS_DBC = CAN_DATA / "CSS-Electronics-SAE-J1939-DEMO.dbc"
+CSS_LOGS = sorted(CAN_DATA.glob("*.MF4"))
 
 #: a non-J1939 database: 11-bit Motorola, signed and float signals, a multiplexed message, value tables, and a
 #: 29-bit message that is not J1939 (no protocol attribute: matched by its exact id)

@@ -16,7 +16,7 @@ import cantools
 import numpy as np
 import pytest
 from cantools import j1939 as cj
-from conftest import REPO, shared_dir
+from conftest import CAN_DATA, REPO, shared_dir
 
 from fmtvproc import j1939
 from fmtvproc.canlog.frames import FrameArrays
@@ -24,7 +24,7 @@ from fmtvproc.errors import ConfigError, FmtvprocError, UsageError
 from fmtvproc.units import CANONICAL_UNITS
 
 DBC = REPO / "configs" / "dbc" / "fmtv_j1939.dbc"
-CAN_DIR = shared_dir() / "data" / "can"
+CAN_DIR = CAN_DATA
 IDLE_MF4 = CAN_DIR / "css_matlab_basics_00000012_00000001.MF4"
 OFF_MF4 = CAN_DIR / "css_asammdf_basics_00000001.MF4"
 CSS_DBC = CAN_DIR / "CSS-Electronics-SAE-J1939-DEMO.dbc"
@@ -227,7 +227,12 @@ BO_ 2566853630 Muxed: 8 Vector__XXX
  SG_ OnlyOne m1 : 8|16@1+ (1,0) [0|0] "" Vector__XXX
  SG_ OnlyTwo m2 : 8|16@1+ (0.5,0) [0|0] "" Vector__XXX
 SIG_VALTYPE_ 2566853374 F32 : 1;
-"""
+BA_DEF_ "ProtocolType" STRING ;
+BA_DEF_ BO_ "VFrameFormat" ENUM "StandardCAN","ExtendedCAN","reserved","J1939PG";
+BA_DEF_DEF_ "ProtocolType" "";
+BA_DEF_DEF_ "VFrameFormat" "J1939PG";
+BA_ "ProtocolType" "J1939";
+"""  # a J1939 DBC (its ProtocolType): the J1939 ranges apply to its unsigned integer signals
 
 
 def test_generic_layouts_equal_cantools():
@@ -469,6 +474,29 @@ def test_dbc_without_spn_attributes_maps_by_layout():
     assert jdb.columns() == {"engine_speed_rpm": "Rpm"} and "no SPN attribute" in jdb.notes[0]
 
 
+def test_the_j1939_ranges_apply_to_j1939_parameters_only():
+    """A plain DBC's 29-bit signal with no SPN: 0xFF and 0xFE are values; the same message in a J1939 DBC (its
+    ProtocolType) reads them as not available and error (issue 21: 343 of 46,200 samples of a vehicle DBC were
+    lost)."""
+    body = ('BO_ 2566848000 Body: 8 Vector__XXX\n SG_ Level : 0|8@1+ (0.5,0) [0|127.5] "%" Vector__XXX\n'
+            ' SG_ Count : 8|16@1+ (1,0) [0|65535] "" Vector__XXX\n')
+    plain = cantools.database.load_string('VERSION ""\nBS_:\nBU_:\n' + body, "dbc")
+    typed = cantools.database.load_string(
+        'VERSION ""\nBS_:\nBU_:\n' + body + 'BA_DEF_ "ProtocolType" STRING ;\nBA_DEF_ BO_ "VFrameFormat" ENUM '
+        '"StandardCAN","ExtendedCAN","reserved","J1939PG";\nBA_DEF_DEF_ "ProtocolType" "";\nBA_DEF_DEF_ '
+        '"VFrameFormat" "J1939PG";\nBA_ "ProtocolType" "J1939";\n', "dbc")
+    data = np.zeros((3, 8), np.uint8)
+    data[:, 0] = [0x10, 0xFE, 0xFF]
+    data[:, 1:3] = [[1, 0], [0xFF, 0xFE], [0xFF, 0xFF]]
+    frames = FrameArrays(np.array([0.0, 0.1, 0.2]), np.full(3, 2566848000 & 0x1FFFFFFF, np.uint32),
+                         np.ones(3, bool), np.full(3, 8, np.uint8), data)
+    got = j1939.decode(frames, plain)
+    assert got["Level"].values.tolist() == [8.0, 127.0, 127.5] and got["Count"].values.tolist() == [1, 65279, 65535]
+    got = j1939.decode(frames, typed)
+    assert got["Level"].values[0] == 8.0 and np.isnan(got["Level"].values[1:]).all()
+    assert got["Count"].values[0] == 1 and np.isnan(got["Count"].values[1:]).all()
+
+
 def test_unknown_signal_and_bad_database_are_reported(db, tmp_path):
     with pytest.raises(UsageError, match="not in the database"):
         j1939.decode(eec2_two_sources(), db, signals=["no_such_signal"])
@@ -481,7 +509,7 @@ def test_unknown_signal_and_bad_database_are_reported(db, tmp_path):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Real CANedge recordings (shared/data/can, CSS Electronics, MIT)
+# Real CANedge recordings (tests/data/can, CSS Electronics, MIT)
 
 
 def read_mf4(path) -> FrameArrays:

@@ -58,7 +58,7 @@ def message_specs(db) -> list[MessageSpec]:
                 offset=float(s.offset), is_signed=bool(s.is_signed), is_float=bool(s.is_float),
                 is_state=bool(s.choices) or s.length <= 4,
                 layout=BitLayout.of(s.start, s.length, s.byte_order),
-                multiplexer=s.multiplexer_signal if mux_ids else None, multiplexer_ids=mux_ids))
+                multiplexer=s.multiplexer_signal if mux_ids else None, multiplexer_ids=mux_ids, j1939=j1939))
         out.append(MessageSpec(
             name=message.name, frame_id=int(message.frame_id), extended=bool(message.is_extended_frame), pgn=pgn,
             signals=tuple(specs), units={s.name: s.unit or "" for s in message.signals},
@@ -104,7 +104,7 @@ def decode_message(frames: FrameArrays, spec: MessageSpec, pgn: np.ndarray | Non
         raw = extract_raw(payload, sig.layout)
         values = physical_values(raw, sig)
         missing = ~_present(sig, by_name, payload, dlc, cache)
-        if spec.j1939 and sig.j1939_ranges:
+        if sig.j1939_ranges:
             missing |= raw_status(raw, sig.layout.length_bits, sig.spn) != Status.VALID
         values[missing] = np.nan
         out[sig.signal] = values
