@@ -178,3 +178,18 @@ def test_the_cli_writes_a_table_per_message_with_units_and_choices(tmp_path, cap
     capsys.readouterr()
     assert run(["--json", "decode", str(log), "--dbc", str(dbc), "--all-signals", "--out", str(out)]) == 0
     assert sorted(p.name for p in folder.glob("*.parquet")) == ["Body.parquet"]
+
+
+def test_candump_without_timestamps_decodes_with_a_given_period(tmp_path, capsys):
+    """candump console output recorded without -t: refused with a hint naming the option, and numbered with
+    --untimed-period-s when given (issue 21: the reader could, the CLI had no option)."""
+    dbc = _plain_db(tmp_path)
+    log = tmp_path / "untimed.txt"
+    log.write_text("  can0  123   [8]  01 02 03 04 05 06 07 08\n  can0  123   [8]  01 02 03 04 05 06 07 09\n"
+                   "  can0  123   [8]  01 02 03 04 05 06 07 0A\n")
+    assert run(["decode", str(log), "--dbc", str(dbc), "--all-signals", "--out", str(tmp_path / "o")]) == 2
+    assert "--untimed-period-s" in capsys.readouterr().err
+    assert run(["decode", str(log), "--dbc", str(dbc), "--all-signals", "--out", str(tmp_path / "o"),
+                "--untimed-period-s", "0.02"]) == 0
+    t = artifacts.read_table(tmp_path / "o" / "signals" / "untimed" / "Body.parquet").table
+    assert t["time_s"].tolist() == pytest.approx([0.0, 0.02, 0.04]) and len(t) == 3

@@ -243,7 +243,8 @@ def read_console(path: Path, ctx: ReadContext, compressed: bool):
     if timed is False and ctx.untimed_period_s is None:
         raise ctx.fail("candump console output without timestamps (recorded without -t): the frames cannot be "
                        "placed in time", where=line_no,
-                       hint="record with 'candump -L' or '-ta'; or give a frame period to number the frames")
+                       hint="record with 'candump -L' or '-ta'; or number the frames with a period: "
+                            "decode --untimed-period-s S")
     parser = ConsoleParser(timed)
     if timed is not False:
         yield from read_text_frames(path, ctx, compressed, parser)

@@ -61,7 +61,7 @@ def _report_reading(path: Path, report) -> None:
              f"{report.first_backwards}, by up to {report.largest_backwards_s:.6f} s")
 
 
-def _export_all(path: Path, db, build: Path, skip_bad: bool) -> dict:
+def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: float | None) -> dict:
     """Every message of the DBC found in one log to its own table (``fmtvproc.decode.export``); the folder's
     tables of messages this log no longer has are removed, so none is stale."""
     import pandas as pd
@@ -73,7 +73,7 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool) -> dict:
     report = ReadReport(path=str(path))
     parts: dict[str, list[dict]] = {}
     frames, epoch = 0, False
-    for chunk in iter_log(path, skip_bad=skip_bad, report=report):
+    for chunk in iter_log(path, skip_bad=skip_bad, report=report, untimed_period_s=untimed_period_s):
         frames += len(chunk)
         epoch = epoch or bool(chunk.epoch)
         for name, cols in X.decode_all(chunk, specs).items():
@@ -111,6 +111,9 @@ def decode(
     skip_bad: Annotated[bool, typer.Option("--skip-bad", help="skip garbled lines/records and count them")] = False,
     tests: Annotated[list[str] | None, typer.Option("--tests", help="only these test ids (repeatable)")] = None,
     period_s: Annotated[float, typer.Option("--period-s", help="time base period [s]")] = 0.1,
+    untimed_period_s: Annotated[float | None, typer.Option(
+        "--untimed-period-s", help="CAN log files: number the frames of candump output recorded without "
+        "timestamps with this period [s]")] = None,
     all_signals: Annotated[bool, typer.Option("--all-signals", help="CAN log files: every message of the DBC to "
                                               "its own table, <out>/signals/<file>/<message>.parquet")] = False,
 ):
@@ -121,6 +124,9 @@ def decode(
 
     if not 0.001 <= period_s <= 10.0:
         raise UsageError(f"--period-s {period_s} is out of range", hint="use a period between 0.001 and 10 s")
+    if untimed_period_s is not None and not 1e-6 <= untimed_period_s <= 10.0:
+        raise UsageError(f"--untimed-period-s {untimed_period_s} is out of range",
+                         hint="give the frames' period in seconds, between 1e-6 and 10")
     paths = _expand(inputs) if inputs else [campaign_paths(OPTIONS.campaign).manifest]
     manifest_paths = [p for p in paths if p.is_dir() or p.suffix == ".toml"]
     if manifest_paths and len(paths) > 1:
@@ -202,15 +208,16 @@ def decode(
         db = j1939.load_database(dbc)
         build = out or Path("build") / "files"
         if all_signals:
-            results = [_export_all(path, db, build, skip_bad) for path in counted(paths, len(paths),
-                                                                                  "decode: files", progress)]
+            results = [_export_all(path, db, build, skip_bad, untimed_period_s)
+                       for path in counted(paths, len(paths), "decode: files", progress)]
             emit({"exported": results}, [f"{r['file']}: {r['frames']} frames, {len(r['messages'])} of "
                                          f"{r['messages_in_dbc']} messages -> {r['folder']}" for r in results])
             return
         engine = load_engine("cat_c7")
         for path in counted(paths, len(paths), "decode: files", progress):
             counts = StreamCounts(ReadReport(path=str(path)))
-            res = table_from_decoded(decoded_chunks(path, db, skip_bad=skip_bad, counts=counts), start_epoch_s=None,
+            res = table_from_decoded(decoded_chunks(path, db, skip_bad=skip_bad, counts=counts,
+                                                    untimed_period_s=untimed_period_s), start_epoch_s=None,
                                      lapdaq=None, engine=engine, lap_length_m=1.0, period_s=period_s, can_path=path)
             report, n_frames = counts.report, counts.frames
             res.meta["read"] = {**report.as_dict(), "path": Path(report.path).name}  # the same bytes however given

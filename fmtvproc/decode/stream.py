@@ -24,10 +24,13 @@ class StreamCounts:
 
 
 def decoded_chunks(path, db, *, skip_bad: bool = False, chunk_frames: int = CHUNK_FRAMES,
-                   counts: StreamCounts | None = None) -> Iterator[j1939.DecodedSignals]:
-    """Yield the J1939 decode of each chunk of frames of a log, in file order."""
+                   counts: StreamCounts | None = None,
+                   untimed_period_s: float | None = None) -> Iterator[j1939.DecodedSignals]:
+    """Yield the J1939 decode of each chunk of frames of a log, in file order (``untimed_period_s``: the frame
+    period that numbers candump console output recorded without timestamps)."""
     counts = counts if counts is not None else StreamCounts(ReadReport(path=str(path)))
-    for chunk in iter_log(path, skip_bad=skip_bad, chunk_frames=chunk_frames, report=counts.report):
+    for chunk in iter_log(path, skip_bad=skip_bad, chunk_frames=chunk_frames, report=counts.report,
+                          untimed_period_s=untimed_period_s):
         if len(chunk) == 0:
             continue
         if not counts.started:
