@@ -212,6 +212,78 @@ def bench_decode_real_traffic(repeats: int = 3) -> list[str]:
     return lines
 
 
+def _reference_export(path: Path, jdb) -> int:
+    """What a cantools user writes for "every signal to a table per message": python-can's reader, per frame the
+    DBC message of its PGN and cantools decode_message (raw numbers), the rows gathered per message, then one
+    DataFrame each."""
+    import can
+    import pandas as pd
+
+    from fmtvproc.j1939 import pgn_of
+
+    rows: dict[str, list] = {}
+    times: dict[str, list] = {}
+    for msg in can.LogReader(str(path)):
+        if not msg.is_extended_id:
+            continue
+        message = jdb.messages.get(int(pgn_of(msg.arbitration_id)[0]))
+        if message is None:
+            continue
+        rows.setdefault(message.name, []).append(message.decode(bytes(msg.data), decode_choices=False))
+        times.setdefault(message.name, []).append(msg.timestamp)
+    return sum(len(pd.DataFrame(r).assign(time_s=times[k])) for k, r in rows.items())
+
+
+def bench_export(repeats: int = 3) -> list[str]:
+    """Issue 21: every signal of the DBC to a table per message (``decode --all-signals``) on the sample
+    campaign's traffic (candump -L, BLF, MF4): the API (read the log, fmtvproc.decode.export over its chunks, a
+    DataFrame per message) and the CLI (a process, the Parquet tables written) against python-can + cantools per
+    frame with the rows gathered into DataFrames (candump, BLF) and asammdf's extract_bus_logging + to_dataframe
+    (MF4). Medians of ``repeats`` for ours, one run for the references."""
+    import pandas as pd
+
+    from fmtvproc import j1939
+    from fmtvproc.canlog.read import iter_log, write_log
+    from fmtvproc.decode import export as X
+
+    jdb = j1939.load_database("fmtv_j1939")
+    specs = X.message_specs(jdb.db)
+    frames, tests = sample_traffic()
+    n = len(frames)
+
+    def api(path):
+        parts: dict = {}
+        for chunk in iter_log(path):
+            for name, cols in X.decode_all(chunk, specs).items():
+                parts.setdefault(name, []).append(cols)
+        return [pd.DataFrame({k: np.concatenate([p[k] for p in ps]) for k in ps[0]}) for ps in parts.values()]
+
+    lines = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, name, reference in (("candump -L", "traffic.log", "python-can"),
+                                       ("Vector BLF", "traffic.blf", "python-can"),
+                                       ("ASAM MF4", "traffic.mf4", "asammdf")):
+            path = Path(tmp) / name
+            write_log(path, frames)
+            ours = median_s(lambda p=path: api(p), repeats)
+            out = Path(tmp) / "out"
+            cli = median_s(lambda p=path, o=out: subprocess.run(
+                [str(Path(sys.executable).parent / "fmtvproc"), "decode", str(p), "--dbc", "fmtv_j1939",
+                 "--all-signals", "--out", str(o)], check=True, capture_output=True), repeats)
+            if reference == "python-can":
+                ref = once_s(lambda p=path: _reference_export(p, jdb))
+                how = " + cantools per frame, rows to DataFrames"
+            else:
+                ref = once_s(lambda p=path: _asammdf_decode(p, j1939.resolve_dbc("fmtv_j1939")))
+                how = " extract_bus_logging + to_dataframe"
+            lines.append(f"every DBC signal, a table per message ({tests} tests, {n / 1e6:.2f} M frames, {label}): "
+                         f"API {ours:.2f} s vs {reference}{how} {ref:.1f} s: ratio {ref / ours:.1f}x; CLI to "
+                         f"Parquet {cli:.2f} s: ratio {ref / cli:.1f}x")
+            print(lines[-1], flush=True)
+            path.unlink()
+    return lines
+
+
 def bench_start_up(repeats: int = 5) -> str:
     """Issue 24: what a process pays before it works. ``fmtvproc --help`` and ``config check``, and each stage's
     own start-up (its ``--help``: the command's module and what it imports), against Python itself starting."""
@@ -506,7 +578,8 @@ def _print_synthetic_decode() -> None:
 
 
 #: the bench's sections in the order ``make bench`` runs them; ``pipelines/bench.py NAME ...`` runs some
-SECTIONS = {"start-up": _print_start_up, "decode": bench_decode_real_traffic, "artifacts": _print_artifacts,
+SECTIONS = {"start-up": _print_start_up, "decode": bench_decode_real_traffic, "export": bench_export,
+            "artifacts": _print_artifacts,
             "simulator": _print_simulator, "coastdown": _print_coastdown, "converter": _print_converter,
             "gap": _print_gap, "variants": _print_variants, "pipeline": _print_pipeline,
             "synthetic-decode": _print_synthetic_decode}
