@@ -2,6 +2,10 @@
 
 import math
 
+#: [km/h per m/s] 3600 s/h over 1000 m/km.
+KPH_PER_MPS = 3.6
+#: [(kg/h)·s per g] a fuel rate in kg/h held for dt seconds is rate · dt / 3.6 grams (3600 s/h over 1000 g/kg).
+KGPH_S_PER_G = 3.6
 #: [km/h per mph] international mile, 1609.344 m exactly (NIST SP 811, B.8).
 KPH_PER_MPH = 1.609344
 #: [km per mile] international mile.

@@ -49,6 +49,7 @@ import numpy as np
 import pandas as pd
 from scipy.signal import savgol_filter
 
+from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.errors import NoResultError
 
 #: [-] speed-ratio nodes of the fitted curve (the configs' curve ends at 0.98)
@@ -101,7 +102,6 @@ STEADY_MAX_ACCEL_MPS2 = 0.05
 STEADY_HOLD_S = 5.0
 G_MPS2 = 9.80665
 RPM_PER_RAD_S = 30.0 / math.pi
-KPH_PER_MPS = 3.6
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ import pandas as pd
 from scipy.special import stdtrit
 
 from fmtvproc.config.fuel import Fuel
+from fmtvproc.constants import KGPH_S_PER_G
 from fmtvproc.errors import InputDataError, NoResultError
 
 GRUBBS_ALPHA = 0.05
@@ -53,10 +54,10 @@ def economy_of_test(table: pd.DataFrame, fuel: Fuel, *, test_id: str, path=None)
     out = {"test": test_id, "duration_s": float(t[-1] - t[0]), "distance_km": distance_km}
     meter = _channel(table, "fuel_flow_kgph", t, path)
     if meter is not None:
-        out["fuel_meter_g"] = float(np.trapezoid(meter, t) / 3.6)
+        out["fuel_meter_g"] = float(np.trapezoid(meter, t) / KGPH_S_PER_G)
     lph = _channel(table, "fuel_rate_lph", t, path)
     if lph is not None:
-        out["fuel_ecu_g"] = float(np.trapezoid(lph, t) / 3.6 * fuel.density_kg_per_l)
+        out["fuel_ecu_g"] = float(np.trapezoid(lph, t) / KGPH_S_PER_G * fuel.density_kg_per_l)
     if "fuel_meter_g" not in out and "fuel_ecu_g" not in out:
         raise InputDataError("neither fuel_flow_kgph (meter) nor fuel_rate_lph (ECU) in the table", path=path,
                              hint="decode the test with its LapDAQ record or a log carrying LFE")

@@ -65,14 +65,14 @@ import pandas as pd
 from fmtvproc import gap_joint as J
 from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.config.track import Track
-from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
+from fmtvproc.constants import KGPH_S_PER_G, REFERENCE_BARO_KPA, REFERENCE_TEMP_C
 from fmtvproc.cycle_alignment import Alignment, align
 from fmtvproc.errors import InputDataError
 from fmtvproc.lag import first_order_lag
 from fmtvproc.progress import Progress, counted
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.kernel import LOCKED
-from fmtvproc.sim.params import SimParams, air_density_kgpm3
+from fmtvproc.sim.params import SimParams, air_density_kg_m3
 from fmtvproc.sim.simulate import Driver, simulate_columns
 
 #: [1/°C] K_m = 1 + 0.0081 (T - 20) (study §4.5): the road load is fitted at 20 °C
@@ -244,7 +244,7 @@ def test_params(p: SimParams, m: Measured) -> SimParams:
     """The analysis model at the test's conditions: mechanical road load / K_m(T), aerodynamic part scaled with
     the day's air density (both fitted at 20 °C, 98.21 kPa; study §4.5)."""
     k_m = 1.0 + MECH_TEMP_COEFF_PER_C * (m.temp_c - REFERENCE_TEMP_C)
-    rho = air_density_kgpm3(m.temp_c, m.baro_kpa) / air_density_kgpm3(REFERENCE_TEMP_C, REFERENCE_BARO_KPA)
+    rho = air_density_kg_m3(m.temp_c, m.baro_kpa) / air_density_kg_m3(REFERENCE_TEMP_C, REFERENCE_BARO_KPA)
     return p.with_(road_load_f0_n=p.road_load_f0_n / k_m, road_load_f1_n_per_kph=p.road_load_f1_n_per_kph / k_m,
                    road_load_f2_mech_n_per_kph2=p.road_load_f2_mech_n_per_kph2 / k_m,
                    road_load_f2_aero_n_per_kph2=p.road_load_f2_aero_n_per_kph2 * rho)
@@ -538,8 +538,8 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
     share = math.nan
     ok = cand.in_bounds(amp, a, nl)
     if cand.measure == "overrun_fuel":
-        total_g = sum(float(np.nansum(m.col("fuel_flow_kgph"))) for m in tests) * SAMPLE_S / 3.6
-        share = 100.0 * float(np.sum(a * pl.s)) * SAMPLE_S / 3.6 / total_g if total_g > 0 else 0.0
+        total_g = sum(float(np.nansum(m.col("fuel_flow_kgph"))) for m in tests) * SAMPLE_S / KGPH_S_PER_G
+        share = 100.0 * float(np.sum(a * pl.s)) * SAMPLE_S / KGPH_S_PER_G / total_g if total_g > 0 else 0.0
         ok = ok and share >= settings.overrun_material_pct
     sc = Screened(cand, nl, a, se, a / se if se > 0 else 0.0, gain, amp, ok, pl, share)
     return float(pl.s @ pl.r) ** 2 / sxx_all, sc
@@ -1067,7 +1067,7 @@ def _fuel_rate_measured(m: Measured, density: float) -> np.ndarray:
 
 def _phase(m: Measured) -> np.ndarray:
     v = m.table["vehicle_speed_kph"].to_numpy(float)
-    acc = np.gradient(v / 3.6, SAMPLE_S)
+    acc = np.gradient(v / KGPH_S_PER_G, SAMPLE_S)
     pedal = m.table["accel_pedal_pct"].to_numpy(float)
     out = np.full(v.size, "cruising", dtype=object)
     out[acc > 0.1] = "accelerating"
@@ -1107,7 +1107,7 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
         meas_fuel = _fuel_rate_measured(m, density)
         model_fuel = _aligned(kin, "fuel_rate_lph", n) * density
         meter = m.table["fuel_flow_kgph"].to_numpy(float)
-        measured_g = float(np.nansum(meter) * SAMPLE_S / 3.6)
+        measured_g = float(np.nansum(meter) * SAMPLE_S / KGPH_S_PER_G)
         model_g = float(_aligned(kin, "fuel_cum_g", n)[-1])
         tq_model, tq_mask = measure("torque", m, runs, density)
         dtq = m.table["engine_torque_nm"].to_numpy(float) - tq_model
@@ -1141,7 +1141,7 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
                             "samples": int(k.sum()), "sq_torque": float(np.sum(dtq[k & tq_mask] ** 2)),
                             "n_torque": int((k & tq_mask).sum()), "sq_fuel": float(np.sum(dfu[k & fu_mask] ** 2)),
                             "n_fuel": int((k & fu_mask).sum()),
-                            "fuel_gap_g": -float(np.nansum(np.where(k, dfu, 0.0)) * SAMPLE_S / 3.6)})
+                            "fuel_gap_g": -float(np.nansum(np.where(k, dfu, 0.0)) * SAMPLE_S / KGPH_S_PER_G)})
     r = pd.DataFrame(reg)
     regions = r.groupby(["cycle", "kind", "region"], sort=True).agg(
         samples=("samples", "sum"), sq_torque=("sq_torque", "sum"), n_torque=("n_torque", "sum"),
@@ -1210,7 +1210,7 @@ def windows(tests: list[Measured], traces: dict, density: float, settings: GapSe
             out.append({"cycle": cname, "start_s": a * SAMPLE_S, "end_s": b * SAMPLE_S,
                         "fuel_residual_kgph": -float(seg.mean()),
                         "torque_residual_nm": -float(np.nanmean(dtq[a:b])),
-                        "fuel_gap_g": -float(seg.sum() * SAMPLE_S / 3.6), "z": -float(z),
+                        "fuel_gap_g": -float(seg.sum() * SAMPLE_S / KGPH_S_PER_G), "z": -float(z),
                         "significant": bool(abs(z) >= threshold),
                         "mean_speed_kph": float(np.mean(speed[a:b])),
                         "max_speed_kph": float(np.max(speed[a:b])),

@@ -8,6 +8,7 @@ from pathlib import Path
 import matplotlib
 
 from fmtvproc.atomic import atomic_write
+from fmtvproc.constants import KPH_PER_MPS
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -184,7 +185,7 @@ def coastdown_runs(res, day: str, path: Path) -> Path:
     gravitational parts and total (the run's own fit where it has one, else the selected pooled fit), on shared
     axes so the runs compare at a glance."""
     from fmtvproc.coastdown.check import drag_n
-    from fmtvproc.coastdown.fit import KPH, aero_density_kg_m3
+    from fmtvproc.coastdown.fit import aero_density_kg_m3
 
     runs = [r for r in res.prepared if r.source.day == day and r.source.name in res.run_fits
             and not res.run_fits[r.source.name].refused]
@@ -196,8 +197,8 @@ def coastdown_runs(res, day: str, path: Path) -> Path:
     rho = aero_density_kg_m3(cond, res.settings)
     for ax, run in zip(axes.flat, runs, strict=False):
         f = res.run_fits[run.source.name]
-        mech, aero, grav = drag_n(f, cond, res.vehicle, rho, run.speed_kph / KPH, run.rel_wind_kph / KPH,
-                                  run.yaw_deg, run.grade_pct)
+        mech, aero, grav = drag_n(f, cond, res.vehicle, rho, run.speed_kph / KPH_PER_MPS,
+                                  run.rel_wind_kph / KPH_PER_MPS, run.yaw_deg, run.grade_pct)
         measured = res.vehicle.effective_mass_kg * run.decel_mps2
         ok = run.valid
         ax.plot(run.speed_kph[ok], measured[ok], ".", color="0.6", ms=1.2)
@@ -265,10 +266,10 @@ def coastdown_day(res, day: str, path: Path) -> Path:
     conditions, still air), with the day's pooled fit."""
     import numpy as np
 
-    from fmtvproc.coastdown.fit import KPH, reference_density_kg_m3
+    from fmtvproc.coastdown.fit import reference_density_kg_m3
 
     v = np.linspace(15.0, 90.0, 76)
-    q = 0.5 * reference_density_kg_m3(res.settings) * res.vehicle.frontal_area_m2 * (v / KPH) ** 2
+    q = 0.5 * reference_density_kg_m3(res.settings) * res.vehicle.frontal_area_m2 * (v / KPH_PER_MPS) ** 2
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     for run in res.prepared:
         if run.source.day != day:
@@ -277,7 +278,8 @@ def coastdown_day(res, day: str, path: Path) -> Path:
         if f is None or f.refused or "C" not in f.params:
             continue
         p = f.params
-        a1.plot(v, p["A"] + p["B"] * v / KPH + p["C"] * (v / KPH) ** 2, lw=0.8, label=f"run {run.source.run}")
+        a1.plot(v, p["A"] + p["B"] * v / KPH_PER_MPS + p["C"] * (v / KPH_PER_MPS) ** 2, lw=0.8,
+                label=f"run {run.source.run}")
         a2.plot(v, q * p["a0"], lw=0.8)
     for scope, style in ((day, "k-"), (res.selected, "k--")):
         f = res.scope_fits.get(scope)
@@ -285,7 +287,7 @@ def coastdown_day(res, day: str, path: Path) -> Path:
             continue
         p = f.params
         label = "day pooled" if scope == day else f"{scope} (selected)"
-        a1.plot(v, p["A"] + p["B"] * v / KPH + p["C"] * (v / KPH) ** 2, style, lw=1.6, label=label)
+        a1.plot(v, p["A"] + p["B"] * v / KPH_PER_MPS + p["C"] * (v / KPH_PER_MPS) ** 2, style, lw=1.6, label=label)
         a2.plot(v, q * p["a0"], style, lw=1.6, label=label)
     a1.set_title(f"{day}: mechanical drag (standard conditions)", fontsize=9)
     a2.set_title(f"{day}: aerodynamic drag, zero yaw, still air", fontsize=9)
@@ -358,7 +360,7 @@ def gap_cumulative_fuel(tests, traces_before, traces_after, windows, title: str,
                                        gridspec_kw={"height_ratios": [3, 1.3, 1.6]})
     n = min(len(m.table) for m in tests)
     t = tests[0].table["time_s"].to_numpy()[:n]
-    meas = np.mean([np.nancumsum(np.nan_to_num(m.table["fuel_flow_kgph"].to_numpy(float)[:n])) * 0.1 / 3.6
+    meas = np.mean([np.nancumsum(np.nan_to_num(m.table["fuel_flow_kgph"].to_numpy(float)[:n])) * 0.1 / KPH_PER_MPS
                     for m in tests], axis=0)
     before = np.mean([np.asarray(traces_before[m.test]["fuel_cum_g"])[:n] for m in tests], axis=0)
     after = np.mean([np.asarray(traces_after[m.test]["fuel_cum_g"])[:n] for m in tests], axis=0)

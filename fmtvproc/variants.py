@@ -30,6 +30,7 @@ from fmtvproc.config.cycle import DriveCycle
 from fmtvproc.config.shift_schedule import ShiftSchedule, printed_rpm_errors
 from fmtvproc.config.transmission import TransmissionConfig
 from fmtvproc.config.variants import Variant, VariantStudy
+from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.errors import UsageError
 from fmtvproc.fdr import nv_rpm_per_kph
 from fmtvproc.optimize import (
@@ -367,7 +368,7 @@ def wheel_power(p: SimParams, wot_speed_rpm, wot_torque_nm, transfer_ratio: floa
     v = np.asarray(speed_kph, float)
     f2 = p.road_load_f2_mech_n_per_kph2 + p.road_load_f2_aero_n_per_kph2
     force = p.road_load_f0_n + p.road_load_f1_n_per_kph * v + f2 * v * v
-    out = pd.DataFrame({"vehicle_speed_kph": v, "road_load_power_kw": force * v / 3.6 / 1000.0})
+    out = pd.DataFrame({"vehicle_speed_kph": v, "road_load_power_kw": force * v / KPH_PER_MPS / 1000.0})
     top = int(p.top_gear)
     eta = p.gear_efficiency[top - 1] * p.axle_efficiency * p.transfer_case_efficiency
     for label, axle in axle_ratios.items():

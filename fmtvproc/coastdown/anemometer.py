@@ -33,6 +33,7 @@ from scipy.optimize import least_squares
 from fmtvproc.coastdown.run import Calibration, RunInput
 from fmtvproc.config.coastdown import CoastdownSettings
 from fmtvproc.config.track import Track
+from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.errors import InputDataError, NoResultError
 
 HEADING_BIN_DEG = 45.0  # heading coverage is counted in bins of this width, centred on 0, 45, ... deg
@@ -88,7 +89,7 @@ def _samples(item: RunInput, track: Track, settings: CoastdownSettings) -> dict 
           & (v >= settings.calibration_speed_min_kph) & (np.abs(y) < 90.0))
     if ok.sum() < 10:
         return None
-    out = {"v": v[ok] / 3.6, "s": s[ok] / 3.6, "y": y[ok], "h": np.radians(track.heading_deg(lap[ok])),
+    out = {"v": v[ok] / KPH_PER_MPS, "s": s[ok] / KPH_PER_MPS, "y": y[ok], "h": np.radians(track.heading_deg(lap[ok])),
            "block": np.floor((t[ok] - t[ok][0]) / settings.calibration_block_s).astype(np.int64)}
     if {"station_wind_speed_mps", "station_wind_dir_deg"} <= set(tb.columns):
         ws = tb["station_wind_speed_mps"].to_numpy(float)

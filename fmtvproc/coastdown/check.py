@@ -16,9 +16,9 @@ import math
 import numba
 import numpy as np
 
-from fmtvproc.coastdown.fit import KPH, DayConditions, Fit, VehicleMass
+from fmtvproc.coastdown.fit import DayConditions, Fit, VehicleMass
 from fmtvproc.coastdown.run import PreparedRun
-from fmtvproc.constants import G_MPS2
+from fmtvproc.constants import G_MPS2, KPH_PER_MPS
 
 
 def window_time_s(time_s, speed_kph, hi_kph: float, lo_kph: float) -> float:
@@ -68,8 +68,8 @@ def simulate_run(run: PreparedRun, fit: Fit, cond: DayConditions, vehicle: Vehic
     t = run.time_s
     ok = np.isfinite(run.speed_kph) & np.isfinite(run.rel_wind_kph) & np.isfinite(run.yaw_deg)
     tw = t[ok]  # the wind and grade as met, on the filtered samples (held at the ends)
-    v_meas = run.speed_kph[ok] / KPH
-    vr = run.rel_wind_kph[ok] / KPH
+    v_meas = run.speed_kph[ok] / KPH_PER_MPS
+    vr = run.rel_wind_kph[ok] / KPH_PER_MPS
     yaw = np.radians(run.yaw_deg[ok])
     along = vr * np.cos(yaw) - v_meas  # head-wind component met by the truck [m/s]
     cross = vr * np.sin(yaw)
@@ -80,10 +80,10 @@ def simulate_run(run: PreparedRun, fit: Fit, cond: DayConditions, vehicle: Vehic
 
     p = fit.params
     coeffs = np.array([p.get(f"a{k}", 0.0) for k in range(5)])
-    out = _rk4_coast(tt, tw, along, cross, dist_meas, grade, float(run.speed_raw_kph[raw][0]) / KPH,
+    out = _rk4_coast(tt, tw, along, cross, dist_meas, grade, float(run.speed_raw_kph[raw][0]) / KPH_PER_MPS,
                      p["A"], p["B"], p.get("C", 0.0), p.get("f2_test", 0.0), coeffs, cond.k_m, rho_kg_m3,
                      vehicle.frontal_area_m2, vehicle.mass_kg, vehicle.effective_mass_kg)
-    return tt, out * KPH
+    return tt, out * KPH_PER_MPS
 
 
 @numba.njit(cache=True)
@@ -128,6 +128,6 @@ def simulate_still_air(f0_n: float, f1_n_per_kph: float, f2_n_per_kph2: float, e
     tt = np.arange(n) * dt_s
     zero = np.zeros(2)
     times = np.array([0.0, max(duration_s, dt_s)])
-    out = _rk4_coast(tt, times, zero, zero, times, zero, start_kph / KPH, f0_n, f1_n_per_kph * KPH,
-                     f2_n_per_kph2 * KPH**2, 0.0, np.zeros(5), 1.0, 0.0, 0.0, 0.0, effective_mass_kg)
-    return tt, out * KPH
+    out = _rk4_coast(tt, times, zero, zero, times, zero, start_kph / KPH_PER_MPS, f0_n, f1_n_per_kph * KPH_PER_MPS,
+                     f2_n_per_kph2 * KPH_PER_MPS**2, 0.0, np.zeros(5), 1.0, 0.0, 0.0, 0.0, effective_mass_kg)
+    return tt, out * KPH_PER_MPS

@@ -25,11 +25,10 @@ import numpy as np
 from fmtvproc.coastdown.corrections import aero_factor, mechanical_factor
 from fmtvproc.coastdown.run import PreparedRun
 from fmtvproc.config.coastdown import CoastdownSettings
-from fmtvproc.constants import G_MPS2
-from fmtvproc.sim.params import air_density_kgpm3
+from fmtvproc.constants import G_MPS2, KPH_PER_MPS
+from fmtvproc.sim.params import air_density_kg_m3
 
 HAC_LAG_S = 5.0  # Newey-West lag window [s]: the moving average plus the gusts' correlation time
-KPH = 3.6
 
 
 @dataclass(frozen=True)
@@ -64,11 +63,11 @@ def day_conditions(day: str, runs: list[PreparedRun], settings: CoastdownSetting
                                     reference_temp_c=settings.reference_temp_c)),
         k_a=float(aero_factor(temp, baro, reference_temp_c=settings.reference_temp_c,
                               reference_baro_kpa=settings.reference_baro_kpa, kelvin_offset=settings.kelvin_offset)),
-        air_density_kg_m3=air_density_kgpm3(temp, baro))
+        air_density_kg_m3=air_density_kg_m3(temp, baro))
 
 
 def reference_density_kg_m3(settings: CoastdownSettings) -> float:
-    return air_density_kgpm3(settings.reference_temp_c, settings.reference_baro_kpa)
+    return air_density_kg_m3(settings.reference_temp_c, settings.reference_baro_kpa)
 
 
 def aero_density_kg_m3(cond: DayConditions, settings: CoastdownSettings) -> float:
@@ -103,13 +102,13 @@ class Fit:
         if self.refused or "A" not in self.params:
             return out
         out["f0_n"], out["f0_se_n"] = self.params["A"], self.se["A"]
-        out["f1_n_per_kph"], out["f1_se_n_per_kph"] = self.params["B"] / KPH, self.se["B"] / KPH
+        out["f1_n_per_kph"], out["f1_se_n_per_kph"] = self.params["B"] / KPH_PER_MPS, self.se["B"] / KPH_PER_MPS
         if "C" in self.params and "a0" in self.params:
             q = 0.5 * reference_density_kg_m3(settings) * frontal_area_m2
             cov = self.correlation.get("C,a0", 0.0) * self.se["C"] * self.se["a0"]
-            out["f2_n_per_kph2"] = (self.params["C"] + q * self.params["a0"]) / KPH**2
+            out["f2_n_per_kph2"] = (self.params["C"] + q * self.params["a0"]) / KPH_PER_MPS**2
             out["f2_se_n_per_kph2"] = float(np.sqrt(max(self.se["C"] ** 2 + (q * self.se["a0"]) ** 2 + 2 * q * cov,
-                                                        0.0))) / KPH**2
+                                                        0.0))) / KPH_PER_MPS**2
         return out
 
 
@@ -120,8 +119,8 @@ def _rows(runs: list[PreparedRun], conds: dict[str, DayConditions], vehicle: Veh
     for r in runs:
         m = r.valid
         c = conds[r.source.day]
-        v = r.speed_kph[m] / KPH
-        vr = r.rel_wind_kph[m] / KPH
+        v = r.speed_kph[m] / KPH_PER_MPS
+        vr = r.rel_wind_kph[m] / KPH_PER_MPS
         rho = aero_density_kg_m3(c, settings)
         parts["y"].append(vehicle.effective_mass_kg * r.decel_mps2[m]
                           - vehicle.mass_kg * G_MPS2 * r.grade_pct[m] / 100.0)

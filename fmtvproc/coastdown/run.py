@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from fmtvproc.config.coastdown import CoastdownSettings
+from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.errors import InputDataError
 
 REQUIRED = ("time_s", "vehicle_speed_kph")
@@ -137,7 +138,7 @@ def prepare(run: RunInput, settings: CoastdownSettings, calibration: Calibration
     outlier = np.zeros(t.size, bool)
     if finite.sum() >= max(settings.outlier_poly_degree + 2, 5):
         tf = t[finite]
-        vf = v_kph[finite] / 3.6
+        vf = v_kph[finite] / KPH_PER_MPS
         accel = np.gradient(vf, tf)
         poly = np.polynomial.Polynomial.fit(vf, accel, settings.outlier_poly_degree)
         resid = accel - poly(vf)
@@ -152,7 +153,7 @@ def prepare(run: RunInput, settings: CoastdownSettings, calibration: Calibration
     vr_f = _centred_mean(_fill(vr_kph, bad, t), n)
     rad = np.radians(_fill(yaw, bad, t))
     yaw_f = np.degrees(np.arctan2(_centred_mean(np.sin(rad), n), _centred_mean(np.cos(rad), n)))  # on the circle
-    decel = -np.gradient(v_f / 3.6, t) if t.size > 1 else np.full(t.size, np.nan)
+    decel = -np.gradient(v_f / KPH_PER_MPS, t) if t.size > 1 else np.full(t.size, np.nan)
     valid = ~bad & np.isfinite(v_f) & np.isfinite(decel) & np.isfinite(vr_f) & np.isfinite(yaw_f)
     counts["after filter edges"] = int(valid.sum())
     with np.errstate(invalid="ignore"):

@@ -12,10 +12,11 @@ from scipy.special import stdtrit
 
 from fmtvproc.coastdown import check as C
 from fmtvproc.coastdown.anemometer import CalibrationResult, calibrate
-from fmtvproc.coastdown.fit import KPH, DayConditions, Fit, VehicleMass, aero_density_kg_m3, day_conditions, fit
+from fmtvproc.coastdown.fit import DayConditions, Fit, VehicleMass, aero_density_kg_m3, day_conditions, fit
 from fmtvproc.coastdown.run import Calibration, PreparedRun, RunInput, check_channels, prepare
 from fmtvproc.config.coastdown import CoastdownSettings
 from fmtvproc.config.track import Track
+from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.errors import FmtvprocError, NoResultError
 
 CAMPAIGN = "campaign"
@@ -203,11 +204,12 @@ def _run_force_n(f: Fit, cond: DayConditions, vehicle: VehicleMass, rho: float, 
     """The run's still-air road-load force at test conditions [N] (what every run identifies)."""
     if f.refused:
         return float("nan")
-    mech, aero, _ = C.drag_n(f, cond, vehicle, rho, v_kph / KPH, v_kph / KPH, 0.0, 0.0)
+    mech, aero, _ = C.drag_n(f, cond, vehicle, rho, v_kph / KPH_PER_MPS, v_kph / KPH_PER_MPS, 0.0, 0.0)
     return float(mech + aero)
 
 
-COEFFS = (("A", "mech_a_n", 1.0), ("B", "mech_b_n_per_kph", 1 / KPH), ("C", "mech_c_n_per_kph2", 1 / KPH**2),
+COEFFS = (("A", "mech_a_n", 1.0), ("B", "mech_b_n_per_kph", 1 / KPH_PER_MPS),
+          ("C", "mech_c_n_per_kph2", 1 / KPH_PER_MPS**2),
           ("a0", "a0", 1.0), ("a1", "a1", 1.0), ("a2", "a2", 1.0), ("a3", "a3", 1.0), ("a4", "a4", 1.0))
 
 
@@ -224,7 +226,7 @@ def runs_table(res: CoastdownResult) -> pd.DataFrame:
                "points_analysed": int(p.valid.sum()), "samples": p.counts["samples"]}
         for (term, name, k) in COEFFS:
             row[name] = f.params.get(term, np.nan) * k if not f.refused else np.nan
-        row["f2_test_n_per_kph2"] = f.params.get("f2_test", np.nan) / KPH**2 if not f.refused else np.nan
+        row["f2_test_n_per_kph2"] = f.params.get("f2_test", np.nan) / KPH_PER_MPS**2 if not f.refused else np.nan
         row["force_50kph_test_n"] = _run_force_n(f, cond, res.vehicle, rho, PRECISION_SPEED_KPH)
         row["condition"] = f.condition
         row["yaw_abs_max_deg"] = float(np.nanmax(np.abs(p.yaw_deg[p.valid]))) if p.valid.any() else np.nan

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from fmtvproc.config.engine import EngineConfig
+from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.decode.align import estimate_offset_s, resample, time_base
 from fmtvproc.decode.lapdaq import LapdaqRecord, travelled_m
 from fmtvproc.errors import InputDataError, NoResultError
@@ -129,7 +130,8 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
             lt = lapdaq.table
             t_sp = np.concatenate([s.time_s for c in buffered for k, s in c if k == "vehicle_speed_kph"])
             v_sp = np.concatenate([s.values for c in buffered for k, s in c if k == "vehicle_speed_kph"])
-            lap_speed = np.gradient(travelled_m(lt["lap_distance_m"].to_numpy(), lap_length_m), lt["time_s"]) * 3.6
+            lap_speed = np.gradient(travelled_m(lt["lap_distance_m"].to_numpy(), lap_length_m),
+                                    lt["time_s"]) * KPH_PER_MPS
             offset, rms = estimate_offset_s(t_sp - shift, v_sp, lt["time_s"].to_numpy(), lap_speed, search_s=search_s)
             if abs(offset) > OFFSET_REPORT_S:
                 warnings.append(f"CAN clock disagrees with the stated start by {offset:+.2f} s (estimated from wheel "

@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from fmtvproc.constants import KGPH_S_PER_G, KPH_PER_MPS
+
 # --- scalar slots ---------------------------------------------------------------------------------------------
 S_MASS, S_JWHEEL, S_RADIUS, S_AXLE, S_ETA_AXLE = 0, 1, 2, 3, 4
 S_F0, S_F1, S_F2M, S_F2A, S_BRAKE = 5, 6, 7, 8, 9
@@ -185,7 +187,7 @@ def fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s):
 def resistance(v, x, s, grade_d, grade_f):
     """Road load [N] (f0 + f1 V + f2 V², study §6.1, with the aero part on the relative wind and the tyre
     warm-up factor on f0 and f1), grade force [N] (study §4.2 D_g = M g dh/ds) and grade [fraction]."""
-    vk = v * 3.6
+    vk = v * KPH_PER_MPS
     warm = 1.0 + s[S_RRA] * math.exp(-x / s[S_RRD])
     vr = vk + s[S_WIND]
     f_rl = (s[S_F0] + s[S_F1] * vk) * warm + s[S_F2M] * vk * vk + s[S_F2A] * vr * abs(vr)
@@ -284,7 +286,7 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
     mode_prev = mode
     e = np.zeros(N_CHANNELS)  # cumulative energies [J] in the C_E_* slots
     for k in range(n_steps):
-        vk = v * 3.6
+        vk = v * KPH_PER_MPS
         idx = max(min(k + la, n_steps - 1), 0)  # look-ahead (>0) or reaction delay (<0)
         vt = target_kph[idx]
         # --- driver ---------------------------------------------------------------------------------------
@@ -445,7 +447,7 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
               g_eff[gear - 1], f_wheel, mode == CONVERTER, dt)
         overrun_s = overrun_s + dt if eff <= 0.0 else 0.0
         ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s)
-        fuel_cum += ff / 3.6 * dt
+        fuel_cum += ff / KGPH_S_PER_G * dt
         alpha_prev = (max(we_new, 1.0) - we) / dt
         mode_prev = mode
         v = v_new
@@ -456,7 +458,8 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
             if row < n_out:
                 # at full load: full pedal with the driveline transmitting (not an AMT shift's interruption)
                 limited = pedal >= 0.999 and not neutral and mode != OPEN
-                _record(out[row], e, (k + 1) * dt if k > 0 else 0.0, v * 3.6, target_kph[min(k + 1, n_steps - 1)],
+                _record(out[row], e, (k + 1) * dt if k > 0 else 0.0, v * KPH_PER_MPS,
+                        target_kph[min(k + 1, n_steps - 1)],
                         we * RPM, t_e + t_acc, t_fr, 100.0 * pedal, f_brake, ff, 0.0 if neutral else gear,
                         1.0 if (auto and mode == LOCKED) else 0.0, mode, x, 100.0 * grade, f_wheel,
                         1.0 if limited else 0.0, 1.0 if shifting else 0.0, fuel_cum, 0.5 * m_out * v * v,
@@ -551,7 +554,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
     for k in range(n_steps):
         v = target_kph[k] / 3.6
         v_next = target_kph[min(k + 1, n_steps - 1)] / 3.6
-        vk = v * 3.6
+        vk = v * KPH_PER_MPS
         a = (v_next - v) / dt
         v_mean = 0.5 * (v + v_next)
         gear_before = gear
@@ -656,7 +659,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         t_brake = t_e + t_acc
         overrun_s = overrun_s + dt if eff <= 0.0 else 0.0
         ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s)
-        fuel_cum += ff / 3.6 * dt
+        fuel_cum += ff / KGPH_S_PER_G * dt
         # energy book
         _book(e, (t_e - t_inertia + t_acc) * we_mean * dt + (ke_eng - ke_eng_prev), t_acc, we_mean, f_rl, f_gr,
               f_brake, v_mean, t_c, t_p, win_mean, g_eff[gear - 1], f_wheel, mode == CONVERTER, dt)
@@ -667,7 +670,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         if (k + 1) % stride == 0 or k == 0:
             row = (k + 1) // stride if k > 0 else 0
             if row < n_out:
-                speed = v_next * 3.6 if k > 0 else v * 3.6
+                speed = v_next * KPH_PER_MPS if k > 0 else v * KPH_PER_MPS
                 # the engine speed at the recorded time, as the speed: a locked engine turns with the input
                 # shaft at the step's end (the dynamic solver records its state there too)
                 we_rec = we

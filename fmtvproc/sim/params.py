@@ -19,7 +19,7 @@ from fmtvproc.config.fuel_map import FuelMap
 from fmtvproc.config.shift_schedule import ShiftSchedule
 from fmtvproc.config.transmission import TransmissionConfig
 from fmtvproc.config.vehicle import VehicleConfig
-from fmtvproc.constants import G_MPS2, KELVIN_OFFSET, R_DRY_AIR, REFERENCE_BARO_KPA, REFERENCE_TEMP_C
+from fmtvproc.constants import G_MPS2, KELVIN_OFFSET, KPH_PER_MPS, R_DRY_AIR, REFERENCE_BARO_KPA, REFERENCE_TEMP_C
 
 #: [rpm] below the first full-load point the curve falls linearly to zero at this speed (assumed: a diesel's
 #: torque collapses below idle; only reached in a lugging transient).
@@ -50,7 +50,7 @@ class Driver:
     lookahead_s: float = 0.5
 
 
-def air_density_kgpm3(temp_c: float, baro_kpa: float) -> float:
+def air_density_kg_m3(temp_c: float, baro_kpa: float) -> float:
     """Dry-air density [kg/m³] at temperature [°C] and pressure [kPa] (ideal gas)."""
     return baro_kpa * 1000.0 / (R_DRY_AIR * (temp_c + KELVIN_OFFSET))
 
@@ -201,9 +201,9 @@ def build_params(vehicle: VehicleConfig, engine: EngineConfig, transmission: Tra
         down[a - 1] = kph
     gears = schedule.gears
     axle = vehicle.axle_ratio_overall if axle_ratio_overall is None else axle_ratio_overall
-    rho_ref = air_density_kgpm3(REFERENCE_TEMP_C, REFERENCE_BARO_KPA)
+    rho_ref = air_density_kg_m3(REFERENCE_TEMP_C, REFERENCE_BARO_KPA)
     # aerodynamic share of the road-load f2 at zero yaw: 1/2 rho A a0, per (km/h)^2 (study §4.2 D_a)
-    f2_aero = 0.5 * rho_ref * vehicle.frontal_area_m2 * vehicle.aero_yaw_coefficients[0] / 3.6**2
+    f2_aero = 0.5 * rho_ref * vehicle.frontal_area_m2 * vehicle.aero_yaw_coefficients[0] / KPH_PER_MPS**2
     f2_aero = min(f2_aero, vehicle.road_load_f2_n_per_kph2)
     wot_speed = np.concatenate(([WOT_ZERO_SPEED_RPM], engine.wot_speed_rpm))
     wot_torque = np.concatenate(([0.0], engine.wot_torque_nm))

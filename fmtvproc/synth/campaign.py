@@ -14,7 +14,7 @@ import pandas as pd
 from fmtvproc.canlog.frames import FrameArrays
 from fmtvproc.config import load_cycle
 from fmtvproc.config.cycle import DriveCycle
-from fmtvproc.constants import KM_PER_MI, L_PER_US_GAL
+from fmtvproc.constants import KM_PER_MI, KPH_PER_MPS, L_PER_US_GAL
 from fmtvproc.sim import effects as E
 from fmtvproc.sim import kernel as K
 from fmtvproc.sim.model import load_sim_model
@@ -75,7 +75,7 @@ def truth_params(truth: T.Truth, day: T.Day, *, drive_day: bool, start_lap_m: fl
         mass_kg=truth.test_mass_kg, wheel_inertia_kgm2=truth.wheel_inertia_kgm2,
         road_load_f0_n=truth.mech_a_n / k_m, road_load_f1_n_per_kph=truth.mech_b_n_per_kph / k_m,
         road_load_f2_mech_n_per_kph2=truth.mech_c_n_per_kph2 / k_m,
-        road_load_f2_aero_n_per_kph2=0.5 * rho * truth.frontal_area_m2 * truth.cd_zero_yaw / 3.6**2,
+        road_load_f2_aero_n_per_kph2=0.5 * rho * truth.frontal_area_m2 * truth.cd_zero_yaw / KPH_PER_MPS**2,
         fuel_speed_rpm=np.asarray(fmap.speed_rpm), fuel_torque_nm=np.asarray(fmap.torque_nm),
         fuel_kgph=np.asarray(fmap.fuel_kgph),
         tc_capacity_factor=base.tc_capacity_factor * truth.converter_k_factor / base.tc_capacity_factor[0],
@@ -113,7 +113,7 @@ def bus_channels(p, table: pd.DataFrame) -> dict[str, np.ndarray]:
         "fuel_rate_lph": table["fuel_rate_lph"].to_numpy(),
         "gear_selected": gear, "gear_current": current, "gear_ratio_actual": ratio,
         "tc_lockup": table["tc_lockup"].to_numpy().astype(float),
-        "output_shaft_speed_rpm": speed / 3.6 / p.rolling_radius_m * p.axle_ratio_total * 30 / math.pi,
+        "output_shaft_speed_rpm": speed / KPH_PER_MPS / p.rolling_radius_m * p.axle_ratio_total * 30 / math.pi,
         "vehicle_speed_kph": speed,
         "manifold_pressure_kpa": 100.0 + 160.0 * np.clip(torque / 1169.0, 0, 1),
         "coolant_temp_c": np.full(gear.size, 88.0),

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from fmtvproc.config.track import Track
-from fmtvproc.constants import G_MPS2, REFERENCE_TEMP_C
+from fmtvproc.constants import G_MPS2, KPH_PER_MPS, REFERENCE_TEMP_C
 from fmtvproc.synth.environment import relative_wind
 from fmtvproc.synth.truth import Day, Truth, air_density, cd_of_yaw
 
@@ -33,23 +33,23 @@ def coast(truth: Truth, day: Day, track: Track, *, start_lap_m: float, start_kph
     k_m = mechanical_factor(day.air_temp_c)
 
     def accel(v, x, i):
-        vk = v * 3.6
+        vk = v * KPH_PER_MPS
         h = track.heading_deg(start_lap_m + x)
         vr, yaw = relative_wind(vk, h, wind_mps[i], wind_from_deg[i])
         d_m = (truth.mech_a_n + truth.mech_b_n_per_kph * vk + truth.mech_c_n_per_kph2 * vk * vk) / k_m
-        d_a = 0.5 * rho * truth.frontal_area_m2 * cd_of_yaw(truth, yaw) * (vr / 3.6) ** 2
+        d_a = 0.5 * rho * truth.frontal_area_m2 * cd_of_yaw(truth, yaw) * (vr / KPH_PER_MPS) ** 2
         d_g = m * G_MPS2 * float(track.grade_pct(start_lap_m + x)) / 100.0
         return -(d_m + d_a + d_g) / m_e, float(vr), float(yaw)
 
-    v, x = start_kph / 3.6, 0.0
+    v, x = start_kph / KPH_PER_MPS, 0.0
     out = {"t": [], "v": [], "x": [], "vr": [], "yaw": []}
     i = 0
     while True:
         a1, vr, yaw = accel(v, x, i)
         if i % OUT_EVERY == 0:
-            for key, val in (("t", i * DT_S), ("v", v * 3.6), ("x", x), ("vr", vr), ("yaw", yaw)):
+            for key, val in (("t", i * DT_S), ("v", v * KPH_PER_MPS), ("x", x), ("vr", vr), ("yaw", yaw)):
                 out[key].append(val)
-        if v * 3.6 <= stop_kph or i + 2 >= len(wind_mps):
+        if v * KPH_PER_MPS <= stop_kph or i + 2 >= len(wind_mps):
             break
         a2, _, _ = accel(v + 0.5 * DT_S * a1, x + 0.5 * DT_S * v, i)
         a3, _, _ = accel(v + 0.5 * DT_S * a2, x + 0.5 * DT_S * (v + 0.5 * DT_S * a1), i)

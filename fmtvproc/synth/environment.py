@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from fmtvproc.constants import KPH_PER_MPH
+from fmtvproc.constants import KPH_PER_MPH, KPH_PER_MPS
 from fmtvproc.synth.truth import Day, Truth
 
 #: anemometer constant and threshold (study §4.3: 1.25 mph per Hz, threshold 1.2 mph)
@@ -36,13 +36,13 @@ def relative_wind(speed_kph, heading, wind_mps, wind_from_deg) -> tuple[np.ndarr
     """Free-stream relative wind speed [km/h] and yaw [deg, (-180, 180]] seen by the moving vehicle.
 
     Yaw 0 is wind from straight ahead, positive clockwise seen from above (DESIGN.md §2)."""
-    v = np.asarray(speed_kph, float) / 3.6
+    v = np.asarray(speed_kph, float) / KPH_PER_MPS
     hv = np.radians(heading)
     # air velocity (blowing towards from+180) minus vehicle velocity, in (east, north) of the track frame
     air = -np.asarray(wind_mps) * np.stack([np.sin(np.radians(wind_from_deg)), np.cos(np.radians(wind_from_deg))])
     veh = v * np.stack([np.sin(hv), np.cos(hv)])
     rel = air - veh
-    speed = np.hypot(rel[0], rel[1]) * 3.6
+    speed = np.hypot(rel[0], rel[1]) * KPH_PER_MPS
     from_dir = np.degrees(np.arctan2(-rel[0], -rel[1]))
     yaw = np.mod(from_dir - np.degrees(hv) + 180.0, 360.0) - 180.0
     yaw = np.where(yaw == -180.0, 180.0, yaw)

@@ -38,6 +38,7 @@ import pandas as pd
 from scipy.signal import lfilter
 
 from fmtvproc.config import load_cycle, load_engine, load_track, load_transmission, load_vehicle
+from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.synth import truck as TR
 
 VEHICLE = "fmtv_m1078_a1r"
@@ -251,7 +252,8 @@ def campaign(seed: int, hidden: tuple[str, ...] = (), *, n_tests: int = 3, cycle
     err = rng.normal(1.0, 0.005, 4)
     road_load = {"f0_n": truck.rolling_a_n * err[0], "f1_n_per_kph": truck.rolling_b_n_per_kph * err[1],
                  "f2_mech_n_per_kph2": truck.mech_c_n_per_kph2 * err[2],
-                 "f2_aero_n_per_kph2": 0.5 * rho_ref * truck.frontal_area_m2 * truck.cd_zero_yaw / 3.6**2 * err[3]}
+                 "f2_aero_n_per_kph2": 0.5 * rho_ref * truck.frontal_area_m2 * truck.cd_zero_yaw / KPH_PER_MPS**2
+                 * err[3]}
     # a stream of its own, so the tests are the same with or without it
     idle_rng = np.random.default_rng([18, seed, 3])
     neutral = decoded_channels(truck, TR.idle_in_neutral(truck, NEUTRAL_IDLE_S), idle_rng, temp, baro,

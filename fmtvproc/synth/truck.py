@@ -31,6 +31,8 @@ import numpy as np
 import pandas as pd
 from numba import njit
 
+from fmtvproc.constants import KPH_PER_MPS
+
 #: [m/s²] standard gravity
 G_MPS2 = 9.80665
 #: [J/kg] lower heating value of the diesel (configs/fuels/df2.toml: 42.8 MJ/kg)
@@ -38,7 +40,6 @@ LHV_J_PER_KG = 42.8e6
 #: [s] the truck's integration step and the output period
 STEP_S = 0.01
 OUTPUT_S = 0.1
-KPH_PER_MPS = 3.6
 RAD_S_PER_RPM = math.pi / 30.0
 
 

@@ -15,8 +15,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from fmtvproc.config.fuel_map import FuelMap
-from fmtvproc.constants import REFERENCE_BARO_KPA, REFERENCE_TEMP_C
-from fmtvproc.sim.params import air_density_kgpm3 as air_density
+from fmtvproc.constants import KPH_PER_MPS, REFERENCE_BARO_KPA, REFERENCE_TEMP_C
+from fmtvproc.sim.params import air_density_kg_m3 as air_density
 
 #: the fuel-map grid of the truth (same axes as configs/fuel_maps/cat_c7_willans.toml)
 MAP_SPEED_RPM = np.arange(600.0, 2601.0, 100.0)
@@ -87,7 +87,7 @@ class Truth:
     def mech_c_total_n_per_kph2(self) -> float:
         """Still-air f2 at the reference: mechanical plus 1/2 rho A Cd0 [N/(km/h)²]."""
         return self.mech_c_n_per_kph2 + 0.5 * air_density(REFERENCE_TEMP_C, REFERENCE_BARO_KPA) \
-            * self.frontal_area_m2 * self.cd_zero_yaw / 3.6**2
+            * self.frontal_area_m2 * self.cd_zero_yaw / KPH_PER_MPS**2
 
     def as_dict(self) -> dict:
         d = asdict(self)
