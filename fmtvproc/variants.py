@@ -37,7 +37,6 @@ from fmtvproc.optimize import (
     CycleFuel,
     OptimizationResult,
     OptimizerSettings,
-    Schedule,
     interpolated_schedule,
     optimize,
 )
@@ -46,6 +45,7 @@ from fmtvproc.sim import assumptions as A
 from fmtvproc.sim.fitted import CampaignParams
 from fmtvproc.sim.model import SimModel
 from fmtvproc.sim.params import SimParams
+from fmtvproc.sim.schedule import Schedule
 from fmtvproc.sim.simulate import simulate_cycle
 from fmtvproc.sim.summary import summarize
 

@@ -14,6 +14,7 @@ from fmtvproc import optimize as O
 from fmtvproc.config import load_cycle, load_shift_schedule, order_problems
 from fmtvproc.constants import NV_CONSTANT
 from fmtvproc.sim.model import load_sim_model
+from fmtvproc.sim.schedule import Schedule, ShiftPoint
 
 
 @pytest.fixture(scope="module")
@@ -26,9 +27,9 @@ def params(allison):
     return allison.params()
 
 
-def _schedule(name: str, n: int = 7) -> O.Schedule:
+def _schedule(name: str, n: int = 7) -> Schedule:
     s = load_shift_schedule(name)
-    return O.Schedule.from_pairs(n, dict(s.up_kph), dict(s.down_kph))
+    return Schedule.from_pairs(n, dict(s.up_kph), dict(s.down_kph))
 
 
 def _rpm(p, gear, kph):
@@ -51,11 +52,11 @@ def test_point_bounds_follow_neighbours_gap_and_engine_speed(params):
     sched = _schedule("allison_experimental")
     s = O.OptimizerSettings()
     # up 4-5 lies between up 3-4 + gap and up 5-6 - gap, and above its own downshift 5-4 + gap
-    lo, hi = O.point_bounds(O.ShiftPoint("up", 4), sched, params, s)
+    lo, hi = O.point_bounds(ShiftPoint("up", 4), sched, params, s)
     assert lo == pytest.approx(max(22.46, 24.05) + s.min_gap_kph)
     assert hi == pytest.approx(min(33.67 - s.min_gap_kph, params.max_speed_rpm / (_rpm(params, 4, 1.0))))
     # down 3-2: no lower than 750 rpm in 3rd, below up 2-3 - gap and down 4-3 - gap
-    lo, hi = O.point_bounds(O.ShiftPoint("down", 3), sched, params, s)
+    lo, hi = O.point_bounds(ShiftPoint("down", 3), sched, params, s)
     assert lo == pytest.approx(750.0 / _rpm(params, 3, 1.0))
     assert hi == pytest.approx(min(11.05, 16.95) - s.min_gap_kph)
 
@@ -68,7 +69,7 @@ def test_repair_orders_any_schedule_and_only_raises(values):
     s = O.OptimizerSettings()
     up, down = np.full(7, np.inf), np.full(7, -np.inf)
     up[1:6], down[2:7] = values[:5], values[5:]
-    raw = O.Schedule(up, down, 2, 7)
+    raw = Schedule(up, down, 2, 7)
     fixed = O.repair(raw, p, s)
     ups = {(g, g + 1): fixed.up_kph[g - 1] for g in range(2, 7)}
     downs = {(g + 1, g): fixed.down_kph[g] for g in range(2, 7)}
@@ -103,7 +104,7 @@ class BowlEvaluator:
     def __init__(self, p, flat_down: int | None = None):
         self.p, self.runs, self.flat_down = p, 0, flat_down
 
-    def fuel(self, s: O.Schedule) -> float:
+    def fuel(self, s: Schedule) -> float:
         f = 3000.0
         for g, v in self.TRUE_UP.items():
             f += 0.8 * (s.up_kph[g - 1] - v) ** 2

@@ -13,9 +13,10 @@ from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption, fitte
 from fmtvproc.cli.output import OPTIONS, emit, progress
 from fmtvproc.config import load_cycle, load_shift_schedule
 from fmtvproc.errors import FmtvprocError, UsageError
-from fmtvproc.optimize import CycleFuel, OptimizerSettings, Schedule, interpolated_schedule, optimize
+from fmtvproc.optimize import CycleFuel, OptimizerSettings, interpolated_schedule, optimize
 from fmtvproc.paths import campaign_paths
 from fmtvproc.sim.model import load_sim_model
+from fmtvproc.sim.schedule import Schedule
 
 
 def output_stem(model: str, cycle: str, axle_ratio_overall: float | None) -> str:

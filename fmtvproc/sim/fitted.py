@@ -42,10 +42,10 @@ from fmtvproc.config.fuel_map import ARTIFACT_COLUMNS as FUEL_MAP_COLUMNS
 from fmtvproc.config.fuel_map import FuelMap, fuel_map_from_artifact
 from fmtvproc.config.shift_schedule import order_problems
 from fmtvproc.errors import InputDataError, NoResultError
-from fmtvproc.optimize import Schedule
 from fmtvproc.sim import assumptions as A
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.params import SimParams, idle_set_point_rpm
+from fmtvproc.sim.schedule import Schedule
 
 _RL_TERMS = ("A", "B", "C", "a0")
 
