@@ -371,7 +371,7 @@ def bench_converter(repeats: int = 5) -> dict:
     from fmtvproc import converter as C
     from fmtvproc.cli.main import run
     from fmtvproc.config import load_engine, load_transmission, load_vehicle
-    from fmtvproc.sim.fitted import read_road_load
+    from fmtvproc.fitted_io import read_road_load
 
     with tempfile.TemporaryDirectory() as tmp:
         params, decoded = _sample_params(tmp)

@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 
 from fmtvproc import artifacts
+from fmtvproc.fitted_io import read_converter
 from fmtvproc.sim import assumptions as A
-from fmtvproc.sim.fitted import read_converter
 from fmtvproc.sim.model import load_sim_model
 
 

@@ -11,6 +11,7 @@ import pytest
 
 from fmtvproc import artifacts
 from fmtvproc import bsfc as B
+from fmtvproc import fitted_io as IO
 from fmtvproc.config.fuel_map import FuelMap
 from fmtvproc.errors import InputDataError, NoResultError
 from fmtvproc.sim import assumptions as A
@@ -31,7 +32,7 @@ def _roadload(path, **over):
 
 
 def test_road_load_is_read_split_and_applied(tmp_path):
-    rl = F.read_road_load(_roadload(tmp_path / "roadload.parquet"))
+    rl = IO.read_road_load(_roadload(tmp_path / "roadload.parquet"))
     assert (rl.f0_n, rl.f1_n_per_kph, rl.f2_mech_n_per_kph2) == (730.0, 17.0, 0.04)
     assert rl.f2_aero_n_per_kph2 == pytest.approx(0.25)  # f2 - mechanical C
     p = rl.apply(load_sim_model("fmtv_allison_baseline").params())
@@ -41,7 +42,7 @@ def test_road_load_is_read_split_and_applied(tmp_path):
 def test_road_load_draws_recover_the_standard_errors_and_correlations(tmp_path):
     """4000 draws: means within 4 standard errors of the mean (se/sqrt(4000)), standard deviations within 5 %
     and correlations within 0.05 (sampling error of r at n = 4000 is about 0.016)."""
-    rl = F.read_road_load(_roadload(tmp_path / "roadload.parquet"))
+    rl = IO.read_road_load(_roadload(tmp_path / "roadload.parquet"))
     rng = np.random.default_rng(7)
     d = np.array([[x.f0_n, x.f1_n_per_kph, x.f2_mech_n_per_kph2, x.f2_aero_n_per_kph2 / 0.25 * 0.92]
                   for x in (rl.drawn(rng) for _ in range(4000))])
@@ -54,9 +55,9 @@ def test_road_load_draws_recover_the_standard_errors_and_correlations(tmp_path):
 
 def test_road_load_refuses_an_unusable_selection(tmp_path):
     with pytest.raises(NoResultError, match="selected"):
-        F.read_road_load(_roadload(tmp_path / "a.parquet", selected=False))
+        IO.read_road_load(_roadload(tmp_path / "a.parquet", selected=False))
     with pytest.raises(NoResultError, match="refused"):
-        F.read_road_load(_roadload(tmp_path / "b.parquet", status="refused", reason="cannot separate C and a0"))
+        IO.read_road_load(_roadload(tmp_path / "b.parquet", status="refused", reason="cannot separate C and a0"))
 
 
 def test_fuel_map_draws_follow_the_regression_covariance():
@@ -71,7 +72,7 @@ def test_fuel_map_draws_follow_the_regression_covariance():
     ns, nt = np.meshgrid(speed, torque, indexing="ij")
     cov = np.diag(np.linspace(0.01, 0.05, 9))
     fm = F.FittedMap(fuel_map=fmap, coef_scaled=np.zeros(9), cov_scaled=cov, design=B.design_scaled(ns, nt),
-                     carry=F._carry_index(cells))
+                     carry=IO._carry_index(cells))
     rng = np.random.default_rng(3)
     draws = np.array([fm.drawn_fuel_kgph(rng) for _ in range(3000)])
     x = B.design_scaled([1400.0], [400.0])[0]
@@ -89,23 +90,23 @@ def _schedule_artifact(path, rows, transmission="allison_3700sp"):
 
 def test_measured_schedule_is_order_checked_and_gearbox_checked(tmp_path):
     good = [("up", 2, 3, 11.0), ("up", 3, 4, 20.0), ("down", 3, 2, 9.0), ("down", 4, 3, 16.0)]
-    sched = F.read_measured_schedule(_schedule_artifact(tmp_path / "a.parquet", good), 7, "allison_3700sp")
+    sched = IO.read_measured_schedule(_schedule_artifact(tmp_path / "a.parquet", good), 7, "allison_3700sp")
     assert (sched.launch_gear, sched.top_gear, sched.up_kph[2]) == (2, 4, 20.0)
     bad = [("up", 2, 3, 11.0), ("up", 3, 4, 20.0), ("down", 3, 2, 12.0), ("down", 4, 3, 16.0)]
     with pytest.raises(InputDataError, match="order check"):
-        F.read_measured_schedule(_schedule_artifact(tmp_path / "b.parquet", bad), 7, "allison_3700sp")
+        IO.read_measured_schedule(_schedule_artifact(tmp_path / "b.parquet", bad), 7, "allison_3700sp")
     with pytest.raises(InputDataError, match="is for allison_3700sp"):
-        F.read_measured_schedule(_schedule_artifact(tmp_path / "c.parquet", good), 12, "zf_astronic_12_implied")
+        IO.read_measured_schedule(_schedule_artifact(tmp_path / "c.parquet", good), 12, "zf_astronic_12_implied")
 
 
 def test_campaign_params_name_the_missing_stage(tmp_path):
     with pytest.raises(InputDataError, match="run fmtvproc coastdown"):
-        F.read_campaign_params(tmp_path)
+        IO.read_campaign_params(tmp_path)
 
 
 def _campaign(tmp_path):
     """A campaign of the test road load and a flat fuel map (the map does not matter here)."""
-    rl = F.read_road_load(_roadload(tmp_path / "roadload.parquet"))
+    rl = IO.read_road_load(_roadload(tmp_path / "roadload.parquet"))
     speed, torque = np.array([600.0, 2600.0]), np.array([0.0, 1000.0])
     fmap = FuelMap("m", "", speed, torque, np.array([[1.0, 40.0], [3.0, 60.0]]), {}, None)
     ns, nt = np.meshgrid(speed, torque, indexing="ij")
@@ -175,14 +176,14 @@ def test_a_gap_run_on_the_configs_parameters_does_not_correlate_the_fitted_model
     artifacts.write_table(pd.DataFrame({"effect": ["accessory"]}), path, schema="gap_accepted/1",
                           config={"fitted": False}, meta={"accepted": ACCEPTED[1:2]})
     with pytest.raises(InputDataError, match="--no-fitted"):
-        F.read_correlation(path)
+        IO.read_correlation(path)
     artifacts.write_table(pd.DataFrame({"effect": ["accessory"]}), path, schema="gap_accepted/1",
                           config={"fitted": True}, meta={})
     with pytest.raises(InputDataError, match="no accepted effects"):
-        F.read_correlation(path)
+        IO.read_correlation(path)
     artifacts.write_table(pd.DataFrame({"effect": ["accessory"]}), path, schema="gap_accepted/1",
                           config={"fitted": True}, meta={"accepted": ACCEPTED})
-    assert F.read_correlation(path) == ACCEPTED
+    assert IO.read_correlation(path) == ACCEPTED
 
 
 def _converter_artifact(path, transmission="allison_3700sp", **over):
@@ -200,7 +201,7 @@ def test_the_fitted_converter_goes_to_the_gearbox_it_was_measured_on_only(tmp_pa
     other gearbox keep their own; the campaign lists the file it read."""
     _roadload(tmp_path / "roadload.parquet")
     c = _campaign(tmp_path)
-    conv = F.read_converter(_converter_artifact(tmp_path / "converter.parquet"))
+    conv = IO.read_converter(_converter_artifact(tmp_path / "converter.parquet"))
     c = F.CampaignParams(road_load=c.road_load, fitted_map=c.fitted_map, sources=(), converter=conv)
     allison = load_sim_model("fmtv_allison_baseline")
     p = c.apply(allison.params(), transmission=allison.parts.transmission.name)
@@ -218,9 +219,9 @@ def test_a_converter_curve_the_simulator_cannot_take_is_refused_with_the_file(tm
                        ("tr", {"tr": np.array([1.9, 1.6, 1.3, 0.9, 1.0])})):
         path = _converter_artifact(tmp_path / f"{name}.parquet", **over)
         with pytest.raises(InputDataError, match=f"{name}.parquet.*cannot be simulated"):
-            F.read_converter(path)
+            IO.read_converter(path)
     with pytest.raises(InputDataError, match="names no transmission"):
-        F.read_converter(_converter_artifact(tmp_path / "none.parquet", transmission=""))
+        IO.read_converter(_converter_artifact(tmp_path / "none.parquet", transmission=""))
 
 
 def _timed_schedule(path, timing, transmission="allison_3700sp"):
@@ -237,7 +238,7 @@ def test_the_measured_shift_timing_goes_to_its_gearbox_and_the_idle_to_every_mod
     torque (``idle_set_point_rpm``: above the standing speed by the governor's share of its band)."""
     _roadload(tmp_path / "roadload.parquet")
     c = _campaign(tmp_path)
-    timing = F.read_shift_timing(_timed_schedule(tmp_path / "shift_schedule.parquet",
+    timing = IO.read_shift_timing(_timed_schedule(tmp_path / "shift_schedule.parquet",
                                                     {"delay_s": 0.3, "duration_s": 0.75, "decode_lag_s": 0.05}))
     fm = F.FittedMap(**{**c.fitted_map.__dict__, "idle_speed_rpm": 712.0, "idle_torque_nm": 120.0})
     c = F.CampaignParams(road_load=c.road_load, fitted_map=fm, sources=(), shift_timing=timing)
@@ -259,5 +260,5 @@ def test_a_shift_timing_that_is_not_two_times_is_refused_and_none_is_no_timing(t
     for name, timing in (("neg", {"delay_s": -0.1, "duration_s": 0.6}), ("str", {"delay_s": "x", "duration_s": 0.6}),
                          ("zero", {"delay_s": 0.1, "duration_s": 0.0})):
         with pytest.raises(InputDataError, match=f"{name}.parquet.*not a delay and a duration"):
-            F.read_shift_timing(_timed_schedule(tmp_path / f"{name}.parquet", timing))
-    assert F.read_shift_timing(_timed_schedule(tmp_path / "none.parquet", None)) is None
+            IO.read_shift_timing(_timed_schedule(tmp_path / f"{name}.parquet", timing))
+    assert IO.read_shift_timing(_timed_schedule(tmp_path / "none.parquet", None)) is None

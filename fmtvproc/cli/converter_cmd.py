@@ -15,8 +15,8 @@ from fmtvproc.cli.inputs import stage_inputs
 from fmtvproc.cli.output import OPTIONS, FileErrors, emit
 from fmtvproc.config import load_engine, load_transmission, load_vehicle
 from fmtvproc.errors import FmtvprocError, InputDataError, NoResultError, UsageError
+from fmtvproc.fitted_io import read_road_load
 from fmtvproc.paths import campaign_paths
-from fmtvproc.sim.fitted import read_road_load
 
 CURVE_UNITS = {"sr": "1", "tr": "1", "tr_se": "1", "config_tr": "1", "k_factor_rpm_per_sqrt_nm": "rpm/sqrt(N*m)",
                "k_factor_se_rpm_per_sqrt_nm": "rpm/sqrt(N*m)", "config_k_factor_rpm_per_sqrt_nm": "rpm/sqrt(N*m)"}

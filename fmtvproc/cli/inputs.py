@@ -127,7 +127,7 @@ def fitted_inputs(params_dir: Path, fitted: bool, *, converter: bool = True
     measured schedule is a warning, not an error."""
     from fmtvproc import artifacts
     from fmtvproc.config import load_transmission
-    from fmtvproc.sim.fitted import read_campaign_params, schedule_from_artifact
+    from fmtvproc.fitted_io import read_campaign_params, schedule_from_artifact
 
     campaign = read_campaign_params(params_dir, converter=converter) if fitted else None
     sources = list(campaign.sources) if campaign else []
@@ -148,7 +148,7 @@ def fitted_inputs(params_dir: Path, fitted: bool, *, converter: bool = True
 def correlated_inputs(campaign: CampaignParams | None, gap_dir: Path, correlated: bool) -> CampaignParams | None:
     """The fitted parameters with the gap stage's accepted vehicle effects when ``correlated`` (a missing gap
     result is a warning: the fitted model runs uncorrelated)."""
-    from fmtvproc.sim.fitted import read_correlation
+    from fmtvproc.fitted_io import read_correlation
 
     if not correlated or campaign is None:
         return campaign
