@@ -1,4 +1,4 @@
-"""Artifact I/O (DESIGN.md §1): Parquet tables with units, provenance and schema metadata.
+"""Artifact I/O (docs/contract.md §1): Parquet tables with units, provenance and schema metadata.
 
 Writes are atomic (a temporary file in the target folder, flushed, then renamed over the target) and
 deterministic (the same table and metadata give byte-identical files). Reads check the schema name and the
@@ -69,7 +69,7 @@ def _json(obj) -> str:
 
 
 def units_for(columns: Iterable[str], overrides: Mapping[str, str] | None = None) -> dict[str, str]:
-    """Units of the columns from their names (DESIGN.md §6), with explicit overrides.
+    """Units of the columns from their names (docs/contract.md §6), with explicit overrides.
 
     Raises ArtifactError for a column that looks physical but has no unit suffix and no override."""
     overrides = dict(overrides or {})
@@ -77,7 +77,7 @@ def units_for(columns: Iterable[str], overrides: Mapping[str, str] | None = None
     for col in columns:
         unit = overrides.get(col, unit_of(col))
         if unit is None:
-            raise ArtifactError(f"column '{col}' looks physical but has no unit suffix (DESIGN.md §6)",
+            raise ArtifactError(f"column '{col}' looks physical but has no unit suffix (docs/contract.md §6)",
                                 hint="rename it with its unit suffix, e.g. _kph, _nm, _s")
         units[col] = unit
     return units

@@ -1,4 +1,4 @@
-"""Atomic file writes (DESIGN.md §1): a temporary file beside the target, flushed to disk, then renamed over it,
+"""Atomic file writes (docs/contract.md §1): a temporary file beside the target, flushed to disk, then renamed over it,
 so a failed step never leaves a half-written file and the previous one stays intact."""
 
 from __future__ import annotations

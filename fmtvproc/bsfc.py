@@ -12,7 +12,7 @@ Steps, as in the study:
 4. drop % torque below ``min_torque_pct`` (10 %: deceleration, fuel meter near zero; 51,950 rows, 41 %);
 5. drop vehicle speed at or above ``max_speed_kph`` (90 km/h: the speed limiter; 47,774 rows, 37.5 %);
 6. ordinary least squares of the fuel-METER rate [kg/h], its first-order lag compensated (below), on the nine
-   terms 1, N, N², T, T², N·T, N·T², N²·T, N²·T² (N engine speed [rpm], T brake torque [N·m], DESIGN.md §3)
+   terms 1, N, N², T, T², N·T, N·T², N²·T, N²·T² (N engine speed [rpm], T brake torque [N·m], docs/contract.md §3)
    (:func:`fit_fuel_rate`), then the grid (:func:`build_map`).
 
 The fuel meter lags the engine (study §4.4: the reason for step 3). Its time constant is estimated from the data,
@@ -82,7 +82,7 @@ TORQUE_RATE_MAX_PCT_PER_S = 4.9
 MIN_TORQUE_PCT = 10.0
 #: [km/h] step 5: at and above this speed the speed limiter upsets torque and fuel (study §4.4 step 5)
 MAX_SPEED_KPH = 90.0
-#: [rpm], [N·m] the map grid (DESIGN.md §1 bsfc_map; the simulator's fuel-map grid)
+#: [rpm], [N·m] the map grid (docs/contract.md §1 bsfc_map; the simulator's fuel-map grid)
 SPEED_GRID_RPM = np.arange(600.0, 2601.0, 100.0)
 TORQUE_GRID_NM = np.arange(0.0, 1301.0, 50.0)
 #: number of top fitted nodes per speed the Willans line is fitted on
@@ -216,7 +216,7 @@ def _raw_transform() -> np.ndarray:
 def combine_tests(tables: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
     """Step 1: the decoded drive-cycle tables ``(test id, table)`` stacked, with ``test`` and ``order``
     (row number in the combined table, for the residual-vs-order plot). Raises InputDataError for a table
-    without a required channel (DESIGN.md §4), NoResultError when there is no table."""
+    without a required channel (docs/contract.md §4), NoResultError when there is no table."""
     if not tables:
         raise NoResultError("no drive-cycle table to fit the fuel map on", hint="decode the drive-cycle tests")
     parts = []

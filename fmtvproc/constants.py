@@ -1,4 +1,4 @@
-"""Physical and conversion constants, each with its source, in one place (DESIGN.md §7)."""
+"""Physical and conversion constants, each with its source, in one place (docs/contract.md §7)."""
 
 import math
 

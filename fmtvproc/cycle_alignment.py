@@ -26,7 +26,7 @@ from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
 from fmtvproc.constants import KPH_PER_MPH
 
-#: [s] the grid the alignment works on (decoded tables' time base, DESIGN.md §4)
+#: [s] the grid the alignment works on (decoded tables' time base, docs/contract.md §4)
 GRID_S = 0.1
 #: [km/h], [s] EPA driver tolerance (40 CFR 86.115-78)
 TOLERANCE_KPH = 2.0 * KPH_PER_MPH

@@ -1,4 +1,4 @@
-"""One exception hierarchy for the package (DESIGN.md §5).
+"""One exception hierarchy for the package (docs/contract.md §5).
 
 Every error the user can cause or fix derives from :class:`FmtvprocError`; the CLI catches it once at the top
 and prints ``error: <file>[:<line>]: <what is wrong> (<what to do>)`` with exit status 2 (bad input or usage)

@@ -19,7 +19,7 @@ fitted at standard conditions), the start position on the track from its first l
 
 Measures (residual = measured − model, each on its own samples):
 
-- ``torque`` [N·m], brake torque (DESIGN.md §3) while fuelled, moving, in the model's gear, not shifting, the
+- ``torque`` [N·m], brake torque (docs/contract.md §3) while fuelled, moving, in the model's gear, not shifting, the
   driveline closed (the kinematic solver's converter is quasi-static):
   load-type effects (grade, head wind, accessory, payload, rolling-resistance warm-up);
 - ``speed`` [km/h] against the dynamic run, moving: the speed limiter;

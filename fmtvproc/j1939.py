@@ -1,9 +1,9 @@
-"""J1939 decoding of CAN frames in bulk with a cantools database (DESIGN.md §3).
+"""J1939 decoding of CAN frames in bulk with a cantools database (docs/contract.md §3).
 
 A frame is matched to a database message by its parameter group number (PGN), never by the whole 29-bit
 identifier: the priority and the source address vary between vehicles, and for PDU1 PGNs (PDU format < 240) the
 PDU-specific byte is a destination address, not part of the PGN (SAE J1939-21, PDU formats). The source address
-is kept and one source is chosen per signal. Raw values outside the J1939 data ranges of DESIGN.md §3
+is kept and one source is chosen per signal. Raw values outside the J1939 data ranges of docs/contract.md §3
 (indicators, error, not available) never become numbers: they decode to NaN with a status code saying which, and
 a gear SPN's 0xFB decodes to the named state Park. Multi-packet messages broadcast with the transport protocol
 (TP.BAM, SAE J1939-21) are reassembled first, so that EC1's reference torque (SPN 544, bytes 20–21) decodes like
@@ -16,17 +16,17 @@ Layers, as in cantools: :func:`load_database` (path → file → parse, the only
 then pure functions on arrays: :func:`pgn_of`, :func:`reassemble_bam`, :func:`decode`.
 
 Status codes of a decoded sample (:class:`Status`), from the raw value r of an unsigned integer signal of n bits
-(SAE J1939-71 parameter ranges, as DESIGN.md §3 states them):
+(SAE J1939-71 parameter ranges, as docs/contract.md §3 states them):
 
 - n ≥ 8: the top byte t = r >> (n − 8) decides: t ≤ 0xFA data, 0xFB–0xFD indicator (or reserved), 0xFE error,
-  0xFF not available. For n = 8, 16, 32 this is r > 0xFA, 0xFAFF, 0xFAFFFFFF; DESIGN.md §3 states the 8- and
+  0xFF not available. For n = 8, 16, 32 this is r > 0xFA, 0xFAFF, 0xFAFFFFFF; docs/contract.md §3 states the 8- and
   16-bit rules, the other lengths ≥ 8 follow the same pattern (an assumption of ours). In a gear SPN (523, 524)
   0xFB is Park.
 - 2 ≤ n < 8: all ones is not available and all ones minus one is error (2-bit states: 2 error, 3 not available;
   4-bit: 14 error, 15 not available), except where an SPN defines those codes as data: SPN 899 engine torque mode
   uses 14 (1110b) as a mode (its J1939-71 description: "modes 0001b to 1110b indicate that there is either a
   torque request or the identified function is currently controlling the engine"), so only its 15 is not
-  available. The 2..7-bit rule beyond DESIGN.md's 2-bit states is an assumption of ours.
+  available. The 2..7-bit rule beyond docs/contract.md's 2-bit states is an assumption of ours.
 - n = 1, signed and floating-point signals: every raw value is data (J1939 has no reserved codes for them).
 """
 
@@ -52,7 +52,7 @@ if TYPE_CHECKING:  # cantools (and python-can, asammdf under it) load with the f
     import cantools
 
 # --------------------------------------------------------------------------------------------------------------
-# Constants (SAE J1939-21 data link layer, J1939-71 application layer, DESIGN.md §3)
+# Constants (SAE J1939-21 data link layer, J1939-71 application layer, docs/contract.md §3)
 
 #: PDU formats below this are PDU1: the PDU-specific byte is a destination address (SAE J1939-21).
 PDU2_MIN_PF = 240
@@ -97,11 +97,11 @@ class Status(IntEnum):
 
 @dataclass(frozen=True)
 class CanonicalSignal:
-    """One row of the J1939 signal table of DESIGN.md §3 (a decoded-table channel of §4).
+    """One row of the J1939 signal table of docs/contract.md §3 (a decoded-table channel of §4).
 
     start_bit and length_bits are Intel (little-endian) positions in the payload, bit 0 = least significant bit of
-    byte 1; physical value = scale × raw + offset in ``unit`` (units strings of DESIGN.md §6).
-    ``is_state``: a state (gear, lockup, mode), held and never interpolated on resampling (DESIGN.md §4).
+    byte 1; physical value = scale × raw + offset in ``unit`` (units strings of docs/contract.md §6).
+    ``is_state``: a state (gear, lockup, mode), held and never interpolated on resampling (docs/contract.md §4).
     """
 
     column: str
@@ -120,7 +120,7 @@ class CanonicalSignal:
         return CANONICAL_UNITS[self.column]
 
 
-#: DESIGN.md §3, row by row. EC1 "bytes 20–21" are start bit (20 − 1) × 8 = 152 of the reassembled message.
+#: docs/contract.md §3, row by row. EC1 "bytes 20–21" are start bit (20 − 1) × 8 = 152 of the reassembled message.
 CANONICAL_SIGNALS: tuple[CanonicalSignal, ...] = (
     CanonicalSignal("engine_speed_rpm", 61444, "EEC1", 190, 24, 16, 0.125, 0.0),
     CanonicalSignal("engine_torque_pct", 61444, "EEC1", 513, 16, 8, 1.0, -125.0),
@@ -210,7 +210,7 @@ class BitLayout:
 class SignalSpec:
     """A database signal as the decoder uses it.
 
-    key : the name in the decode result: the canonical column (DESIGN.md §4) when the signal is one of §3, else
+    key : the name in the decode result: the canonical column (docs/contract.md §4) when the signal is one of §3, else
         the DBC signal name (``MESSAGE.SIGNAL`` when several messages have a signal of that name).
     column : canonical column or None. spn : from the DBC's SPN attribute, or the §3 row it was matched to.
     unit : canonical unit string when mapped, else the DBC's unit ("" if none).
@@ -318,7 +318,7 @@ def load_database(ref: str | os.PathLike) -> J1939Database:
 
 
 def prepare_database(db: cantools.database.can.Database, *, path: str | None = None) -> J1939Database:
-    """Index a cantools database by PGN and map its signals to the canonical columns of DESIGN.md §4.
+    """Index a cantools database by PGN and map its signals to the canonical columns of docs/contract.md §4.
 
     A signal maps to a §3 row when its message has the row's PGN and its SPN attribute is the row's SPN; a signal
     without an SPN attribute maps when its message PGN, start bit and length are the row's (Intel byte order).
@@ -354,7 +354,8 @@ def prepare_database(db: cantools.database.can.Database, *, path: str | None = N
                 taken_columns.add(row.column)
                 if not (math.isclose(signal.scale, row.scale) and math.isclose(signal.offset, row.offset)):
                     notes.append(f"{message.name}.{signal.name} (SPN {row.spn}): scale/offset {signal.scale}/"
-                                 f"{signal.offset} differ from DESIGN.md §3 ({row.scale}/{row.offset}); DBC used")
+                                 f"{signal.offset} differ from docs/contract.md §3 ({row.scale}/{row.offset}); "
+                                 "DBC used")
             raw_specs.append(dict(message=message, signal=signal, pgn=pgn, spn=spn, row=row))
 
     name_count: dict[str, int] = {}
@@ -448,7 +449,7 @@ def _status_table(length_bits: int, spn: int | None) -> np.ndarray:
 def raw_status(raw: np.ndarray, length_bits: int, spn: int | None = None) -> np.ndarray:
     """Status codes (:class:`Status`, uint8) of raw values of an unsigned J1939 parameter of ``length_bits`` bits.
 
-    The rules of the module doc (SAE J1939-71 via DESIGN.md §3); ``spn`` selects Park for the gear SPNs
+    The rules of the module doc (SAE J1939-71 via docs/contract.md §3); ``spn`` selects Park for the gear SPNs
     (raw 0xFB, or top byte 0xFB for a longer gear parameter) and the SPN-specific data codes (SPN 899's 14).
     """
     raw = np.asarray(raw, dtype=np.uint64)
@@ -662,7 +663,7 @@ class SignalSeries:
 
 @dataclass(frozen=True, eq=False)
 class DecodedSignals(Mapping[str, SignalSeries]):
-    """Decoded signals by key (canonical column of DESIGN.md §4, else DBC signal name), in database order.
+    """Decoded signals by key (canonical column of docs/contract.md §4, else DBC signal name), in database order.
 
     Only signals with at least one sample from the chosen source are present. ``notes`` says why others are not,
     which source was chosen where several sent a PGN, and what the database load noted. ``bam`` is the TP.BAM

@@ -1,4 +1,4 @@
-"""Where a campaign's raw data and build artifacts live (DESIGN.md §1, §5).
+"""Where a campaign's raw data and build artifacts live (docs/contract.md §1, §5).
 
 A campaign is a folder of raw data with a manifest.toml; by name it is ``sample_logs/<name>``. Its artifacts go
 to ``build/<name>/``. With no ``--campaign`` the ``FMTVPROC_CAMPAIGN`` environment variable, and then the shipped

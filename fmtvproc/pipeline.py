@@ -1,9 +1,9 @@
-"""The whole-campaign pipeline as a graph of steps (DESIGN.md §1): what each step reads, what it writes, and the
+"""The whole-campaign pipeline as a graph of steps (docs/contract.md §1): what each step reads, what it writes, and the
 ``fmtvproc`` command that makes it.
 
 One graph drives both ways of running a campaign: ``make all`` includes it rendered as make rules
 (:func:`makefile`), and ``fmtvproc batch`` runs the same commands on dask (:mod:`fmtvproc.batch`). The same
-commands on the same inputs give the same bytes (DESIGN.md §1), so the two ways give the same artifacts.
+commands on the same inputs give the same bytes (docs/contract.md §1), so the two ways give the same artifacts.
 
 Every target is an artifact. A decode step per test: touching one recording re-decodes that test and then the
 stages that read it, nothing else. The parameter stages read the tests of their kind; ``converter`` (a gearbox
@@ -30,7 +30,7 @@ from fmtvproc.paths import CampaignPaths
 
 #: the cycle the study's models are simulated over by ``simulate`` (study §6.4, §7.2)
 SIMULATE_CYCLE = "ftp72"
-#: the tables each stage writes (DESIGN.md §1), in the stage's folder
+#: the tables each stage writes (docs/contract.md §1), in the stage's folder
 COASTDOWN_TABLES = ("roadload_runs", "roadload", "anemometer", "coastdown_check")
 BSFC_TABLES = ("bsfc_fit", "bsfc_map")
 SHIFTS_TABLES = ("shift_schedule", "shift_events")
@@ -48,7 +48,7 @@ class Step:
     """One command of a campaign's pipeline.
 
     name : unique within the campaign, ``<stage>`` or ``<stage>/<test or model>``.
-    stage : the DESIGN.md §5 command (``decode``, ``coastdown``, ...).
+    stage : the docs/contract.md §5 command (``decode``, ``coastdown``, ...).
     args : the ``fmtvproc`` arguments, global options first.
     inputs : files the command reads (raw data, configs, artifacts of earlier steps), as paths from the working
         folder.

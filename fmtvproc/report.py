@@ -1,5 +1,5 @@
-"""The campaign report (DESIGN.md §1, docs/report.md): the study's published figures beside this campaign's results,
-every figure of the build, and the provenance of all of it.
+"""The campaign report (docs/contract.md §1, docs/report.md): the study's published figures beside this campaign's
+results, every figure of the build, and the provenance of all of it.
 
 Pure: :func:`build_report` takes tables and metadata already read (:class:`ReportInputs`) and the study's figures
 (:class:`fmtvproc.config.report.StudyTables`) and returns a :class:`Report` of sections and formatted tables;

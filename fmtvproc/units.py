@@ -1,6 +1,6 @@
-"""Channel names and units (DESIGN.md §4 and §6).
+"""Channel names and units (docs/contract.md §4 and §6).
 
-A column's unit follows from its name: the canonical channels of DESIGN.md §4 have fixed units, every other
+A column's unit follows from its name: the canonical channels of docs/contract.md §4 have fixed units, every other
 physical column carries a unit suffix. Ratios, counts and states have no suffix and the unit "".
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import re
 
-#: canonical channel → unit string (DESIGN.md §4, units strings of §6)
+#: canonical channel → unit string (docs/contract.md §4, units strings of §6)
 CANONICAL_UNITS: dict[str, str] = {
     "time_s": "s", "vehicle_speed_kph": "km/h", "engine_speed_rpm": "rpm", "engine_torque_pct": "%",
     "friction_torque_pct": "%", "engine_torque_nm": "N*m", "demand_torque_pct": "%", "accel_pedal_pct": "%",
@@ -19,7 +19,7 @@ CANONICAL_UNITS: dict[str, str] = {
     "torque_mode": "", "output_shaft_speed_rpm": "rpm", "gear_ratio_actual": "", "reference_torque_nm": "N*m",
 }
 
-#: unit suffix → unit string (DESIGN.md §6); longest suffixes are tried first
+#: unit suffix → unit string (docs/contract.md §6); longest suffixes are tried first
 SUFFIX_UNITS: dict[str, str] = {
     "_s": "s", "_m": "m", "_km": "km", "_kph": "km/h", "_mps": "m/s", "_rpm": "rpm", "_nm": "N*m", "_n": "N",
     "_kw": "kW", "_kg": "kg", "_kgm2": "kg*m2", "_pct": "%", "_deg": "deg", "_c": "degC", "_kpa": "kPa",
@@ -33,7 +33,7 @@ _PHYSICAL_WORDS = re.compile(r"(speed|torque|fuel|pressure|temp|distance|mass|fo
 
 def unit_of(column: str) -> str | None:
     """Unit string of a column from its name, "" for a dimensionless one, None if it looks physical but has no
-    unit suffix (such a name breaks DESIGN.md §6)."""
+    unit suffix (such a name breaks docs/contract.md §6)."""
     if column in CANONICAL_UNITS:
         return CANONICAL_UNITS[column]
     for suffix in _SUFFIXES_LONGEST_FIRST:

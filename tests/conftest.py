@@ -1,4 +1,4 @@
-"""Shared fixtures: the study text (for independent expected values) and the DESIGN.md artifact checker."""
+"""Shared fixtures: the study text (for independent expected values) and the docs/contract.md artifact checker."""
 
 from __future__ import annotations
 

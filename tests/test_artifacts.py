@@ -1,4 +1,4 @@
-"""Artifact I/O (DESIGN.md §1): metadata the checker accepts, atomic and deterministic writes, strict reads."""
+"""Artifact I/O (docs/contract.md §1): metadata the checker accepts, atomic and deterministic writes, strict reads."""
 
 from __future__ import annotations
 

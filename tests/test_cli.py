@@ -1,4 +1,4 @@
-"""The CLI: help and version, exit status policy and the one-line error format of DESIGN.md §5."""
+"""The CLI: help and version, exit status policy and the one-line error format of docs/contract.md §5."""
 
 from __future__ import annotations
 

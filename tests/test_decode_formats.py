@@ -2,7 +2,7 @@
 of the same frames (issue: "For each format, decoded values equal a cantools per-frame reference decode").
 
 The frames are a minute of the emulator's bus; each format writes and reads them back; the reference decodes the
-original frames one by one with cantools ``Message.decode`` and applies the J1939 ranges of DESIGN.md §3."""
+original frames one by one with cantools ``Message.decode`` and applies the J1939 ranges of docs/contract.md §3."""
 
 from __future__ import annotations
 

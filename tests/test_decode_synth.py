@@ -15,7 +15,7 @@ from fmtvproc.synth import campaign as C
 from fmtvproc.synth import truth as T
 from fmtvproc.synth.write import lapdaq_text
 
-#: half an LSB of each SPN (DESIGN.md §3 scales) plus float round-off
+#: half an LSB of each SPN (docs/contract.md §3 scales) plus float round-off
 HALF_LSB = {"engine_speed_rpm": 0.0625, "vehicle_speed_kph": 0.5 / 256, "accel_pedal_pct": 0.2,
             "fuel_rate_lph": 0.025, "engine_torque_pct": 0.5, "friction_torque_pct": 0.5,
             "output_shaft_speed_rpm": 0.0625}

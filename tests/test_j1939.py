@@ -1,8 +1,8 @@
 """J1939 decoding (fmtvproc.j1939): PGN matching, validity ranges, source choice, TP.BAM, real CANedge logs.
 
-Expected values come from: cantools decoding frame by frame (an independent decoder) with the DESIGN.md §3
-validity rule written out here again; cantools.j1939 for identifiers; the DESIGN.md §3 table parsed from the
-shared DESIGN.md; hand-built frames whose raw bytes are chosen in the test; and, for the real recordings,
+Expected values come from: cantools decoding frame by frame (an independent decoder) with the docs/contract.md §3
+validity rule written out here again; cantools.j1939 for identifiers; the docs/contract.md §3 table parsed from the
+shared docs/contract.md; hand-built frames whose raw bytes are chosen in the test; and, for the real recordings,
 shared/data/README.md ("engine idling ~650 rpm, fuel 2.45-2.85 L/h"; which sources send which PGN) with the
 recordings read by asammdf, not by the project's readers.
 """
@@ -16,7 +16,7 @@ import cantools
 import numpy as np
 import pytest
 from cantools import j1939 as cj
-from conftest import CAN_DATA, REPO, shared_dir
+from conftest import CAN_DATA, REPO
 
 from fmtvproc import j1939
 from fmtvproc.canlog.frames import FrameArrays
@@ -100,15 +100,12 @@ def test_11_bit_frames_never_match(db):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# The DBC against DESIGN.md §3
+# The DBC against docs/contract.md §3
 
 
 def design_table():
-    """Rows of the DESIGN.md §3 table: column, pgn, spn, start bit, length, scale, offset."""
-    design = shared_dir() / "DESIGN.md"
-    if not design.is_file():
-        pytest.skip(f"{design} not found (set FMTVPROC_SHARED)")
-    text = design.read_text(encoding="utf-8").split("## 3.")[1].split("## 4.")[0]
+    """Rows of the docs/contract.md §3 table: column, pgn, spn, start bit, length, scale, offset."""
+    text = (REPO / "docs" / "contract.md").read_text(encoding="utf-8").split("## 3.")[1].split("## 4.")[0]
     rows = []
     for line in text.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
@@ -124,7 +121,7 @@ def design_table():
         scale_text, offset_text = (x.strip().replace("\u2212", "-") for x in cells[4].split(","))
         num, _, den = scale_text.partition("/")
         rows.append((column, pgn, spn, start, length, float(num) / float(den or 1), float(offset_text)))
-    assert len(rows) == 17, "DESIGN.md §3 table changed shape"
+    assert len(rows) == 17, "docs/contract.md §3 table changed shape"
     return rows
 
 
@@ -149,7 +146,7 @@ def test_dbc_and_canonical_table_follow_design_section_3(db):
 def test_dbc_header_states_its_source():
     text = DBC.read_text(encoding="utf-8")
     header = re.search(r'^CM_ "([^"]*)";', text, re.M).group(1)
-    assert "SAE J1939-71" in header and "DESIGN.md" in header and "not copied" in header
+    assert "SAE J1939-71" in header and "docs/contract.md" in header and "not copied" in header
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -157,7 +154,7 @@ def test_dbc_header_states_its_source():
 
 
 def reference_status(raw: int, length: int, spn: int | None) -> str:
-    """DESIGN.md §3 written out: 0xFA / 0xFAFF the last data values, 2-bit 2 error / 3 not available; SPN 899
+    """docs/contract.md §3 written out: 0xFA / 0xFAFF the last data values, 2-bit 2 error / 3 not available; SPN 899
     (4 bits) 15 not available (14 is the mode "other", J1939-71 SPN 899: modes 0001b-1110b); gear 0xFB Park."""
     if length == 8:
         return "park" if (spn in (523, 524) and raw == 0xFB) else ("valid" if raw <= 0xFA else "invalid")
@@ -297,7 +294,7 @@ def test_not_available_and_error_are_missing_not_numbers(db):
     ccvs = [(make_id(65265, 0), [0xFF, lo, hi, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF])
             for lo, hi in ((0xFF, 0xFF), (0x00, 0xFE), (0x00, 0xFB), (0xFF, 0xFA), (0x00, 0x32))]
     raw_cantools = db.db.get_message_by_name("CCVS").decode(bytes(ccvs[0][1]))["WheelBasedVehicleSpeed"]
-    assert raw_cantools == pytest.approx(255.996, abs=1e-3)  # cantools alone: a number (DESIGN.md §3)
+    assert raw_cantools == pytest.approx(255.996, abs=1e-3)  # cantools alone: a number (docs/contract.md §3)
     got = j1939.decode(frames_of(ccvs), db)["vehicle_speed_kph"]
     S = j1939.Status
     assert got.status.tolist() == [S.NOT_AVAILABLE, S.ERROR, S.INDICATOR, S.VALID, S.VALID]

@@ -4,7 +4,7 @@ dask, and the cross-campaign query of the README.
 The dependency tests run real GNU make on the real rules with a stand-in for fmtvproc that only touches each
 step's outputs (and logs the step), so what is rerun after touching a file is make's answer on our rules, in
 seconds. The end-to-end test runs the real pipeline twice, by make and by a 2-worker dask LocalCluster, on the
-shipped sample campaign, and compares every artifact byte for byte (DESIGN.md §1: same inputs, same bytes).
+shipped sample campaign, and compares every artifact byte for byte (docs/contract.md §1: same inputs, same bytes).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Units follow from names (DESIGN.md §4, §6)."""
+"""Units follow from names (docs/contract.md §4, §6)."""
 
 import pytest
 

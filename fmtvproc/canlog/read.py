@@ -1,4 +1,5 @@
-"""Reading and writing CAN logs in bulk: the public API of the CAN log layer (DESIGN.md §2) and its shared machinery.
+"""Reading and writing CAN logs in bulk: the public API of the CAN log layer (docs/contract.md §2) and its
+shared machinery.
 
 Public API
 ----------

@@ -1,4 +1,4 @@
-"""Which CAN log format a file is, by suffix (DESIGN.md §2), and where its reader and writer are.
+"""Which CAN log format a file is, by suffix (docs/contract.md §2), and where its reader and writer are.
 
 | format          | suffixes                 | content                                                    |
 |-----------------|--------------------------|------------------------------------------------------------|

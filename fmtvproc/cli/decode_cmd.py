@@ -50,7 +50,7 @@ def _write_csv(table, path: Path) -> None:
 
 
 def _report_reading(path: Path, report) -> None:
-    """Warn about what the reader skipped or found out of order (DESIGN.md §5: never silently)."""
+    """Warn about what the reader skipped or found out of order (docs/contract.md §5: never silently)."""
     for note in report.notes:
         warn(f"{path.name}: {note}")
     if report.bad_lines_skipped:
@@ -117,8 +117,8 @@ def decode(
     all_signals: Annotated[bool, typer.Option("--all-signals", help="CAN log files: every message of the DBC to "
                                               "its own table, <out>/signals/<file>/<message>.parquet")] = False,
 ):
-    """Decode J1939 CAN logs, LapDAQ channels and weather into the decoded tables of DESIGN.md §4, 10 Hz by default,
-    and split coast-down recordings into runs (build/<campaign>/decoded/, runs/)."""
+    """Decode J1939 CAN logs, LapDAQ channels and weather into the decoded tables of docs/contract.md §4, 10 Hz by
+    default, and split coast-down recordings into runs (build/<campaign>/decoded/, runs/)."""
     from fmtvproc.canlog.read import ReadReport
     from fmtvproc.decode.stream import StreamCounts, decoded_chunks
 

@@ -114,7 +114,7 @@ _BARS = Bars()
 
 def progress(item) -> None:
     """A long step's progress, a line or a counted step (``fmtvproc.progress``): on a terminal only, never in
-    batch or with --json (DESIGN.md §5)."""
+    batch or with --json (docs/contract.md §5)."""
     if not OPTIONS.json and sys.stderr.isatty():
         _BARS(item)
 

@@ -103,7 +103,7 @@ def _manifest(path: Path | None) -> tuple[tuple[dict, ...], tuple[R.FileHash, ..
             from exc
     tests = data.get("test", [])
     if not isinstance(tests, list) or not all(isinstance(t, dict) for t in tests):
-        raise InputDataError("key 'test' must be an array of tables", path=path, hint="see DESIGN.md §2")
+        raise InputDataError("key 'test' must be an array of tables", path=path, hint="see docs/contract.md §2")
     folder = path.parent
     names = {"manifest.toml" if path.name == "manifest.toml" else path.name}
     campaign = data.get("campaign") if isinstance(data.get("campaign"), dict) else {}

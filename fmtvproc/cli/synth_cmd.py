@@ -34,7 +34,7 @@ def synth(
     summary_only: Annotated[bool, typer.Option("--summary", help="only compute and print the summary")] = False,
 ):
     """Emulate the proving ground (truth truck, sensors, CAN bus, logger) and write a raw campaign in the
-    DESIGN.md §2 formats with its truth.toml (for tests only)."""
+    docs/contract.md §2 formats with its truth.toml (for tests only)."""
     overrides = _effects(effect)
     if not summary_only and out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise UsageError("exists and is not an empty folder", path=out_dir,

@@ -2,7 +2,7 @@
 
 A map comes from a TOML config under ``configs/fuel_maps/`` (a ``[grid]`` table with ``speed_rpm``,
 ``torque_nm`` and ``fuel_kgph``, one row per speed) or from a ``bsfc_map`` artifact in long format (columns
-``engine_speed_rpm, engine_torque_nm, fuel_kgph``, DESIGN.md §1). Either way the grid is checked: both axes
+``engine_speed_rpm, engine_torque_nm, fuel_kgph``, docs/contract.md §1). Either way the grid is checked: both axes
 strictly increasing, torque starting at 0 (zero brake torque), fuel rates finite, >= 0 and non-decreasing in
 torque at every speed.
 """

@@ -1,1 +1,2 @@
-"""The decode stage: raw recordings (CAN logs, LapDAQ channels, weather) into the decoded tables of DESIGN.md §4."""
+"""The decode stage: raw recordings (CAN logs, LapDAQ channels, weather) into the decoded tables of
+docs/contract.md §4."""

@@ -1,4 +1,4 @@
-"""The common time base (DESIGN.md §4): resampling, and the CAN-to-LapDAQ clock offset (DESIGN.md §2).
+"""The common time base (docs/contract.md §4): resampling, and the CAN-to-LapDAQ clock offset (docs/contract.md §2).
 
 Continuous channels are interpolated, states held; a channel reads missing where its source is silent for more
 than ``max_gap_s``. The clock offset is found by matching CCVS wheel speed to d(LapDist)/dt: the shift that

@@ -1,4 +1,4 @@
-"""LapDAQ exports (DESIGN.md §2): analog channels at 10 Hz with ``# key: value`` metadata lines.
+"""LapDAQ exports (docs/contract.md §2): analog channels at 10 Hz with ``# key: value`` metadata lines.
 
 Conversions (study §4.3): cup anemometer 1.25 mph per Hz, threshold 1.2 mph (below it the cups stand still and
 the relative wind reads 0); wind vane 0-5 V over 0-355 deg with a ~5 deg dead band at the end, mounted with the

@@ -1,4 +1,4 @@
-"""The campaign manifest (DESIGN.md §2): the campaign's vehicle, DBC and track, and its tests."""
+"""The campaign manifest (docs/contract.md §2): the campaign's vehicle, DBC and track, and its tests."""
 
 from __future__ import annotations
 
@@ -92,7 +92,7 @@ def load_manifest(path: str | Path) -> Manifest:
 
     campaign = data.get("campaign")
     if not isinstance(campaign, dict):
-        raise InputDataError("no [campaign] table", path=path, hint="see DESIGN.md §2 for the manifest layout")
+        raise InputDataError("no [campaign] table", path=path, hint="see docs/contract.md §2 for the manifest layout")
     installation = data.get("installation", {})
     vane = installation.get("vane_offset_deg", 180.0) if isinstance(installation, dict) else 180.0
     if isinstance(vane, bool) or not isinstance(vane, int | float) or not math.isfinite(vane):

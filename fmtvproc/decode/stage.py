@@ -1,4 +1,4 @@
-"""Decode one test: CAN log, LapDAQ and weather into a decoded table on a common time base (DESIGN.md §2-§4).
+"""Decode one test: CAN log, LapDAQ and weather into a decoded table on a common time base (docs/contract.md §2-§4).
 
 Pure computation on what the readers return; the CLI (``fmtvproc decode``) does the reading and writing.
 """
@@ -18,7 +18,7 @@ from fmtvproc.decode.lapdaq import LapdaqRecord, travelled_m
 from fmtvproc.errors import InputDataError, NoResultError
 from fmtvproc.j1939 import DecodedSignals
 
-#: a disagreement between the stated start and the estimated clock offset above this is reported (DESIGN.md §2)
+#: a disagreement between the stated start and the estimated clock offset above this is reported (docs/contract.md §2)
 OFFSET_REPORT_S = 1.0
 #: [km/h] rms mismatch of wheel speed against d(LapDist)/dt above which the pairing of the files is in doubt
 POOR_MATCH_KPH = 3.0
@@ -35,7 +35,7 @@ STAGE_CHANNELS = {
     "gear_current": ("61445 ETC2", "shifts, gap"),
     "fuel_rate_lph": ("65266 LFE", "economy (ECU fuel), gap"),
 }
-#: decoded but not written: SPN 899 torque mode is optional in DESIGN.md §3, and the artifact checker of
+#: decoded but not written: SPN 899 torque mode is optional in docs/contract.md §3, and the artifact checker of
 #: shared/tools refuses its name (it looks physical without a unit suffix); its states go to the metadata
 NOT_IN_TABLE = frozenset({"torque_mode"})
 
@@ -174,7 +174,7 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
             t_max = max(t_max, float(s.time_s.max()))
         if frames_epoch is None:
             frames_epoch = bool(decoded.epoch)
-        if shift is None and chunk:  # CAN time relative to the test start (DESIGN.md §2)
+        if shift is None and chunk:  # CAN time relative to the test start (docs/contract.md §2)
             first_s = min(float(s.time_s.min()) for _, s in chunk)
             if lapdaq is not None:  # the LapDAQ record defines the test: epoch logs against its start_utc,
                 shift = start_epoch_s if frames_epoch and start_epoch_s is not None else 0.0  # relative ones at it
@@ -230,9 +230,9 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
 def finish_table(table: pd.DataFrame, sources: dict, *, engine: EngineConfig, lapdaq: LapdaqRecord | None,
                  lap_length_m: float) -> None:
     """Add the derived and LapDAQ channels to a table of resampled CAN channels (in place): brake torque per
-    DESIGN.md §3, and the LapDAQ's wind, fuel flow, lap distance and grade on the same time base."""
+    docs/contract.md §3, and the LapDAQ's wind, fuel flow, lap distance and grade on the same time base."""
     grid = table["time_s"].to_numpy()
-    # brake torque (DESIGN.md §3): (SPN 513 - SPN 514) / 100 x reference torque
+    # brake torque (docs/contract.md §3): (SPN 513 - SPN 514) / 100 x reference torque
     reference, ref_source = _reference_torque(table, engine)
     table.pop("reference_torque_nm") if "reference_torque_nm" in table else None
     if "engine_torque_pct" in table:

@@ -1,4 +1,4 @@
-"""Weather station files (DESIGN.md §2, 0.1 Hz): read, and average over a test (study §4.5)."""
+"""Weather station files (docs/contract.md §2, 0.1 Hz): read, and average over a test (study §4.5)."""
 
 from __future__ import annotations
 

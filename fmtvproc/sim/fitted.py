@@ -1,6 +1,6 @@
 """The analysis model from a campaign's fitted parameters, and draws of their uncertainty.
 
-The parameter stages write (DESIGN.md §1, ``build/<campaign>/params/``): the still-air road load at standard
+The parameter stages write (docs/contract.md §1, ``build/<campaign>/params/``): the still-air road load at standard
 conditions (``roadload.parquet``, coastdown stage, the row marked ``selected``), the fuel map (``bsfc_map.parquet``
 with its regression in ``bsfc_fit.parquet``, bsfc stage) and the measured shift schedule
 (``shift_schedule.parquet``, shifts stage), and the torque converter's curve (``converter.parquet``, converter

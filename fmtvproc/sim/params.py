@@ -33,7 +33,7 @@ BRAKE_CAPACITY_G = 0.6
 #: [rpm] idle-governor proportional band: full fuel this far below idle speed (assumed).
 IDLE_GOVERNOR_BAND_RPM = 50.0
 
-#: [s] output sample period of a simulated trace (DESIGN.md §4: 10 Hz)
+#: [s] output sample period of a simulated trace (docs/contract.md §4: 10 Hz)
 OUTPUT_PERIOD_S = 0.1
 
 

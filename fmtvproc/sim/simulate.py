@@ -1,4 +1,4 @@
-"""Run the vehicle model over a drive cycle and return a trace on the DESIGN.md §4 schema (study §5, §6.3-6.4).
+"""Run the vehicle model over a drive cycle and return a trace on the docs/contract.md §4 schema (study §5, §6.3-6.4).
 
 ``simulate_cycle`` packs the parameter set for the compiled solver (``fmtvproc.sim.kernel``), runs it at the
 internal time step, and returns a 10 Hz table with the decoded tables' channel names plus model-only channels
@@ -85,7 +85,7 @@ def target_trace(cycle: DriveCycle, dt_s: float) -> np.ndarray:
 
 
 def trace_columns(p: SimParams, raw: np.ndarray) -> dict[str, np.ndarray]:
-    """The solver output as DESIGN.md §4 channels (canonical names and units) plus model channels, one array
+    """The solver output as docs/contract.md §4 channels (canonical names and units) plus model channels, one array
     each: what a caller running the solver thousands of times reads (the gap) without building a table."""
     torque = raw[:, K.C_TORQUE]
     friction = raw[:, K.C_FRICTION]
@@ -96,7 +96,7 @@ def trace_columns(p: SimParams, raw: np.ndarray) -> dict[str, np.ndarray]:
         "target_speed_kph": raw[:, K.C_TARGET],
         "engine_speed_rpm": raw[:, K.C_RPM],
         "engine_torque_nm": torque,
-        # SPN 513 is indicated torque: brake + friction, in % of the reference torque (DESIGN.md §3)
+        # SPN 513 is indicated torque: brake + friction, in % of the reference torque (docs/contract.md §3)
         "engine_torque_pct": 100.0 * (torque + friction) / p.reference_torque_nm,
         "friction_torque_pct": 100.0 * friction / p.reference_torque_nm,
         "accel_pedal_pct": raw[:, K.C_PEDAL],
@@ -117,7 +117,7 @@ def trace_columns(p: SimParams, raw: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:
-    """The solver output as a DESIGN.md §4 table (:func:`trace_columns`)."""
+    """The solver output as a docs/contract.md §4 table (:func:`trace_columns`)."""
     return pd.DataFrame(trace_columns(p, raw))
 
 
@@ -131,7 +131,7 @@ ENERGY_CHANNELS = {
 
 @dataclass(frozen=True, eq=False)
 class SimResult:
-    """A simulated trace (DESIGN.md §4 names) and its energy book: cumulative work of the engine and of every
+    """A simulated trace (docs/contract.md §4 names) and its energy book: cumulative work of the engine and of every
     loss, and the kinetic energies, in J at each output sample (columns named as ``ENERGY_CHANNELS``)."""
 
     table: pd.DataFrame

@@ -1,6 +1,6 @@
-"""The emulated J1939 bus: traces become frames at the real broadcast rates (DESIGN.md §3, issue figures).
+"""The emulated J1939 bus: traces become frames at the real broadcast rates (docs/contract.md §3, issue figures).
 
-Signals are encoded here, independently of the decoder, from the layout of DESIGN.md §3 (start bit, length,
+Signals are encoded here, independently of the decoder, from the layout of docs/contract.md §3 (start bit, length,
 scale, offset; Intel byte order), quantized like an ECU would, clipped into the valid data range. Each message
 gets its broadcast period with a little jitter, a few frames are dropped, other traffic and "not available"
 copies from other source addresses are mixed in, and EC1 (reference torque) goes out by TP.BAM every 5 s.
@@ -14,7 +14,7 @@ import numpy as np
 
 from fmtvproc.canlog.frames import FrameArrays
 
-# (canonical channel, start bit, length, scale, offset) per PGN, DESIGN.md §3
+# (canonical channel, start bit, length, scale, offset) per PGN, docs/contract.md §3
 LAYOUT = {
     61444: [("torque_mode", 0, 4, 1.0, 0.0), ("demand_torque_pct", 8, 8, 1.0, -125.0),
             ("engine_torque_pct", 16, 8, 1.0, -125.0), ("engine_speed_rpm", 24, 16, 0.125, 0.0)],

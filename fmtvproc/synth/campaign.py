@@ -90,7 +90,7 @@ def truth_params(truth: T.Truth, day: T.Day, *, drive_day: bool, start_lap_m: fl
 
 
 def bus_channels(p, table: pd.DataFrame) -> dict[str, np.ndarray]:
-    """The CAN signals of a 10 Hz trace (DESIGN.md §3 names). The current gear lags the selected one for the
+    """The CAN signals of a 10 Hz trace (docs/contract.md §3 names). The current gear lags the selected one for the
     duration of a shift (study §4.4: requested vs actual gear)."""
     gear = table["gear_selected"].to_numpy().astype(float)
     current = gear.copy()
@@ -121,7 +121,7 @@ def bus_channels(p, table: pd.DataFrame) -> dict[str, np.ndarray]:
 
 
 def _lapdaq(time_s, lap_m, fuel_kgph, vr, yaw, truth, rng, track) -> pd.DataFrame:
-    """The LapDAQ export (DESIGN.md §2): the wind sensor's readings of the free-stream relative wind."""
+    """The LapDAQ export (docs/contract.md §2): the wind sensor's readings of the free-stream relative wind."""
     hz, volts = wind_sensor(truth, vr, yaw, rng)
     return pd.DataFrame({"Time [s]": np.round(time_s, 3), "WindSpeed [Hz]": np.round(hz, 2),
                          "WindVane [V]": np.round(volts, 3), "FuelFlow [kg/h]": np.round(fuel_kgph, 3),
@@ -259,7 +259,7 @@ def _time_between(t, v, v_hi, v_lo):
 
 
 def weather_table(day: T.Day, start: datetime, end: datetime, rng) -> pd.DataFrame:
-    """The proving ground's station over a day's tests, 0.1 Hz (DESIGN.md §2)."""
+    """The proving ground's station over a day's tests, 0.1 Hz (docs/contract.md §2)."""
     n = int((end - start).total_seconds() // 10) + 1
     stamps = [start + timedelta(seconds=10 * i) for i in range(n)]
     wind, wdir = wind_series(day, n, 10.0, rng)

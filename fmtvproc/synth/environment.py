@@ -1,4 +1,4 @@
-"""Wind, track heading and the wind sensor of the emulator (study §4.3, §4.5; DESIGN.md §2 LapDAQ channels)."""
+"""Wind, track heading and the wind sensor of the emulator (study §4.3, §4.5; docs/contract.md §2 LapDAQ channels)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from fmtvproc.synth.truth import Day, Truth
 #: anemometer constant and threshold (study §4.3: 1.25 mph per Hz, threshold 1.2 mph)
 MPH_PER_HZ = 1.25
 THRESHOLD_MPH = 1.2
-#: wind vane: 0-5 V over 0-355 deg, dead band of the remaining 5 deg (study §4.3, DESIGN.md §2)
+#: wind vane: 0-5 V over 0-355 deg, dead band of the remaining 5 deg (study §4.3, docs/contract.md §2)
 VANE_SPAN_DEG = 355.0
 VANE_FULL_V = 5.0
 
@@ -35,7 +35,7 @@ def wind_series(day: Day, n: int, dt_s: float, rng) -> tuple[np.ndarray, np.ndar
 def relative_wind(speed_kph, heading, wind_mps, wind_from_deg) -> tuple[np.ndarray, np.ndarray]:
     """Free-stream relative wind speed [km/h] and yaw [deg, (-180, 180]] seen by the moving vehicle.
 
-    Yaw 0 is wind from straight ahead, positive clockwise seen from above (DESIGN.md §2)."""
+    Yaw 0 is wind from straight ahead, positive clockwise seen from above (docs/contract.md §2)."""
     v = np.asarray(speed_kph, float) / KPH_PER_MPS
     hv = np.radians(heading)
     # air velocity (blowing towards from+180) minus vehicle velocity, in (east, north) of the track frame

@@ -20,7 +20,7 @@ whose parameters differ from the configs' the way a real truck's do:
   neutral, show of the engine (its friction, accessories and losses) in a campaign that has them.
 
 Hidden effects (``HIDDEN``) are the truck's own physics switched on; ``OUTSIDE`` are effects the gap's library
-has no candidate for. The tables carry the decoded channels (DESIGN.md §3 names and resolutions: SPN 513/514
+has no candidate for. The tables carry the decoded channels (docs/contract.md §3 names and resolutions: SPN 513/514
 in 1 % of the reference torque, speed in 1/256 km/h, engine speed 0.125 rpm, pedal 0.4 %, the ECU fuel rate
 in 0.05 L/h, the meter with 0.05 kg/h noise), time from the log's start. No CAN encoding: the shipped campaign
 covers that path end to end.

@@ -65,7 +65,7 @@ class Truth:
     anemometer_speed_factor: float = 1.0  # indicated / free-stream relative wind speed
     anemometer_angle_factor: float = 1.0  # indicated / free-stream yaw
     anemometer_angle_offset_deg: float = 0.0
-    vane_offset_deg: float = 180.0  # vane angle = wind direction + 180 (dead band aft), DESIGN.md §2
+    vane_offset_deg: float = 180.0  # vane angle = wind direction + 180 (dead band aft), docs/contract.md §2
     fuel_meter_lag_s: float = 1.5
     # drive-cycle days only. Study §4.4 saw "a limit strategy" above 90 km/h; the truth's limit is lower, so that
     # the truck falls behind the FTP-72 between 200 and 300 s near 90 km/h, where the study's model used 114 g more

@@ -1,4 +1,4 @@
-"""Write a synthetic campaign folder (DESIGN.md §2): manifest.toml, CAN logs, LapDAQ CSVs, weather CSVs and
+"""Write a synthetic campaign folder (docs/contract.md §2): manifest.toml, CAN logs, LapDAQ CSVs, weather CSVs and
 truth.toml. Every file is written atomically; the same seed and options give the same files."""
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def write_campaign(out_dir: Path, truth, recordings, *, name: str = "fmtv_m1078_
     manifest = {"campaign": {"name": name, "vehicle": "fmtv_m1078_a1r", "dbc": "fmtv_j1939", "track": "apg_oval",
                              "note": "synthetic campaign written by fmtvproc synth; see truth.toml (tests only)"},
                 "test": tests}
-    _atomic_text(out_dir / "manifest.toml", dumps(manifest, "fmtvproc campaign manifest (DESIGN.md §2)"))
+    _atomic_text(out_dir / "manifest.toml", dumps(manifest, "fmtvproc campaign manifest (docs/contract.md §2)"))
     summary = campaign_summary(truth, recordings)
     truth_doc = {"truth": truth.as_dict(), "summary": summary,
                  "tests": [{"id": r.test_id, "clock_offset_s": r.clock_offset_s, "start_lap_m": r.start_lap_m,
