@@ -231,12 +231,16 @@ def comparison(title: str, rows: Sequence[Row], note: str = "", collapsed: bool 
     has_note = any(r.note for r in rows)
     columns = ("quantity", "unit", "this campaign", "study", "difference (campaign − study)", "study source")
     columns += ("note",) if has_note else ()
-    out = []
+    out, sources = [], {}
     for r in rows:
         source = r.study.source if isinstance(r.study, StudyValue) else ""
+        mark = f"[{sources.setdefault(source, len(sources) + 1)}]" if source else DASH
         cells = (r.quantity, r.unit, fmt(r.campaign, r.decimals), fmt_study(r.study, r.decimals),
-                 _difference(r.campaign, r.study, r.decimals, r.unit) if r.compare else DASH, source or DASH)
+                 _difference(r.campaign, r.study, r.decimals, r.unit) if r.compare else DASH, mark)
         out.append(cells + ((r.note,) if has_note else ()))
+    # each source once, under the table (a long study citation repeated in every row hid the numbers)
+    listed = "Sources: " + "; ".join(f"[{k}] {src}" for src, k in sources.items()) + "." if sources else ""
+    note = " ".join(x for x in (note, listed) if x)
     return Table(title=title, columns=columns, rows=tuple(out), note=note, collapsed=collapsed)
 
 

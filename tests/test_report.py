@@ -195,6 +195,17 @@ def _row(page: str, quantity: str) -> list[str]:
     return [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", m.group(1))]
 
 
+def _source(page: str, quantity: str) -> str:
+    """The study source of a comparison row: its footnote mark resolved in the "Sources:" note under its table."""
+    mark = _row(page, quantity)[4]
+    assert re.fullmatch(r"\[\d+\]", mark), mark
+    at = re.search(r"<tr><td>" + re.escape(quantity) + r"</td>", page).end()
+    note = re.search(r'<p class="tnote">(.*?)</p>', page[at:], re.S).group(1)
+    found = re.search(re.escape(mark) + r" (.*?)(?:; \[\d+\] |\.$)", note)
+    assert found, (mark, note)
+    return found.group(1)
+
+
 def _unescape(text: str) -> str:
     return html.unescape(text)
 
@@ -307,7 +318,7 @@ def test_tables_carry_the_campaigns_numbers(synthetic):
     sel = rl[rl.selected].iloc[0]
     cells = _row(page, "f0 still air, standard conditions, campaign (selected)")
     assert cells[:3] == ["N", R.fmt(sel.f0_n, 1), "819.135"]  # the study's value as printed (§6.1)
-    assert "study §6.1" in cells[4]
+    assert "study §6.1" in _source(page, "f0 still air, standard conditions, campaign (selected)")
     assert _row(page, "f1, 2009-02-17")[1] == R.fmt(rl.f1_n_per_kph.iloc[0], 3)
     fe = artifacts.read_table(build / "params" / "fuel_economy.parquet")
     cells = _row(page, "fuel economy, mean")
