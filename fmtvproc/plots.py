@@ -179,6 +179,31 @@ def bsfc_map(table, path: Path, points=None) -> Path:
     return _save(fig, path)
 
 
+def _panels(n: int):
+    """A grid of small multiples for ``n`` panels, five a row, on shared axes: (figure, axes)."""
+    cols = min(5, max(n, 1))
+    rows = max(1, math.ceil(n / cols))
+    return plt.subplots(rows, cols, figsize=(2.3 * cols + 0.6, 2.0 * rows + 0.9), sharex=True, sharey=True,
+                        squeeze=False)
+
+
+def _finish_panels(fig, axes, n: int, xlabel: str, ylabel: str, legend: list[tuple], title: str,
+                   path: Path) -> Path:
+    """Hide the unused panels, label the outer axes, one legend under the grid (``legend``: (label, line
+    keywords) pairs), the title, then save."""
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel(xlabel, fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel(ylabel, fontsize=7)
+    fig.legend([plt.Line2D([], [], **kw) for _, kw in legend], [label for label, _ in legend], loc="lower center",
+               ncol=len(legend), fontsize=7, frameon=False)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    return _save(fig, path)
+
+
 def coastdown_runs(res, day: str, path: Path) -> Path:
     """Study Appendix 3 as small multiples: one panel per run of a day, its drag against speed — the measured
     M_e · deceleration (grey where analysed, red where filtered out) and the fit's mechanical, aerodynamic and
@@ -189,10 +214,7 @@ def coastdown_runs(res, day: str, path: Path) -> Path:
 
     runs = [r for r in res.prepared if r.source.day == day and r.source.name in res.run_fits
             and not res.run_fits[r.source.name].refused]
-    cols = min(5, max(len(runs), 1))
-    rows = max(1, math.ceil(len(runs) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(2.3 * cols + 0.6, 2.0 * rows + 0.9), sharex=True, sharey=True,
-                             squeeze=False)
+    fig, axes = _panels(len(runs))
     cond = res.conditions[day]
     rho = aero_density_kg_m3(cond, res.settings)
     for ax, run in zip(axes.flat, runs, strict=False):
@@ -212,30 +234,21 @@ def coastdown_runs(res, day: str, path: Path) -> Path:
         ax.grid(alpha=0.3)
     if runs:
         axes.flat[0].invert_xaxis()  # shared: a coast runs from high speed to low
-    for ax in list(axes.flat)[len(runs):]:
-        ax.set_visible(False)
-    for ax in axes[-1]:
-        ax.set_xlabel("vehicle speed [km/h]", fontsize=7)
-    for ax in axes[:, 0]:
-        ax.set_ylabel("drag [N]", fontsize=7)
-    handles = [plt.Line2D([], [], color=c, lw=lw, marker=m, ls=ls, ms=4) for c, lw, m, ls in
-               (("0.6", 0, ".", ""), ("tab:red", 0, ".", ""), ("k", 1.0, "", "-"), ("tab:green", 0.8, "", "-"),
-                ("tab:blue", 0.8, "", "-"), ("tab:brown", 0.8, "", "-"))]
-    fig.legend(handles, ["M_e · deceleration, analysed", "filtered out", "fit: total", "mechanical",
-                         "aerodynamic", "gravitational"], loc="lower center", ncol=6, fontsize=7, frameon=False)
-    fig.suptitle(f"{day}: coast-down runs, drag against speed ({len(runs)} runs with their own fit)", fontsize=9)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
-    return _save(fig, path)
+    dots = {"marker": ".", "ls": "", "ms": 4}
+    return _finish_panels(fig, axes, len(runs), "vehicle speed [km/h]", "drag [N]",
+                          [("M_e · deceleration, analysed", {"color": "0.6", **dots}),
+                           ("filtered out", {"color": "tab:red", **dots}), ("fit: total", {"color": "k", "lw": 1.0}),
+                           ("mechanical", {"color": "tab:green", "lw": 0.8}),
+                           ("aerodynamic", {"color": "tab:blue", "lw": 0.8}),
+                           ("gravitational", {"color": "tab:brown", "lw": 0.8})],
+                          f"{day}: coast-down runs, drag against speed ({len(runs)} runs with their own fit)", path)
 
 
 def coastdown_check(traces: list[dict], day: str, path: Path) -> Path:
     """Study Figures 26/27 for every run of a day, a panel each: the measured speed against time, the run
     re-simulated at its own conditions with the fitted road load, and the still-air coast at standard
     conditions; the check's window marked, with the times the check compares."""
-    cols = min(5, max(len(traces), 1))
-    rows = max(1, math.ceil(len(traces) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(2.3 * cols + 0.6, 2.0 * rows + 0.9), sharex=True, sharey=True,
-                             squeeze=False)
+    fig, axes = _panels(len(traces))
     for ax, tr in zip(axes.flat, traces, strict=False):
         ax.plot(tr["time_s"], tr["speed_kph"], color="k", lw=1.0)
         ax.plot(tr["analytical_time_s"], tr["analytical_kph"], color="tab:blue", lw=0.8, ls="--")
@@ -246,19 +259,13 @@ def coastdown_check(traces: list[dict], day: str, path: Path) -> Path:
                      "analytical", fontsize=6.5)
         ax.tick_params(labelsize=6)
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(traces):]:
-        ax.set_visible(False)
-    for ax in axes[-1]:
-        ax.set_xlabel("time [s]", fontsize=7)
-    for ax in axes[:, 0]:
-        ax.set_ylabel("vehicle speed [km/h]", fontsize=7)
-    handles = [plt.Line2D([], [], color=c, lw=lw, ls=ls) for c, lw, ls in
-               (("k", 1.0, "-"), ("tab:blue", 0.8, "--"), ("tab:orange", 0.8, ":"), ("0.7", 0.5, "-"))]
-    fig.legend(handles, ["measured", "analytical, the run's own conditions (the fit)", "still air, standard "
-                         "conditions", "the check's window"], loc="lower center", ncol=4, fontsize=7, frameon=False)
-    fig.suptitle(f"{day}: experimental against analytical coast-down, every checked run", fontsize=9)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
-    return _save(fig, path)
+    return _finish_panels(fig, axes, len(traces), "time [s]", "vehicle speed [km/h]",
+                          [("measured", {"color": "k", "lw": 1.0}),
+                           ("analytical, the run's own conditions (the fit)", {"color": "tab:blue", "lw": 0.8,
+                                                                              "ls": "--"}),
+                           ("still air, standard conditions", {"color": "tab:orange", "lw": 0.8, "ls": ":"}),
+                           ("the check's window", {"color": "0.7", "lw": 0.5})],
+                          f"{day}: experimental against analytical coast-down, every checked run", path)
 
 
 def coastdown_day(res, day: str, path: Path) -> Path:

@@ -174,6 +174,20 @@ def sample_traffic(campaign: str = "fmtv_m1078_2009") -> tuple[object, int]:
     return FrameArrays.concat(parts), len(parts)
 
 
+def _traffic_files(tmp: Path, frames):
+    """The traffic written as candump -L, BLF and MF4, one at a time: (label, path, the reference tool); each
+    file is removed once the next is asked for."""
+    from fmtvproc.canlog.read import write_log
+
+    for label, name, reference in (("candump -L", "traffic.log", "python-can"),
+                                   ("Vector BLF", "traffic.blf", "python-can"),
+                                   ("ASAM MF4", "traffic.mf4", "asammdf")):
+        path = tmp / name
+        write_log(path, frames)
+        yield label, path, reference
+        path.unlink()
+
+
 def bench_decode_real_traffic(repeats: int = 3) -> list[str]:
     """Issue 24: decode on the campaign's own traffic, end to end. The sample campaign's logs joined, written as
     candump -L, BLF and MF4; per format our API (read_log + j1939.decode) against python-can's reader with a
@@ -181,18 +195,14 @@ def bench_decode_real_traffic(repeats: int = 3) -> list[str]:
     the CLI (fmtvproc decode FILE: the 10 Hz time base and the Parquet write, a process of its own) against the
     API. Medians of ``repeats`` for ours, one run for the references (30 s each)."""
     from fmtvproc import j1939
-    from fmtvproc.canlog.read import read_log, write_log
+    from fmtvproc.canlog.read import read_log
 
     jdb = j1939.load_database("fmtv_j1939")
     frames, tests = sample_traffic()
     n = len(frames)
     lines = []
     with tempfile.TemporaryDirectory() as tmp:
-        for label, name, reference in (("candump -L", "traffic.log", "python-can"),
-                                       ("Vector BLF", "traffic.blf", "python-can"),
-                                       ("ASAM MF4", "traffic.mf4", "asammdf")):
-            path = Path(tmp) / name
-            write_log(path, frames)
+        for label, path, reference in _traffic_files(Path(tmp), frames):
             api = median_s(lambda p=path: j1939.decode(read_log(p)[0], jdb), repeats)
             out = Path(tmp) / "out"
             cli = median_s(lambda p=path, o=out: subprocess.run(
@@ -208,7 +218,6 @@ def bench_decode_real_traffic(repeats: int = 3) -> list[str]:
                          f"({n / api / 1e6:.2f} M frames/s) vs {reference}{how} {ref:.1f} s: ratio {ref / api:.1f}x; "
                          f"CLI to Parquet {cli:.2f} s: {cli / api:.2f}x the API")
             print(lines[-1], flush=True)
-            path.unlink()
     return lines
 
 
@@ -243,7 +252,7 @@ def bench_export(repeats: int = 3) -> list[str]:
     import pandas as pd
 
     from fmtvproc import j1939
-    from fmtvproc.canlog.read import iter_log, write_log
+    from fmtvproc.canlog.read import iter_log
     from fmtvproc.decode import export as X
 
     jdb = j1939.load_database("fmtv_j1939")
@@ -260,11 +269,7 @@ def bench_export(repeats: int = 3) -> list[str]:
 
     lines = []
     with tempfile.TemporaryDirectory() as tmp:
-        for label, name, reference in (("candump -L", "traffic.log", "python-can"),
-                                       ("Vector BLF", "traffic.blf", "python-can"),
-                                       ("ASAM MF4", "traffic.mf4", "asammdf")):
-            path = Path(tmp) / name
-            write_log(path, frames)
+        for label, path, reference in _traffic_files(Path(tmp), frames):
             ours = median_s(lambda p=path: api(p), repeats)
             out = Path(tmp) / "out"
             cli = median_s(lambda p=path, o=out: subprocess.run(
@@ -280,7 +285,6 @@ def bench_export(repeats: int = 3) -> list[str]:
                          f"API {ours:.2f} s vs {reference}{how} {ref:.1f} s: ratio {ref / ours:.1f}x; CLI to "
                          f"Parquet {cli:.2f} s: ratio {ref / cli:.1f}x")
             print(lines[-1], flush=True)
-            path.unlink()
     return lines
 
 

@@ -32,6 +32,20 @@ def readme_commands(text: str) -> list[str]:
     return out
 
 
+def _copy_repo(work: Path, *paths: str) -> Path:
+    """The repository's sources as git has them (``paths`` only, when given) in ``work``, no build, with this
+    environment's fmtvproc as ``.venv/bin/fmtvproc``."""
+    files = subprocess.run(["git", "ls-files", *paths], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout.split()
+    for f in files:
+        if (REPO / f).is_file():
+            (work / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(REPO / f, work / f)
+    (work / ".venv" / "bin").mkdir(parents=True)
+    (work / ".venv" / "bin" / "fmtvproc").symlink_to(FMTVPROC)
+    return work
+
+
 def _digests(root: Path) -> dict[str, str]:
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file()}
@@ -51,14 +65,7 @@ def test_the_readme_in_order_keeps_make_alls_results(tmp_path):
     fmtvproc, every README command in order (their /tmp outputs moved into the test's folder), then: no command
     failed, every file make all wrote has the same bytes (the report too, once the files the README's simulate
     and optimize-shifts added beside the pipeline's are gone), and the README's aside outputs exist."""
-    work = tmp_path / "repo"
-    files = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
-    for f in files:
-        if (REPO / f).is_file():
-            (work / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(REPO / f, work / f)
-    (work / ".venv" / "bin").mkdir(parents=True)
-    (work / ".venv" / "bin" / "fmtvproc").symlink_to(FMTVPROC)
+    work = _copy_repo(tmp_path / "repo")
     env = {**os.environ, "FMTVPROC_CONFIGS": str(work / "configs")}
     make = [MAKE, "-f", "pipelines/campaign.mk", f"FMTVPROC={FMTVPROC}", "-j2"]
     first = subprocess.run(make, cwd=work, capture_output=True, text=True, env=env)
@@ -111,15 +118,7 @@ def test_your_own_truck_as_the_readme_says(tmp_path):
 
     from fmtvproc import artifacts
 
-    work = tmp_path / "repo"
-    files = subprocess.run(["git", "ls-files", "configs", "pipelines", "fmtvproc"], cwd=REPO, capture_output=True,
-                           text=True, check=True).stdout.split()
-    for f in files:
-        if (REPO / f).is_file():
-            (work / f).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(REPO / f, work / f)
-    (work / ".venv" / "bin").mkdir(parents=True)
-    (work / ".venv" / "bin" / "fmtvproc").symlink_to(FMTVPROC)
+    work = _copy_repo(tmp_path / "repo", "configs", "pipelines", "fmtvproc")
     block = readme_block((REPO / "README.md").read_text(), "## Your own truck and DBC")
     aside = tmp_path / "aside"
     aside.mkdir()
