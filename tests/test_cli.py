@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from fmtvproc import __version__
 from fmtvproc.cli.main import run
 
@@ -58,15 +60,65 @@ def test_debug_shows_the_traceback(tmp_path):
     assert proc.returncode != 0 and "Traceback" in proc.stderr
 
 
-def test_an_error_under_json_is_json_on_stdout_too(tmp_path):
-    """With --json the error is also one JSON object on stdout (what a script parses); stderr keeps its line."""
+def test_an_error_under_json_is_json_on_stderr(tmp_path):
+    """Issue 23: with --json the error is one JSON object on stderr (what a script parses), stdout keeps only
+    results; it used to go to stdout, mixed with the summaries."""
     bad = tmp_path / "v.toml"
     bad.write_text('name = "x"\n')
     proc = _fmtvproc("--json", "config", "show", "vehicles", str(bad))
-    assert proc.returncode == 2
-    got = json.loads(proc.stdout)
-    assert got["exit_code"] == 2 and got["error"].startswith(f"{bad}: key 'description': missing key")
-    assert proc.stderr == f"error: {got['error']}\n"
+    assert proc.returncode == 2 and proc.stdout == ""
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    got = json.loads(lines[0])
+    assert got["exit_code"] == 2 and got["error"].startswith(f"{bad}: key 'description': missing key (")
+
+
+def test_config_check_under_json_lists_every_error_and_one_json_error(tmp_path, monkeypatch, capsys):
+    """`config check` of two bad configs: both in the JSON summary on stdout, the first as the JSON error on
+    stderr, no text error line beside it."""
+    (tmp_path / "vehicles").mkdir()
+    for name in ("a", "b"):
+        (tmp_path / "vehicles" / f"{name}.toml").write_text(f'name = "{name}"\n')
+    monkeypatch.setenv("FMTVPROC_CONFIGS", str(tmp_path))
+    assert run(["--json", "config", "check", "vehicles"]) == 2
+    out, err = capsys.readouterr()
+    summary = json.loads(out)
+    assert summary["ok"] == [] and len(summary["errors"]) == 2
+    (line,) = err.splitlines()
+    assert json.loads(line) == {"error": summary["errors"][0], "exit_code": 2}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["coastdown", "--bogus"], "No such option: --bogus"),  # a command loaded lazily
+    (["config", "show", "--bogus"], "No such option: --bogus"),  # a command of a command group
+    (["config", "show"], "Missing argument 'kind'"),
+    (["--bogus", "coastdown"], "No such option: --bogus"),  # among the global options, before the callback
+    (["ecnomy"], "No such command 'ecnomy'"),
+])
+def test_a_usage_error_under_json_is_one_json_line_on_stderr(capsys, args, message):
+    """Issue 23: a usage error under --json is one JSON line on stderr with the help to try, exit 2 as without
+    --json, instead of typer's box; without --json typer's box stays (and nothing is JSON)."""
+    assert run(["--json", *args]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    (line,) = err.splitlines()
+    got = json.loads(line)
+    assert got["exit_code"] == 2 and got["error"].startswith(message), got
+    assert got["error"].endswith(" --help')") and "Try " not in got["error"]
+    assert run(args) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and message in err and "Try 'fmtvproc" in err
+    assert not err.lstrip().startswith("{")
+
+
+def test_a_handled_error_under_json_leaves_stdout_empty(tmp_path):
+    """The issue's case: a campaign folder without decoded runs under --json."""
+    proc = _fmtvproc("--json", "--campaign", str(tmp_path / "nonexistent"), "coastdown")
+    assert proc.returncode == 2 and proc.stdout == ""
+    (line,) = proc.stderr.splitlines()
+    assert json.loads(line)["exit_code"] == 2
+    plain = _fmtvproc("--campaign", str(tmp_path / "nonexistent"), "coastdown")
+    assert plain.returncode == 2 and plain.stderr == f"error: {json.loads(line)['error']}\n"
 
 
 def test_usage_error_exit_2():

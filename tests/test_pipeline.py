@@ -256,5 +256,6 @@ def test_batch_reports_a_failed_step_and_skips_what_needs_it(tmp_path):
     assert steps["decode/021709_0009"]["status"] == "failed"
     assert "021709_0009.log.gz" in steps["decode/021709_0009"]["message"]
     assert steps["economy"]["status"] == "not run"
-    assert "error: 1 step(s) failed, first camp decode/021709_0009" in proc.stderr
+    failed = json.loads(proc.stderr.splitlines()[-1])  # under --json the error is JSON on stderr (issue 23)
+    assert failed["exit_code"] == 2 and failed["error"].startswith("1 step(s) failed, first camp decode/021709_0009")
     assert not (tmp_path / "build" / "camp" / "params" / "fuel_economy.parquet").exists()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -11,7 +10,7 @@ import typer
 
 from fmtvproc import pipeline
 from fmtvproc.atomic import atomic_write
-from fmtvproc.cli.output import OPTIONS, emit, progress
+from fmtvproc.cli.output import OPTIONS, emit, error, progress
 from fmtvproc.decode.manifest import load_manifest
 from fmtvproc.errors import EXIT_NO_RESULT, UsageError
 from fmtvproc.paths import campaign_paths
@@ -94,6 +93,7 @@ def batch(
     emit({"steps": [o.as_dict() for o in outcomes], "failed": len(failed)}, lines)
     if failed:
         first = failed[0]
-        sys.stderr.write(f"error: {len(failed)} step(s) failed, first {first.campaign} {first.name}: "
-                         f"{first.message.splitlines()[0] if first.message else 'exit ' + str(first.exit_code)}\n")
-        raise typer.Exit(max(o.exit_code for o in failed) or EXIT_NO_RESULT)
+        code = max(o.exit_code for o in failed) or EXIT_NO_RESULT
+        error(f"{len(failed)} step(s) failed, first {first.campaign} {first.name}: "
+              f"{first.message.splitlines()[0] if first.message else 'exit ' + str(first.exit_code)}", code)
+        raise typer.Exit(code)

@@ -8,7 +8,7 @@ import typer
 
 from fmtvproc import config as cfg
 from fmtvproc.cli.flags import FlagCommand, FlagGroup
-from fmtvproc.cli.output import emit
+from fmtvproc.cli.output import OPTIONS, emit, error
 from fmtvproc.config.toml_node import read_toml
 from fmtvproc.errors import ConfigError, UsageError
 
@@ -42,9 +42,9 @@ def check(kinds: Annotated[list[str] | None, typer.Argument(help=f"kinds to chec
     emit({"ok": rows, "errors": [e.message() for e in errors]}, lines)
     if errors:
         first, *rest = errors
-        if rest:
+        if not OPTIONS.json:  # with --json they are in the summary, and stderr holds one JSON error
             for extra in rest:
-                typer.echo(f"error: {extra.message()}", err=True)
+                error(extra.message(), extra.exit_code)
         raise first
 
 

@@ -6,10 +6,11 @@ importing it, and a command imports its module (and so pandas, scipy, numba, ...
 from __future__ import annotations
 
 import ast
+import contextlib
 import importlib
 import importlib.util
 import inspect
-import json
+import itertools
 import sys
 import time
 from pathlib import Path
@@ -19,8 +20,13 @@ import typer
 
 from fmtvproc import __version__
 from fmtvproc.cli.flags import FlagCommand, FlagGroup
-from fmtvproc.cli.output import OPTIONS, close_progress, progress
+from fmtvproc.cli.output import OPTIONS, close_progress, error, progress
 from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError
+
+try:  # typer 0.29 carries its own copy of click; older versions use click itself
+    from typer._click.exceptions import ClickException
+except ImportError:  # pragma: no cover
+    from click.exceptions import ClickException
 
 _STARTED = time.perf_counter()  # the process's start, near enough: this module is the first the command loads
 
@@ -90,6 +96,35 @@ class LazyGroup(FlagGroup):
             self.commands[args[0]] = load_command(args[0])
         return super().resolve_command(ctx, args)
 
+    # Under --json a usage error (unknown option or command, missing or bad argument) is one JSON line on stderr
+    # like any other error, not typer's box. The global options are parsed in make_context, before the callback
+    # sets OPTIONS, so there --json is looked for among the arguments before the command's name; a command's own
+    # arguments are parsed in invoke, after the group's, whose parsed --json then decides.
+
+    def make_context(self, info_name, args, parent=None, **extra):
+        global_args = itertools.takewhile(lambda arg: arg not in COMMANDS, args)
+        with _usage_errors_as_json("--json" in global_args):
+            return super().make_context(info_name, args, parent=parent, **extra)
+
+    def invoke(self, ctx):
+        with _usage_errors_as_json(bool(ctx.params.get("json_out"))):
+            return super().invoke(ctx)
+
+
+@contextlib.contextmanager
+def _usage_errors_as_json(json_out: bool):
+    """With ``json_out``, a click error raised inside is reported as JSON (:func:`output.error`, with the help to
+    try) and becomes an exit with its status (2 for usage); the help that a bare group prints is left to typer."""
+    try:
+        yield
+    except ClickException as exc:
+        if not json_out or type(exc).__name__ == "NoArgsIsHelpError":
+            raise
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (try '{ctx.command_path} --help')" if ctx is not None else ""
+        error(exc.format_message().rstrip(".") + hint, exc.exit_code, as_json=True)
+        raise typer.Exit(exc.exit_code) from exc
+
 
 app = typer.Typer(name="fmtvproc", cls=LazyGroup, no_args_is_help=True, add_completion=True,
                   pretty_exceptions_enable=False,
@@ -109,7 +144,8 @@ def main(
     version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
                                           help="print the version and exit")] = False,
     debug: Annotated[bool, typer.Option("--debug", help="show the traceback of an error")] = False,
-    json_out: Annotated[bool, typer.Option("--json", help="print the step's result summary as JSON")] = False,
+    json_out: Annotated[bool, typer.Option("--json", help="print the step's result summary as JSON on stdout, "
+                                                             "an error as JSON on stderr")] = False,
     campaign: Annotated[str | None, typer.Option("--campaign", envvar="FMTVPROC_CAMPAIGN",
                                                  help="campaign name (sample_logs/<name>) or folder")] = None,
 ):
@@ -120,9 +156,11 @@ def main(
 
 
 def run(argv: list[str] | None = None) -> int:
-    """Entry point: run the app, turn package errors into one ``error:`` line and an exit status.
+    """Entry point: run the app, turn package errors into one ``error:`` line (a JSON object with --json) and an
+    exit status.
 
-    Usage errors (unknown option, missing argument) are reported by typer itself with exit status 2."""
+    Usage errors (unknown option, missing argument) are reported by typer itself with exit status 2; with --json
+    every error is one JSON object on stderr instead (``{"error": ..., "exit_code": ...}``)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         app(args=argv, prog_name="fmtvproc", standalone_mode=True)
@@ -130,9 +168,7 @@ def run(argv: list[str] | None = None) -> int:
         close_progress()
         if OPTIONS.debug or "--debug" in argv:
             raise
-        sys.stderr.write(f"error: {exc.message()}\n")
-        if OPTIONS.json:  # a script reading the JSON summary reads the error there too
-            sys.stdout.write(json.dumps({"error": exc.message(), "exit_code": exc.exit_code}) + "\n")
+        error(exc.message(), exc.exit_code)
         return exc.exit_code
     except SystemExit as exc:
         close_progress()

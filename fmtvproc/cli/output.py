@@ -28,6 +28,15 @@ def emit(summary: dict, lines: list[str]) -> None:
             sys.stdout.write(line + "\n")
 
 
+def error(message: str, exit_code: int, *, as_json: bool | None = None) -> None:
+    """Report an error on stderr: ``error: <message>``, or under --json (``as_json``, by default
+    ``OPTIONS.json``) one JSON object ``{"error": <message>, "exit_code": <status>}``, stdout keeping only results."""
+    if OPTIONS.json if as_json is None else as_json:
+        sys.stderr.write(json.dumps({"error": message, "exit_code": exit_code}) + "\n")
+    else:
+        sys.stderr.write(f"error: {message}\n")
+
+
 def warn(text: str) -> None:
     sys.stderr.write(f"warning: {text}\n")
 
