@@ -249,3 +249,36 @@ def test_a_stage_off_a_terminal_prints_no_progress(capsys):
     run(["--json", "economy", "/nonexistent/*.parquet"])
     err = capsys.readouterr().err
     assert "\x1b[" not in err and " s\n" not in err.replace("error:", "")
+
+
+@pytest.mark.parametrize("args, where, suggested", [
+    (["simulate", "--bogus"], "fmtvproc simulate", None),  # it answered "(Possible options: --out)"
+    (["simulate", "--ouy"], "fmtvproc simulate", "--out"),
+    (["coastdown", "--bogus"], "fmtvproc coastdown", None),
+    (["config", "show", "vehicles", "x", "--asumed"], "fmtvproc config show", "--assumed"),  # in a command group
+    (["--jsno", "config", "check"], "fmtvproc", "--json"),  # the top-level group's own options
+    (["--bogus", "config", "check"], "fmtvproc", None),
+])
+def test_an_unknown_option_suggests_only_close_ones(capsys, args, where, suggested):
+    """Issue 23: an unknown option suggests the options whose names are close to it, or none; the line saying
+    where the help is stays."""
+    assert run(args) == 2
+    err = capsys.readouterr().err
+    unknown = next(a for a in args if a.startswith("--"))
+    assert f"No such option: {unknown}" in err and f"Try '{where} --help' for help." in err, err
+    if suggested is None:
+        assert "Possible options" not in err, err
+    else:
+        assert f"No such option: {unknown} (Possible options: {suggested})" in err, err
+
+
+def test_close_options_compares_the_names_without_their_dashes():
+    """The cause of "--bogus: Possible options: --out": the shared ``--`` makes difflib find them 0.67 alike."""
+    from difflib import get_close_matches
+
+    from fmtvproc.cli.flags import close_options
+
+    assert get_close_matches("--bogus", ["--out", "--help"]) == ["--out"]
+    assert close_options("--bogus", ["--out", "--help"]) == []
+    assert close_options("--ouy", ["--out", "--help"]) == ["--out"]
+    assert close_options("--figure", ["--figures", "--no-figures", "-f"]) == ["--figures", "--no-figures"]
