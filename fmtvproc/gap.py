@@ -71,7 +71,7 @@ from fmtvproc.errors import InputDataError
 from fmtvproc.lag import first_order_lag
 from fmtvproc.progress import Progress, counted
 from fmtvproc.sim import effects as E
-from fmtvproc.sim.kernel import LOCKED
+from fmtvproc.sim.kernel import LOCKED, SLIP
 from fmtvproc.sim.params import SimParams, air_density_kg_m3
 from fmtvproc.sim.simulate import Driver, simulate_columns
 
@@ -230,6 +230,11 @@ def library(track: Track) -> tuple[Candidate, ...]:
                   grid={"min_rpm": CUTOFF_MIN_RPM, "delay_s": CUTOFF_DELAY_S},
                   description="the fuel cut-off on overrun acts only above an engine speed and after a delay (or "
                               "never); the engine is fuelled at a rate of its own where it does not"),
+        Candidate("shift_inertia", "shift_torque", "dissipated", 1.0, (0.0, 1.0),
+                  lambda a, ctx: E.ShiftInertia(1.0 - a),
+                  description="the share of the engine's inertia released through a power upshift that the "
+                              "clutches take as heat instead of passing it to the output (the engine then gives "
+                              "the torque the output needs through the shift)"),
         Candidate("tc_lockup", "engine_speed", "scale", 1.0, (0.0, math.inf),
                   lambda a, ctx, lockup_kph: E.lockup_at(ctx["params"], lockup_kph),
                   grid={"lockup_kph": (3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 15.0, 18.0, 21.0)},
@@ -362,6 +367,16 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
         closed = (_aligned(kin, "coupling_mode", n) == LOCKED) & m.derived("locked", lambda: truck_locked(t))
         measured = np.isfinite(m.col("engine_torque_nm"))
         return model, moving & gear_ok & fuelled & steady & closed & np.isfinite(model) & measured
+    if name == "shift_torque":
+        # the model's power shifts under load, its lock-up clutch slipping (the torque measure leaves them out),
+        # with SHIFT_SETTLE_S either side: the truck's shift need not be on the same samples
+        model = _aligned(kin, "engine_torque_nm", n)
+        fuelled = (m.col("accel_pedal_pct") > 0.5) & (_aligned(kin, "accel_pedal_pct", n) > 0.5)
+        slip = (_aligned(kin, "shifting", n) >= 0.5) & (_aligned(kin, "coupling_mode", n) == SLIP)
+        k = int(round(SHIFT_SETTLE_S / SAMPLE_S))
+        near = np.convolve(slip.astype(float), np.ones(2 * k + 1), mode="same") > 0
+        locked = m.derived("locked", lambda: truck_locked(t))
+        return model, moving & fuelled & near & locked & np.isfinite(model) & np.isfinite(m.col("engine_torque_nm"))
     if name == "fuel_dynamics":
         model = _aligned(kin, "meter_on_ecu_kgph", n)
         if not np.isfinite(model).any():  # no ECU fuel rate: the model's own meter channel
@@ -389,7 +404,7 @@ def measure(name: str, m: Measured, runs: Runs, fuel_density_kg_per_l: float) ->
 def measured_value(name: str, m: Measured, fuel_density_kg_per_l: float) -> np.ndarray:
     if name == "speed":
         return m.col("vehicle_speed_kph")
-    if name == "torque":
+    if name in ("torque", "shift_torque"):
         return m.col("engine_torque_nm")
     if name == "fuel_dynamics":
         return m.col("fuel_flow_kgph")
@@ -402,12 +417,24 @@ def measured_value(name: str, m: Measured, fuel_density_kg_per_l: float) -> np.n
     raise ValueError(f"unknown measure {name!r}")
 
 
+#: [s] the shift measure compares the torque's mean over this window: what a shift costs, not its shape, which is
+#: the gearbox's and not the same in the model and the truck
+SHIFT_WINDOW_S = 1.5
+
+
 def _residual(name: str, meas: np.ndarray, model: np.ndarray) -> np.ndarray:
+    """A measure's residual (measured − model; of a sensitivity, with-effect − without), as its measure compares
+    it: the fuel rate's dynamics without its slow part, a shift's torque as its mean over ``SHIFT_WINDOW_S``."""
     r = meas - model
     if name == "fuel_dynamics":
         w = int(round(DYNAMICS_WINDOW_S / SAMPLE_S))
         r = r - _moving_mean(r, w)
+    elif name == "shift_torque":
+        r = _moving_mean(r, int(round(SHIFT_WINDOW_S / SAMPLE_S)))
     return r
+
+#: measures whose residual ``_residual`` transforms, their sensitivities with it
+TRANSFORMED_MEASURES = ("fuel_dynamics", "shift_torque")
 
 
 # ---- the statistics -------------------------------------------------------------------------------------------
@@ -521,7 +548,7 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
         y1 = with_effect() if cache is None else cache.get(
             (m.test, cand.measure, cache.fingerprint(p0), p1.fingerprint(), driver, dt_s, density), with_effect)
         res.append(_residual(cand.measure, measured_value(cand.measure, m, density), y0))
-        sens.append(_residual(cand.measure, y1, y0) if cand.measure == "fuel_dynamics" else y1 - y0)
+        sens.append(_residual(cand.measure, y1, y0) if cand.measure in TRANSFORMED_MEASURES else y1 - y0)
         masks.append(mk)
     pl = pool(res, sens, masks, settings)
     sxx_all = float(pl.s @ pl.s) if pl.s.size else 0.0
@@ -702,7 +729,7 @@ def _active(name: str, tests: list[Measured], base_runs: list, runs: list, densi
     for m, base, rn in zip(tests, base_runs, runs, strict=True):
         y0, mk = measure(name, m, base, density)
         y1, _ = measure(name, m, rn, density)
-        s = np.abs(_residual(name, y1, y0) if name == "fuel_dynamics" else y1 - y0)
+        s = np.abs(_residual(name, y1, y0) if name in TRANSFORMED_MEASURES else y1 - y0)
         s = np.where(mk, s, np.nan)
         top = float(np.nanpercentile(s, ACTIVE_PERCENTILE)) if np.isfinite(s).any() else 0.0
         out.append(np.isfinite(s) & (s >= 0.1 * top) & (top > 0))

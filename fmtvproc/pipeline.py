@@ -162,8 +162,8 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
             # the converter from the drive cycles, through the road load; the coast-downs for the neutral idle
             converter = out("params", CONVERTER_TABLES)
             add("converter", "converter", ("converter",), [*cycles, *runs, *roadload, *configs], converter)
-        # the gap keeps the configs' converter curve (docs/converter.md); the variants take the fitted one
-        add("gap", "gap", ("gap",), [*cycles, *fitted, *configs], out("gap", GAP_TABLES))
+        # the gap and the variants take the fitted converter curve where the converter stage runs
+        add("gap", "gap", ("gap",), [*cycles, *fitted, *converter, *configs], out("gap", GAP_TABLES))
         # the variants run on the model the gap correlated (its accepted vehicle effects)
         add("variants", "variants", ("variants",), [*fitted, *converter, *out("gap", ["accepted"]), *configs],
             out("sim", VARIANTS_TABLES))

@@ -339,3 +339,29 @@ def test_the_idle_bisection_reads_the_governors_torque_as_the_engine_model_gives
     for rpm in [*np.linspace(0.0, 3200.0, 641), params.idle_speed_rpm, params.max_speed_rpm + 10.0]:
         we = rpm / K.RPM
         assert K._governor_spare(we, s, *args) == K.engine_torque(we, 0.0, s, *args)[0], rpm
+
+
+def test_shift_inertia_share_moves_only_the_upshifts_and_the_book_still_closes(model, params):
+    """The kinematic solver's power upshift with the engine's released inertia taken by the clutches (share 0)
+    instead of passed to the output (share 1, the default): the engine gives more torque only while it shifts up
+    under load, by the released inertia J·dω/dt computed here by hand from the recorded engine speed; the energy
+    book still closes (the clutch takes the difference as heat)."""
+    cyc = load_cycle("ftp72")
+    one = S.simulate_cycle(params, cyc, driver=model.driver, dt_s=0.05, method="kinematic")
+    zero = S.simulate_cycle(params.with_(shift_inertia_share=0.0), cyc, driver=model.driver, dt_s=0.05,
+                            method="kinematic")
+    a, b = one.table, zero.table
+    moved = np.abs(b.engine_torque_nm.to_numpy() - a.engine_torque_nm.to_numpy()) > 1e-9
+    shifting = a.shifting.to_numpy() > 0.5
+    assert moved.any() and not (moved & ~shifting).any()  # only where the model shifts
+    assert (b.engine_torque_nm.to_numpy()[moved] > a.engine_torque_nm.to_numpy()[moved]).all()
+    # by hand: J_in·dω/dt from the recorded engine speed (10 Hz, so within the step's resolution)
+    j_in = params.engine_inertia_kgm2 + params.gear_inertia_kgm2[a.gear_selected.to_numpy(int)[moved] - 1]
+    w = a.engine_speed_rpm.to_numpy() * math.pi / 30.0
+    released = -j_in * np.gradient(w, 0.1)[moved]
+    extra = (b.engine_torque_nm.to_numpy() - a.engine_torque_nm.to_numpy())[moved]
+    assert np.median(extra / released) == pytest.approx(1.0, abs=0.2)  # 10 Hz differences of a 0.05 s solver
+    assert b.fuel_cum_g.iloc[-1] > a.fuel_cum_g.iloc[-1]
+    book = zero.energy_balance()
+    assert abs(book["residual"]) < 1e-4 * book["engine"]
+    assert book["clutch_loss"] > one.energy_balance()["clutch_loss"]

@@ -1,7 +1,7 @@
 """The new user's workflow on an independent-truth campaign (``fmtvproc.synth.independent``), for the tests:
 the analysis model from the configs, the campaign's road load as the coast-down stage gives it, the fuel map from
 the bsfc stage and the shift schedule from the shifts stage run on the campaign's own decoded tables, each test
-aligned on its cycle (``gap.from_decoded``), then the gap stage (which keeps the configs' converter curve)."""
+aligned on its cycle (``gap.from_decoded``), the converter stage's curve, then the gap stage."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ MODEL = "fmtv_allison_baseline"
 
 def analysis_params(c: Campaign, *, converter: bool = False):
     """The analysis model with the campaign's fitted road load, fuel map with the standing idle speed, and shift
-    schedule with its timing; the converter: the configs' curve, as the gap stage keeps it (docs/converter.md), or
-    with ``converter`` the converter stage's."""
+    schedule with its timing; the converter: with ``converter`` the converter stage's curve (as the gap stage takes
+    it where the stage ran), else the configs'."""
     sm = load_sim_model(MODEL)
     p = sm.params()
     rl = c.road_load
@@ -81,7 +81,7 @@ def measured(c: Campaign) -> tuple[list, list[str]]:
     return tests, notes
 
 
-def run_gap(c: Campaign, *, settings: G.GapSettings | None = None, converter: bool = False
+def run_gap(c: Campaign, *, settings: G.GapSettings | None = None, converter: bool = True
             ) -> tuple[G.GapReport, list]:
     settings = settings or G.GapSettings()
     sm, p = analysis_params(c, converter=converter)
@@ -93,7 +93,7 @@ def run_gap(c: Campaign, *, settings: G.GapSettings | None = None, converter: bo
 
 #: background effects of the independent truck that the gap may rightly name in any campaign (synth.independent:
 #: the fuel meter's lag, the oval's climb, the cut-off's threshold and delay, the lock-up speed of its own)
-BACKGROUND = ("fuel_meter_lag", "grade", "overrun_fuel_cutoff", "tc_lockup")
+BACKGROUND = ("fuel_meter_lag", "grade", "overrun_fuel_cutoff", "tc_lockup", "shift_inertia")
 
 
 def outcome(seed: int, hidden: tuple[str, ...] = (), *, fault: bool = False, n_tests: int = 3) -> dict:

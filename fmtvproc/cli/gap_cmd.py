@@ -60,6 +60,8 @@ def _effect_toml(a: G.Accepted, track_path: Path | None, model_p) -> list[str]:
     elif a.name == "tc_lockup":
         speeds = E.lockup_at(model_p, p["lockup_kph"]).lockup_kph  # 0: always locked, negative: never
         lines.append("lockup_kph = [" + ", ".join(f"{v:.4g}" if math.isfinite(v) else "-1" for v in speeds) + "]")
+    elif a.name == "shift_inertia":
+        lines.append(f"share = {1.0 - p['dissipated']:.4g}  # the kinematic solver's; the dynamic solver keeps 1")
     return lines
 
 
@@ -152,11 +154,12 @@ def gap(
     if params_dir is None:
         raise UsageError("the tables are not in a build folder's decoded/, so its params/ is unknown",
                          hint="give --params DIR (the fitted parameters' folder)")
-    # the configs' converter curve for now: with the converter stage's, the independent truck's acceptance lost an
-    # accessory and a quarter point of fuel gap (docs/converter.md); the variants take the fitted curve
-    campaign, measured_sched, sources = fitted_inputs(params_dir, fitted, converter=False)
+    # the converter stage's curve where it ran on this gearbox, else the configs' (docs/converter.md)
+    campaign, measured_sched, sources = fitted_inputs(params_dir, fitted)
     p = sim_model.params()
     box = sim_model.parts.transmission.name
+    conv = campaign.converter if campaign else None
+    converter = "fitted" if conv is not None and conv.transmission == box else "configs"
     p = campaign.apply(p, transmission=box) if campaign else p
     if box in measured_sched:
         p = measured_sched[box].apply(p)
@@ -168,7 +171,7 @@ def gap(
     rep = G.analyse(p, tests, sim_model.driver, sim_model.time_step_s, sim_model.fuel.density_kg_per_l, trk,
                     progress=progress, workers=workers)
     src = artifacts.source_entries([*used, *sources, sim_model.path])
-    config = {"model": sim_model.name, "fitted": fitted, "converter": "configs",
+    config = {"model": sim_model.name, "fitted": fitted, "converter": converter,
               "primary_cycle": rep.primary_cycle,
               "settings": G.GapSettings().__dict__}
     accepted = [a.as_dict() for a in rep.search.accepted]
@@ -221,7 +224,8 @@ def gap(
                "unexplained": rep.unexplained, "anomalies": rep.anomalies,
                "model_config": str(model_path) if model_path else None,
                "artifacts": [str(w) for w in written], "figure": str(figure)}
-    lines = [f"converter: the configs' curve on {box} (the gap does not take the converter stage's yet)"]
+    lines = [f"converter: the converter stage's curve on {box}" if converter == "fitted" else
+             f"converter: the configs' curve on {box} (no converter stage result for it)"]
     for c, b in before.items():
         a = after[c]
         lines.append(f"{c} ({b['tests']} tests): measured {b['fuel_measured_g']:.1f} g, model {b['fuel_model_g']:.1f}"

@@ -165,10 +165,26 @@ class LoadDependentShifts:
         return p.with_(shift_load_gain_kph=self.gain_kph)
 
 
+@dataclass(frozen=True)
+class ShiftInertia:
+    """The share of the engine's inertia released through a power upshift that reaches the output: 1 (the
+    solver's physics) when the clutches pass it and the engine gives that much less torque; below 1 when they take
+    part of it as heat and the engine keeps giving what the output needs (a gearbox whose torque management does not
+    take the engine's inertia into account). The kinematic solver's; the dynamic solver keeps 1."""
+
+    share: float
+
+    def apply(self, p: SimParams) -> SimParams:
+        if not 0.0 <= self.share <= 1.0:
+            raise ValueError(f"shift inertia share {self.share} outside 0-1")
+        return p.with_(shift_inertia_share=self.share)
+
+
 EFFECTS = {
     "grade": Grade, "head_wind": HeadWind, "accessory": Accessory, "speed_limiter": SpeedLimiter,
     "fuel_meter_lag": FuelMeterLag, "payload": Payload, "overrun_fuel_cutoff": OverrunFuelCutoff,
     "rr_warmup": RollingResistanceWarmup, "tc_lockup": LockupSchedule, "load_dependent_shifts": LoadDependentShifts,
+    "shift_inertia": ShiftInertia,
 }
 
 
@@ -235,6 +251,8 @@ def parse_effect(name: str, node) -> object:
                                        distance_constant_m=node.number("distance_constant_m", positive=True))
     if name == "load_dependent_shifts":
         return LoadDependentShifts(gain_kph=node.number("gain_kph", min=0.0, max=50.0))
+    if name == "shift_inertia":
+        return ShiftInertia(share=node.number("share", min=0.0, max=1.0))
     if name == "tc_lockup":
         speeds = node.numbers("lockup_kph")  # 0: always locked, negative: never
         return LockupSchedule(lockup_kph=tuple(float("inf") if v < 0 else v for v in speeds))

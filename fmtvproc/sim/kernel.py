@@ -30,8 +30,8 @@ S_AUTO, S_LAUNCH, S_TOP, S_SHIFT_S, S_INTERRUPT, S_CLUTCH_CAP, S_LAUNCH_RPM = 14
 S_LAP, S_START, S_WIND, S_ACC_W, S_LIMIT, S_LIMIT_BAND, S_CUTOFF, S_RRA, S_RRD = 21, 22, 23, 24, 25, 26, 27, 28, 29
 S_KP, S_KI, S_KD, S_LOOKAHEAD_S, S_DT, S_NEUTRAL, S_V0_KPH = 30, 31, 32, 33, 34, 35, 36
 S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G, S_SHIFT_LOAD = 37, 38, 39, 40, 41
-S_CUTOFF_RPM, S_CUTOFF_DELAY_S, S_OVERRUN_KGPH, S_SHIFT_DELAY_S = 42, 43, 44, 45
-N_SCALARS = 46
+S_CUTOFF_RPM, S_CUTOFF_DELAY_S, S_OVERRUN_KGPH, S_SHIFT_DELAY_S, S_SHIFT_INERTIA = 42, 43, 44, 45, 46
+N_SCALARS = 47
 
 # --- output channels ------------------------------------------------------------------------------------------
 (C_TIME, C_SPEED, C_TARGET, C_RPM, C_TORQUE, C_PEDAL, C_BRAKE, C_FUEL, C_GEAR, C_LOCKUP, C_MODE, C_DIST, C_GRADE,
@@ -643,6 +643,11 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         t_inertia = (ke_eng - ke_eng_prev) / (we_mean * dt) if we_mean > 1.0 else 0.0
         t_min = -tfr - t_acc
         t_e = t_p + t_inertia
+        shift_release = mode == SLIP and auto and ratio_from > 0.0 and t_inertia < 0.0
+        if shift_release:
+            # the engine's inertia released through a power shift: the share S_SHIFT_INERTIA reaches the output
+            # (the engine gives that much less), the rest the clutches take as heat
+            t_e = t_p + s[S_SHIFT_INERTIA] * t_inertia
         if t_e < t_min and mode != CONVERTER:
             t_e = t_min
             t_c = t_e - t_inertia
@@ -663,6 +668,8 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         # energy book
         _book(e, (t_e - t_inertia + t_acc) * we_mean * dt + (ke_eng - ke_eng_prev), t_acc, we_mean, f_rl, f_gr,
               f_brake, v_mean, t_c, t_p, win_mean, g_eff[gear - 1], f_wheel, mode == CONVERTER, dt)
+        if shift_release:  # what the clutches took of the released inertia
+            e[C_E_CLUTCH] += (t_e - t_inertia - t_p) * we_mean * dt
         ke_eng_prev = ke_eng
         # the wheel force that the trace needs is what the driveline and brakes give: the balance uses f_need
         # for the vehicle (m_out a = f_wheel - f_brake - f_rl - f_gr)

@@ -120,6 +120,9 @@ class SimParams:
     fuel_meter_lag_s: float = 0.0
     shift_load_gain_kph: float = 0.0  # load-dependent schedule: shift speeds + gain x pedal (0-1)
     shift_delay_s: float = 0.0  # a shift starts once its speed has been passed this long (the gearbox's hold)
+    # the share of the engine's inertia released through a power upshift that reaches the output (1: the clutches
+    # pass it and the engine gives that much less; 0: they take it as heat); the kinematic solver's
+    shift_inertia_share: float = 1.0
     effects: tuple[str, ...] = ()
 
     @property

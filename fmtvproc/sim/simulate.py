@@ -43,7 +43,7 @@ def pack_scalars(p: SimParams, driver: Driver, dt_s: float, *, neutral: bool = F
                                                            p.max_speed_rpm, p.reference_torque_nm)
     s[K.S_AUTO], s[K.S_LAUNCH], s[K.S_TOP] = float(p.automatic), p.launch_gear, p.top_gear
     s[K.S_SHIFT_S], s[K.S_INTERRUPT] = p.shift_duration_s, float(p.torque_interruption)
-    s[K.S_SHIFT_DELAY_S] = p.shift_delay_s
+    s[K.S_SHIFT_DELAY_S], s[K.S_SHIFT_INERTIA] = p.shift_delay_s, p.shift_inertia_share
     s[K.S_CLUTCH_CAP], s[K.S_LAUNCH_RPM] = p.clutch_capacity_nm, p.launch_engine_speed_rpm
     s[K.S_LAP], s[K.S_START], s[K.S_WIND] = p.grade_lap_length_m, p.start_distance_m, p.head_wind_kph
     s[K.S_ACC_W], s[K.S_LIMIT], s[K.S_LIMIT_BAND] = p.accessory_power_w, min(p.speed_limit_kph, 1e9), \
