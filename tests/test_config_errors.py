@@ -132,6 +132,28 @@ def test_bad_cycle_row_is_refused_with_its_line(tmp_path):
     assert info.value.line == 11 and f"{path}:11:" in info.value.message()
 
 
+@pytest.mark.parametrize("change,line,words", [
+    ({10: "9,1.0,7"}, 11, "more fields"),  # a third field
+    ({10: "9"}, 11, "missing"),  # a field short
+    ({12: "9,1.0"}, 13, "rise strictly"),  # line 12 holds time 9 already: time does not rise
+    ({1: "time_s,speed_ms"}, 2, "columns are time_s, speed_ms"),  # the header (under the attribution comment)
+])
+def test_cycle_csv_refusals_name_their_line(tmp_path, change, line, words):
+    """The cycle reader (standard library csv) refuses a wide, short or backward row and a header without the
+    columns, each with the file's own line number; a comment after a value and blank lines are allowed."""
+    lines = (ROOT / "cycles" / "ftp72.csv").read_text().splitlines()
+    ok = tmp_path / "ok.csv"
+    ok.write_text("\n".join(lines[:5] + ["", "3,0.0  # a comment after a value"] + lines[6:]) + "\n")
+    assert config.load_cycle(ok).time_s.size == len(lines) - 2  # not rows: the attribution, the header (a blank)
+    for k, text in change.items():
+        lines[k] = text
+    path = tmp_path / "bad.csv"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConfigError, match=words) as info:
+        config.load_cycle(path)
+    assert info.value.line == line and "\n" not in info.value.message()
+
+
 def test_configs_are_immutable():
     v = config.load_vehicle("fmtv_m1078_a1r")
     with pytest.raises(AttributeError):
