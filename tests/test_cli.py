@@ -121,6 +121,28 @@ def test_a_handled_error_under_json_leaves_stdout_empty(tmp_path):
     assert plain.returncode == 2 and plain.stderr == f"error: {json.loads(line)['error']}\n"
 
 
+def test_a_campaign_that_is_nowhere_is_said_so(tmp_path):
+    """--campaign naming no folder (nor a build folder of that name) is one error naming it, before any stage
+    reads it as a campaign without tests."""
+    proc = _fmtvproc("--campaign", str(tmp_path / "nonexistent"), "coastdown")
+    assert proc.returncode == 2
+    assert proc.stderr.startswith(f"error: campaign '{tmp_path / 'nonexistent'}': no folder") and \
+        proc.stderr.count("\n") == 1
+    (tmp_path / "there").mkdir()
+    there = _fmtvproc("--campaign", str(tmp_path / "there"), "coastdown")  # a folder: the stage's own error
+    assert there.returncode == 2 and "no folder" not in there.stderr
+
+
+def test_an_unknown_command_suggests_the_close_ones(capsys):
+    """Typer suggests among the commands loaded, and the lazy group has loaded none: the suggestion comes from the
+    listing, and only for names that are close."""
+    assert run(["ecnomy"]) == 2
+    assert "Did you mean 'economy'?" in capsys.readouterr().err
+    assert run(["zzz"]) == 2
+    err = capsys.readouterr().err
+    assert "No such command 'zzz'." in err and "Did you mean" not in err
+
+
 def test_usage_error_exit_2():
     proc = _fmtvproc("config", "show")
     assert proc.returncode == 2

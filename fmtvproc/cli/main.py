@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import ast
 import contextlib
+import difflib
 import importlib
 import importlib.util
 import inspect
@@ -21,7 +22,7 @@ import typer
 from fmtvproc import __version__
 from fmtvproc.cli.flags import FlagCommand, FlagGroup
 from fmtvproc.cli.output import OPTIONS, close_progress, error, progress
-from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError
+from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError, UsageError
 
 try:  # typer 0.29 carries its own copy of click; older versions use click itself
     from typer._click.exceptions import ClickException
@@ -94,6 +95,11 @@ class LazyGroup(FlagGroup):
     def resolve_command(self, ctx, args):
         if args and args[0] in COMMANDS and args[0] not in self.commands:
             self.commands[args[0]] = load_command(args[0])
+        elif args and args[0] not in COMMANDS and not args[0].startswith("-"):
+            # typer suggests among the commands loaded, and none is yet: the names close to it, from the listing
+            close = difflib.get_close_matches(args[0], list(COMMANDS), n=3, cutoff=0.6)
+            ctx.fail(f"No such command '{args[0]}'." + (f" Did you mean {' or '.join(repr(c) for c in close)}?"
+                                                        if close else ""))
         return super().resolve_command(ctx, args)
 
     # Under --json a usage error (unknown option or command, missing or bad argument) is one JSON line on stderr
@@ -150,6 +156,14 @@ def main(
                                                  help="campaign name (sample_logs/<name>) or folder")] = None,
 ):
     OPTIONS.debug, OPTIONS.json, OPTIONS.campaign = debug, json_out, campaign
+    if campaign is not None:  # named, not defaulted: a campaign that is nowhere is said so, not read as empty
+        from fmtvproc.paths import campaign_paths
+
+        paths = campaign_paths(campaign)
+        if not paths.raw_dir.is_dir() and not paths.build_dir.is_dir():
+            raise UsageError(f"campaign '{campaign}': no folder {paths.raw_dir} and no {paths.build_dir}",
+                             hint="give --campaign (or FMTVPROC_CAMPAIGN) a campaign folder with its manifest.toml, "
+                                  "or the name of one under sample_logs/")
     if ctx.invoked_subcommand and ctx.invoked_subcommand not in ("config",):
         # a stage's time, on a terminal: make shows a line per step
         ctx.call_on_close(lambda: progress(f"{ctx.invoked_subcommand}: {time.perf_counter() - _STARTED:.1f} s"))
