@@ -188,10 +188,10 @@ def _imported_after(*args: str) -> set[str]:
 
 def test_help_and_config_check_import_none_of_the_stack():
     """Issue 24: ``--help`` lists the commands without importing them (it took 3 s, 8 s on a loaded machine);
-    ``config check`` needs no solver, fitting or plotting library (it needs numpy for the arrays, pandas for
-    the cycle CSVs)."""
+    ``config check`` needs no table, solver, fitting or plotting library (numpy for the arrays; the cycle CSVs
+    are read with the standard library's csv)."""
     assert _imported_after("--help") == set()
-    assert _imported_after("config", "check") <= {"pandas", "pyarrow"}
+    assert _imported_after("config", "check") == set()
 
 
 def test_the_listing_is_each_commands_own_help():
