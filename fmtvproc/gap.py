@@ -26,7 +26,9 @@ Measures (residual = measured − model, each on its own samples):
 - ``fuel_dynamics`` [kg/h], the meter against the model's meter channel, less their 20 s moving means (the
   dynamics, not the totals): the fuel-meter lag;
 - ``overrun_fuel`` [kg/h], the ECU fuel rate where the model cuts fuel on overrun: the overrun cut-off;
-- ``engine_speed`` [rpm] in the converter gears at low speed, not shifting: the converter lock-up schedule.
+- ``engine_speed`` [rpm] in the converter gears at low speed, not shifting: the converter lock-up schedule;
+- ``shift_torque`` [N·m], brake torque through the model's power shifts under load (lock-up slipping) and 0.5 s
+  either side, as its 1.5 s mean: the share of the engine's released inertia the clutches take as heat.
 
 Screening: each candidate's sensitivity on its measure is the model's change for a reference amplitude (one run
 per test and grid value of its nonlinear parameter); the amplitude is the least-squares slope of the residual

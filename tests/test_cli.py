@@ -131,6 +131,8 @@ def test_a_campaign_that_is_nowhere_is_said_so(tmp_path):
     (tmp_path / "there").mkdir()
     there = _fmtvproc("--campaign", str(tmp_path / "there"), "coastdown")  # a folder: the stage's own error
     assert there.returncode == 2 and "no folder" not in there.stderr
+    # a command that reads no campaign (config) or makes one (synth) is not stopped by it
+    assert _fmtvproc("--campaign", str(tmp_path / "nonexistent"), "config", "check").returncode == 0
 
 
 def test_an_unknown_command_suggests_the_close_ones(capsys):

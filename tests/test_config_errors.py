@@ -140,11 +140,13 @@ def test_bad_cycle_row_is_refused_with_its_line(tmp_path):
 ])
 def test_cycle_csv_refusals_name_their_line(tmp_path, change, line, words):
     """The cycle reader (standard library csv) refuses a wide, short or backward row and a header without the
-    columns, each with the file's own line number; a comment after a value and blank lines are allowed."""
+    columns, each with the file's own line number; a comment after a value, blank or whitespace lines and a
+    byte-order mark are allowed, as pandas' reader allowed them."""
     lines = (ROOT / "cycles" / "ftp72.csv").read_text().splitlines()
     ok = tmp_path / "ok.csv"
-    ok.write_text("\n".join(lines[:5] + ["", "3,0.0  # a comment after a value"] + lines[6:]) + "\n")
-    assert config.load_cycle(ok).time_s.size == len(lines) - 2  # not rows: the attribution, the header (a blank)
+    ok.write_text("\ufeff" + "\n".join(lines[:5] + ["", "   ", "3,0.0  # a comment after a value"] + lines[6:]) + "\n",
+                  encoding="utf-8")  # a byte-order mark as spreadsheets write it, a blank and a whitespace line
+    assert config.load_cycle(ok).time_s.size == len(lines) - 2  # not rows: the attribution, the header
     for k, text in change.items():
         lines[k] = text
     path = tmp_path / "bad.csv"

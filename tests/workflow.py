@@ -92,7 +92,8 @@ def run_gap(c: Campaign, *, settings: G.GapSettings | None = None, converter: bo
 
 
 #: background effects of the independent truck that the gap may rightly name in any campaign (synth.independent:
-#: the fuel meter's lag, the oval's climb, the cut-off's threshold and delay, the lock-up speed of its own)
+#: the fuel meter's lag, the oval's climb, the cut-off's threshold and delay, the lock-up speed of its own, and its
+#: shifts, which drop the engine's released inertia instead of passing it to the output)
 BACKGROUND = ("fuel_meter_lag", "grade", "overrun_fuel_cutoff", "tc_lockup", "shift_inertia")
 
 

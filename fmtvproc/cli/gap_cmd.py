@@ -225,7 +225,8 @@ def gap(
                "model_config": str(model_path) if model_path else None,
                "artifacts": [str(w) for w in written], "figure": str(figure)}
     lines = [f"converter: the converter stage's curve on {box}" if converter == "fitted" else
-             f"converter: the configs' curve on {box} (no converter stage result for it)"]
+             f"converter: the configs' curve on {box}" + (" (no converter stage result for it)" if fitted else
+                                                          " (--no-fitted)")]
     for c, b in before.items():
         a = after[c]
         lines.append(f"{c} ({b['tests']} tests): measured {b['fuel_measured_g']:.1f} g, model {b['fuel_model_g']:.1f}"

@@ -95,7 +95,7 @@ class LazyGroup(FlagGroup):
     def resolve_command(self, ctx, args):
         if args and args[0] in COMMANDS and args[0] not in self.commands:
             self.commands[args[0]] = load_command(args[0])
-        elif args and args[0] not in COMMANDS and not args[0].startswith("-"):
+        elif args and args[0] not in COMMANDS and not args[0].startswith("-") and not ctx.resilient_parsing:
             # typer suggests among the commands loaded, and none is yet: the names close to it, from the listing
             close = difflib.get_close_matches(args[0], list(COMMANDS), n=3, cutoff=0.6)
             ctx.fail(f"No such command '{args[0]}'." + (f" Did you mean {' or '.join(repr(c) for c in close)}?"
@@ -156,7 +156,9 @@ def main(
                                                  help="campaign name (sample_logs/<name>) or folder")] = None,
 ):
     OPTIONS.debug, OPTIONS.json, OPTIONS.campaign = debug, json_out, campaign
-    if campaign is not None:  # named, not defaulted: a campaign that is nowhere is said so, not read as empty
+    # named, not defaulted, for a command that reads a campaign (synth makes one, batch takes them as arguments,
+    # config reads none): a campaign that is nowhere is said so, not read as one without tests
+    if campaign is not None and ctx.invoked_subcommand not in ("synth", "batch", "config", "fdr"):
         from fmtvproc.paths import campaign_paths
 
         paths = campaign_paths(campaign)

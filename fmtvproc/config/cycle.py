@@ -45,12 +45,13 @@ def load_cycle(ref: str | Path) -> DriveCycle:
     with the standard library (two numeric columns; pandas' import alone would double ``config check``)."""
     path = resolve("cycles", ref)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark (as spreadsheets write it) is not the header
     except (UnicodeDecodeError, OSError) as exc:
         raise ConfigError(f"not a readable cycle CSV ({exc})", path=path, hint="give time_s,speed_mph columns") from exc
     try:  # (line number, fields) of the lines that hold anything once their comment is cut
         rows = [(i, fields) for i, fields in enumerate(csv.reader(line.split("#", 1)[0] for line in
-                                                                  text.splitlines()), start=1) if fields]
+                                                                  text.splitlines()), start=1)
+                if any(f.strip() for f in fields)]
     except csv.Error as exc:
         raise ConfigError(f"not a readable cycle CSV ({exc})", path=path, hint="give time_s,speed_mph columns") from exc
     if not rows:
