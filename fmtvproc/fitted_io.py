@@ -144,10 +144,10 @@ def read_shift_timing(path: Path) -> FittedShiftTiming | None:
     return FittedShiftTiming(transmission=str(name), delay_s=float(delay), duration_s=float(duration))
 
 
-def read_campaign_params(params_dir: Path, *, converter: bool = True) -> CampaignParams:
+def read_campaign_params(params_dir: Path) -> CampaignParams:
     """Road load and fuel map of a campaign's ``params/`` folder, its shift timing where the shifts stage read
-    one, and (``converter``) its converter curve where the converter stage ran (else the configs' curve stays); a
-    missing file says which stage writes it."""
+    one, and its converter curve where the converter stage ran (else the configs' curve stays); a missing file
+    says which stage writes it."""
     need = {"roadload.parquet": "fmtvproc coastdown", "bsfc_map.parquet": "fmtvproc bsfc",
             "bsfc_fit.parquet": "fmtvproc bsfc"}
     for name, stage in need.items():
@@ -158,7 +158,7 @@ def read_campaign_params(params_dir: Path, *, converter: bool = True) -> Campaig
     fitted_map = read_fitted_map(params_dir / "bsfc_map.parquet", params_dir / "bsfc_fit.parquet")
     sources = tuple(params_dir / n for n in need)
     curve = None
-    if converter and (params_dir / "converter.parquet").is_file():
+    if (params_dir / "converter.parquet").is_file():
         curve = read_converter(params_dir / "converter.parquet")
         sources = (*sources, params_dir / "converter.parquet")
     timing = None

@@ -120,16 +120,15 @@ def one_campaign(configs: list[dict], files: list[Path]) -> dict:
     return {k: v for k, (v, _) in found.items()}
 
 
-def fitted_inputs(params_dir: Path, fitted: bool, *, converter: bool = True
-                  ) -> tuple[CampaignParams | None, dict, list[Path]]:
-    """The campaign's fitted road load and fuel map (when ``fitted``; with ``converter`` its converter curve where
-    the converter stage ran) and its measured schedules by transmission name, with the files read. A missing
-    measured schedule is a warning, not an error."""
+def fitted_inputs(params_dir: Path, fitted: bool) -> tuple[CampaignParams | None, dict, list[Path]]:
+    """The campaign's fitted road load and fuel map (when ``fitted``; with its converter curve where the converter
+    stage ran) and its measured schedules by transmission name, with the files read. A missing measured schedule
+    is a warning, not an error."""
     from fmtvproc import artifacts
     from fmtvproc.config import load_transmission
     from fmtvproc.fitted_io import read_campaign_params, schedule_from_artifact
 
-    campaign = read_campaign_params(params_dir, converter=converter) if fitted else None
+    campaign = read_campaign_params(params_dir) if fitted else None
     sources = list(campaign.sources) if campaign else []
     measured = {}
     path = params_dir / "shift_schedule.parquet"
