@@ -12,9 +12,9 @@ from difflib import get_close_matches
 from typer.core import TyperCommand, TyperGroup
 
 try:  # typer 0.29 carries its own copy of click; older versions use click itself
-    from typer._click.exceptions import NoSuchOption
+    from typer._click.exceptions import ClickException, NoSuchOption  # noqa: F401 (ClickException: for main)
 except ImportError:  # pragma: no cover
-    from click.exceptions import NoSuchOption
+    from click.exceptions import ClickException, NoSuchOption  # noqa: F401
 
 #: how alike an unknown option's name and a known one must be to be suggested: difflib's and click's cutoff
 CLOSE = 0.6

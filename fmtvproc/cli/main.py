@@ -20,14 +20,9 @@ from typing import Annotated
 import typer
 
 from fmtvproc import __version__
-from fmtvproc.cli.flags import FlagCommand, FlagGroup
+from fmtvproc.cli.flags import CLOSE, ClickException, FlagCommand, FlagGroup
 from fmtvproc.cli.output import OPTIONS, close_progress, error, progress
 from fmtvproc.errors import EXIT_BAD_INPUT, FmtvprocError, UsageError
-
-try:  # typer 0.29 carries its own copy of click; older versions use click itself
-    from typer._click.exceptions import ClickException
-except ImportError:  # pragma: no cover
-    from click.exceptions import ClickException
 
 _STARTED = time.perf_counter()  # the process's start, near enough: this module is the first the command loads
 
@@ -97,7 +92,7 @@ class LazyGroup(FlagGroup):
             self.commands[args[0]] = load_command(args[0])
         elif args and args[0] not in COMMANDS and not args[0].startswith("-") and not ctx.resilient_parsing:
             # typer suggests among the commands loaded, and none is yet: the names close to it, from the listing
-            close = difflib.get_close_matches(args[0], list(COMMANDS), n=3, cutoff=0.6)
+            close = difflib.get_close_matches(args[0], list(COMMANDS), n=3, cutoff=CLOSE)
             ctx.fail(f"No such command '{args[0]}'." + (f" Did you mean {' or '.join(repr(c) for c in close)}?"
                                                         if close else ""))
         return super().resolve_command(ctx, args)
