@@ -344,8 +344,8 @@ def test_the_idle_bisection_reads_the_governors_torque_as_the_engine_model_gives
 def test_shift_inertia_share_moves_only_the_upshifts_and_the_book_still_closes(model, params):
     """The kinematic solver's power upshift with the engine's released inertia taken by the clutches (share 0)
     instead of passed to the output (share 1, the default): the engine gives more torque only while it shifts up
-    under load, by the released inertia J·dω/dt computed here by hand from the recorded engine speed; the energy
-    book still closes (the clutch takes the difference as heat)."""
+    under power (never in a coasting shift or a downshift), by the released inertia J·dω/dt computed here by hand
+    from the recorded engine speed; the energy book still closes (the clutch takes the difference as heat)."""
     cyc = load_cycle("ftp72")
     one = S.simulate_cycle(params, cyc, driver=model.driver, dt_s=0.05, method="kinematic")
     zero = S.simulate_cycle(params.with_(shift_inertia_share=0.0), cyc, driver=model.driver, dt_s=0.05,
@@ -355,6 +355,12 @@ def test_shift_inertia_share_moves_only_the_upshifts_and_the_book_still_closes(m
     shifting = a.shifting.to_numpy() > 0.5
     assert moved.any() and not (moved & ~shifting).any()  # only where the model shifts
     assert (b.engine_torque_nm.to_numpy()[moved] > a.engine_torque_nm.to_numpy()[moved]).all()
+    # only upshifts under power: the engine pulls with its inertia taken out, and each run of moved samples starts
+    # within 0.2 s of a step up of the selected gear
+    assert (b.engine_torque_nm.to_numpy()[moved] > 0.0).all()
+    gear = a.gear_selected.to_numpy(int)
+    starts = np.flatnonzero(moved & ~np.r_[False, moved[:-1]])
+    assert len(starts) > 5 and (gear[starts] > gear[starts - 2]).all()
     # by hand: J_in·dω/dt from the recorded engine speed (10 Hz, so within the step's resolution)
     j_in = params.engine_inertia_kgm2 + params.gear_inertia_kgm2[a.gear_selected.to_numpy(int)[moved] - 1]
     w = a.engine_speed_rpm.to_numpy() * math.pi / 30.0

@@ -642,15 +642,14 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         ke_eng = 0.5 * j_in * we * we
         t_inertia = (ke_eng - ke_eng_prev) / (we_mean * dt) if we_mean > 1.0 else 0.0
         t_min = -tfr - t_acc
-        t_e = t_p + t_inertia
-        shift_release = mode == SLIP and auto and ratio_from > 0.0 and t_inertia < 0.0
-        if shift_release:
-            # the engine's inertia released through a power shift: the share S_SHIFT_INERTIA reaches the output
-            # (the engine gives that much less), the rest the clutches take as heat
-            t_e = t_p + s[S_SHIFT_INERTIA] * t_inertia
+        # a power upshift (pulling, to a lower ratio) releases the engine's inertia: the share S_SHIFT_INERTIA
+        # reaches the output (the engine gives that much less), the rest the clutches take as heat
+        shift_release = (mode == SLIP and auto and ratio_from > ratio and t_inertia < 0.0 and t_p > 0.0)
+        t_passed = s[S_SHIFT_INERTIA] * t_inertia if shift_release else t_inertia
+        t_e = t_p + t_passed
         if t_e < t_min and mode != CONVERTER:
             t_e = t_min
-            t_c = t_e - t_inertia
+            t_c = t_e - t_passed
             t_p = t_c
         eta_s = eta if t_c >= 0.0 else 1.0 / eta
         f_wheel = t_c * ratio * eta_s / r
