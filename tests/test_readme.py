@@ -63,8 +63,9 @@ def test_the_commands_block_is_found():
 def test_the_readme_in_order_keeps_make_alls_results(tmp_path):
     """A copy of the repository's sources (git's files, no build), `make all` there with this environment's
     fmtvproc, every README command in order (their /tmp outputs moved into the test's folder), then: no command
-    failed, every file make all wrote has the same bytes (the report too, once the files the README's simulate
-    and optimize-shifts added beside the pipeline's are gone), and the README's aside outputs exist."""
+    failed, every file make all wrote has the same bytes (the report too, once the files the README's
+    optimize-shifts added beside the pipeline's are gone; its simulate of another model writes outside the
+    campaign's folder), and the README's aside outputs exist."""
     work = _copy_repo(tmp_path / "repo")
     env = {**os.environ, "FMTVPROC_CONFIGS": str(work / "configs")}
     make = [MAKE, "-f", "pipelines/campaign.mk", f"FMTVPROC={FMTVPROC}", "-j2"]
@@ -83,10 +84,12 @@ def test_the_readme_in_order_keeps_make_alls_results(tmp_path):
     after = _digests(work / BUILD)
     changed = sorted(k for k in made if after.get(k) != made[k] and not k.startswith("report/"))
     assert not changed, f"the README's commands changed what make all wrote: {changed}"
-    # the report describes the whole build folder, so it also lists what the README's simulate and
-    # optimize-shifts added beside the pipeline's files; without those files it is make all's report again
+    # the report describes the whole build folder, so it also lists what the README's optimize-shifts added
+    # beside the pipeline's files; without those files it is make all's report again
     added = sorted(k for k in after if k not in made)
     assert added and all(k.startswith("sim/") for k in added), added
+    assert (work / "build" / "files" / "sim" / "fmtv_eaton_base_fd_us06_kinematic.parquet").is_file()
+    assert not any(k.endswith("_kinematic.parquet") for k in added), added
     for k in added:
         (work / BUILD / k).unlink()
     proc = subprocess.run([str(FMTVPROC), "report"], cwd=work, capture_output=True, text=True, env=env)

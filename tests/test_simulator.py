@@ -266,6 +266,24 @@ def test_a_kinematic_run_says_where_the_trace_asked_more_than_the_engine_has(tmp
     assert "samples outside ±2 mph/±1 s" in capsys.readouterr().out
 
 
+def test_only_what_make_all_runs_lands_in_the_campaigns_folder(tmp_path, monkeypatch, capsys):
+    """`simulate` without --out writes a model config over FTP-72, dynamic (a step of make all: the same file) into
+    build/<campaign>/sim/, and any other run into build/files/sim/, saying so: a kinematic US06 of another model
+    landed in the sample campaign's folder and its report listed it as the campaign's (issue 23)."""
+    from fmtvproc.cli.main import run
+
+    monkeypatch.chdir(tmp_path)
+    assert run(["simulate", "--model", "fmtv_eaton_base_fd", "--cycle", "us06", "--method", "kinematic"]) == 0
+    said = capsys.readouterr().out
+    aside = tmp_path / "build" / "files" / "sim" / "fmtv_eaton_base_fd_us06_kinematic.parquet"
+    assert aside.is_file() and "not a step of make all" in said
+    assert run(["simulate", "--model", "fmtv_eaton_base_fd"]) == 0  # the default campaign's folder
+    assert "not a step of make all" not in capsys.readouterr().out
+    assert sorted(p.name for p in (tmp_path / "build").rglob("*.parquet")) == \
+        ["fmtv_eaton_base_fd_ftp72.parquet", aside.name]
+    assert (tmp_path / "build" / "fmtv_m1078_2009" / "sim" / "fmtv_eaton_base_fd_ftp72.parquet").is_file()
+
+
 @pytest.mark.parametrize("method", ["kinematic", "dynamic"])
 def test_a_shift_delay_postpones_each_shift_by_itself(params, method):
     """A gearbox that shifts ``shift_delay_s`` after passing its schedule's speed (issue 18; the shifts stage reads

@@ -10,11 +10,22 @@ import typer
 from fmtvproc import artifacts
 from fmtvproc.cli.output import OPTIONS, emit
 from fmtvproc.config import load_cycle
+from fmtvproc.config.registry import available, resolve
 from fmtvproc.errors import UsageError
 from fmtvproc.paths import campaign_paths
+from fmtvproc.pipeline import SIMULATE_CYCLE
 from fmtvproc.sim.model import load_sim_model
 from fmtvproc.sim.simulate import simulate_cycle
 from fmtvproc.sim.summary import summarize
+
+
+def made_by_the_pipeline(model: str, model_path: Path, cycle: str, cycle_path: Path, method: str) -> bool:
+    """Whether make all writes this run (``fmtvproc.pipeline``: every model config over its cycle, dynamic), so that
+    the command writes make's file and nothing else into the campaign's folder."""
+    if method != "dynamic" or cycle != SIMULATE_CYCLE or model not in available("models"):
+        return False
+    return (resolve("models", model).resolve() == model_path.resolve()
+            and resolve("cycles", cycle).resolve() == cycle_path.resolve())
 
 
 def simulate(
@@ -23,7 +34,9 @@ def simulate(
     cycle: Annotated[str, typer.Option("--cycle", help="drive cycle name (configs/cycles) or .csv path")] = "ftp72",
     method: Annotated[str, typer.Option("--method", help="dynamic (driver PID) or kinematic (trace imposed)")]
     = "dynamic",
-    out: Annotated[Path | None, typer.Option("--out", help="trace file (default build/<campaign>/sim/)")] = None,
+    out: Annotated[Path | None, typer.Option("--out", help="trace file (default: build/<campaign>/sim/ for what "
+                                             "make all runs, a model config over FTP-72, dynamic; else build/files/"
+                                             "sim/)")] = None,
 ):
     """Simulate a model over a drive cycle (study §5): writes the 10 Hz trace and prints fuel, distance, mi/gal
     and how well the trace was followed (EPA ±2 mph within ±1 s, power-limited samples apart)."""
@@ -39,8 +52,14 @@ def simulate(
     balance = result.energy_balance()
     summary["energy_balance_mj"] = {k: round(v / 1e6, 6) for k, v in balance.items()}
     suffix = "" if method == "dynamic" else "_kinematic"
+    aside = ""
     if out is None:
-        out = campaign_paths(OPTIONS.campaign).stage_dir("sim") / f"{sim_model.name}_{drive_cycle.name}{suffix}.parquet"
+        name = f"{sim_model.name}_{drive_cycle.name}{suffix}.parquet"
+        if made_by_the_pipeline(sim_model.name, sim_model.path, drive_cycle.name, drive_cycle.path, method):
+            out = campaign_paths(OPTIONS.campaign).stage_dir("sim") / name
+        else:  # a run the campaign's pipeline does not make stays out of its folder (and its report)
+            out = Path("build") / "files" / "sim" / name
+            aside = " (not a step of make all, so beside the campaign's folder, not in it)"
     sources = artifacts.source_entries([sim_model.path, drive_cycle.path])
     artifacts.write_table(table, out, schema="sim_trace/1", sources=sources,
                           config={"model": sim_model.name, "cycle": drive_cycle.name, "method": method,
@@ -61,6 +80,6 @@ def simulate(
         f"converter/clutch {(balance['converter_loss'] + balance['clutch_loss']) / 1e6:.2f} + other "
         f"{(balance['accessory'] + balance['grade'] + balance['sync_loss'] + balance['kinetic_change']) / 1e6:.2f}"
         f" MJ (residual {balance['residual'] / 1e3:.1f} kJ)",
-        f"trace: {out}",
+        f"trace: {out}{aside}",
     ]
     emit(summary, lines)
