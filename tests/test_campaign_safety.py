@@ -429,6 +429,24 @@ def test_an_absurd_candump_timestamp_is_a_bad_line(tmp_path, stamp):
     assert len(frames) == 50 and report.bad_lines_skipped == 1 and report.first_bad == 11
 
 
+def test_warnings_under_json_are_json_lines_on_stderr(tmp_path):
+    """Issue 23: under --json every stderr line is a JSON object (a script parses stderr line by line): a skipped
+    bad line is ``{"warning": ...}`` naming the file and the line, the summary stays alone on stdout; without
+    --json the same warning is text."""
+    import json
+
+    good = [f"({1.0 + 0.01 * i:.6f}) can0 18FEF100#FF0000FFFFFFFFFF" for i in range(50)]
+    path = tmp_path / "x.log"
+    path.write_text("\n".join([*good[:10], "(1.2) can0 not-a-frame", *good[10:]]) + "\n")
+    proc = _fmtvproc("--json", "decode", path, "--dbc", "fmtv_j1939", "--skip-bad", "--out", tmp_path / "b")
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(line) for line in proc.stderr.splitlines()]  # every line JSON, or this raises
+    assert any(set(w) == {"warning"} and "x.log" in w["warning"] and "11" in w["warning"] for w in lines), lines
+    json.loads(proc.stdout)
+    plain = _fmtvproc("decode", path, "--dbc", "fmtv_j1939", "--skip-bad", "--out", tmp_path / "c")
+    assert plain.returncode == 0 and any(line.startswith("warning: x.log") for line in plain.stderr.splitlines())
+
+
 @pytest.mark.parametrize("length", [1, 7, 12, 32, 63, 64])
 def test_signed_signals_of_any_length_read_as_twos_complement(length):
     """A 63-bit signed signal once overflowed; the expected values are Python's own integer arithmetic."""

@@ -38,7 +38,12 @@ def error(message: str, exit_code: int, *, as_json: bool | None = None) -> None:
 
 
 def warn(text: str) -> None:
-    sys.stderr.write(f"warning: {text}\n")
+    """A warning on stderr: ``warning: <text>``, or under --json one JSON object ``{"warning": <text>}`` per
+    line, so that a script reading stderr parses every line of it."""
+    if OPTIONS.json:
+        sys.stderr.write(json.dumps({"warning": text}) + "\n")
+    else:
+        sys.stderr.write(f"warning: {text}\n")
 
 
 class FileErrors:
