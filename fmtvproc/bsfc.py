@@ -20,7 +20,7 @@ test by test, as the tau for which a first-order lag of the ECU fuel rate (SPN 1
 the meter with free gain and offset (:func:`estimate_meter_lag`); the meter is then de-lagged with the exact
 inverse of the discrete lag (:func:`compensate_meter_lag`) and that is the regression's (and the idle model's)
 response, ``FIT_COLUMN``. ``analyse(meter_lag_s=0)`` fits the meter as logged, as the study did. On the sample
-campaign: tau = 1.651 s (truth 1.649 s), and the map's error against the emulator's truth drops from 9.9 % to
+campaign: tau = 1.651 s (truth 1.649 s), and the map's error against the emulator's truth drops from 9.6 % to
 1.8 % (docs/bsfc.md).
 
 The study's printed equation (Appendix 1) cannot be evaluated: four of its nine coefficients print as

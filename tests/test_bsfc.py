@@ -105,7 +105,7 @@ def test_map_is_a_full_monotone_grid(result):
 
 def test_map_within_3_pct_of_truth(decoded, result, truth_map):
     """Issue 7: within 3 % of the emulator's truth map, time-weighted over the visited points in the fit.
-    Measured: 1.79 % mean absolute (bias -1.3 %), with the meter's lag compensated (9.86 % without)."""
+    Measured (2026-12-21): 1.77 % mean absolute (bias -1.3 %), with the meter's lag compensated (9.55 % without)."""
     assert _map_error(decoded[1], result[0], result[2], truth_map) <= 0.03
 
 
@@ -121,12 +121,12 @@ def test_meter_lag_estimate_matches_the_truth(result):
 
 def test_transient_filter_improves_the_map(decoded, result, truth_map):
     """Study §4.4: the transient filter removes the rows that carry the meter lag. That is a statement about the
-    meter as logged (the study's procedure, ``meter_lag_s=0``): there the map is 9.86 % off truth with the
-    filter and 11.14 % without it; required: at least 0.5 point better (well above rounding).
+    meter as logged (the study's procedure, ``meter_lag_s=0``): there the map is 9.55 % off truth with the
+    filter and 10.89 % without it; required: at least 0.5 point better (well above rounding).
 
     With the lag compensated (the default) the emulator's transients carry no other error (its bus is sampled
     from a 10 Hz trace: no aliasing, no meter dynamics beyond first order), and the fit without the filter is
-    then no worse (1.42 % against 1.79 %): the filter stays in the cascade for the study's row counts and for
+    then no worse (1.39 % against 1.77 %): the filter stays in the cascade for the study's row counts and for
     real logs, and the compensation, not the filter, is what brings the map within 3 % (asserted below)."""
     tables = decoded[1]
     filt, _, table = B.analyse(tables, meter_lag_s=0.0)
