@@ -439,6 +439,15 @@ def _residual(name: str, meas: np.ndarray, model: np.ndarray) -> np.ndarray:
 TRANSFORMED_MEASURES = ("fuel_dynamics", "shift_torque")
 
 
+def _sensitivity(name: str, meas: np.ndarray, with_effect: np.ndarray, without: np.ndarray) -> np.ndarray:
+    """An effect's change of a measure (``with_effect`` − ``without``) as ``_residual`` transforms the residual:
+    a moving mean over the samples where the measured value exists, as the residual's (a gap in the log would
+    otherwise average the two over different samples, and bias the slope near it)."""
+    if name not in TRANSFORMED_MEASURES:
+        return with_effect - without
+    return _residual(name, np.where(np.isfinite(meas), with_effect, np.nan), without)
+
+
 # ---- the statistics -------------------------------------------------------------------------------------------
 
 def hac_slope(s: np.ndarray, r: np.ndarray, segments: np.ndarray, lags: int) -> tuple[float, float]:
@@ -549,8 +558,9 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
         y0, mk = measure(cand.measure, m, base, density)
         y1 = with_effect() if cache is None else cache.get(
             (m.test, cand.measure, cache.fingerprint(p0), p1.fingerprint(), driver, dt_s, density), with_effect)
-        res.append(_residual(cand.measure, measured_value(cand.measure, m, density), y0))
-        sens.append(_residual(cand.measure, y1, y0) if cand.measure in TRANSFORMED_MEASURES else y1 - y0)
+        meas = measured_value(cand.measure, m, density)
+        res.append(_residual(cand.measure, meas, y0))
+        sens.append(_sensitivity(cand.measure, meas, y1, y0))
         masks.append(mk)
     pl = pool(res, sens, masks, settings)
     sxx_all = float(pl.s @ pl.s) if pl.s.size else 0.0
@@ -731,7 +741,7 @@ def _active(name: str, tests: list[Measured], base_runs: list, runs: list, densi
     for m, base, rn in zip(tests, base_runs, runs, strict=True):
         y0, mk = measure(name, m, base, density)
         y1, _ = measure(name, m, rn, density)
-        s = np.abs(_residual(name, y1, y0) if name in TRANSFORMED_MEASURES else y1 - y0)
+        s = np.abs(_sensitivity(name, measured_value(name, m, density), y1, y0))
         s = np.where(mk, s, np.nan)
         top = float(np.nanpercentile(s, ACTIVE_PERCENTILE)) if np.isfinite(s).any() else 0.0
         out.append(np.isfinite(s) & (s >= 0.1 * top) & (top > 0))

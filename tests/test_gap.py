@@ -248,6 +248,26 @@ def test_where_an_effect_acts_is_not_set_by_one_stepped_sample():
     assert act.sum() == n - 1 and not act[400]
 
 
+@pytest.mark.parametrize("name", G.TRANSFORMED_MEASURES)
+def test_a_gap_in_the_log_leaves_a_transformed_measures_slope_exact(name):
+    """The shift and fuel-dynamics measures compare moving means: the residual's skips the samples the log lacks,
+    and the sensitivity's must skip the same ones. A truck that is the model plus exactly twice an effect of any
+    shape gives residual = 2 × sensitivity on every sample the log has, gaps (NaN) or not; before, the
+    sensitivity's mean also took the gap's samples, and the ratio near a gap was off."""
+    rng = np.random.default_rng(3)
+    n = 2000
+    without = rng.normal(300.0, 40.0, n)
+    change = np.convolve(rng.normal(0.0, 5.0, n), np.ones(20) / 20, mode="same") + 3.0
+    meas = without + 2.0 * change
+    meas[[100, 101, 102, 750, 1400, 1401]] = np.nan  # frames the log lacks
+    meas[900:960] = np.nan
+    r = G._residual(name, meas, without)
+    s = G._sensitivity(name, meas, without + change, without)
+    ok = np.isfinite(r)
+    assert ok.sum() > 1800 and np.isfinite(s[ok]).all()
+    assert np.allclose(r[ok], 2.0 * s[ok], rtol=0.0, atol=1e-9)
+
+
 def test_the_second_search_reads_the_screening_the_first_kept(monkeypatch):
     """With a test left out, the search runs again (``analyse``) and meets the first pass's points: a kept
     screening gives the same candidates table, to the bit, as a search of its own, with fewer solver runs (one
