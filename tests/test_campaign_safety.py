@@ -429,6 +429,48 @@ def test_an_absurd_candump_timestamp_is_a_bad_line(tmp_path, stamp):
     assert len(frames) == 50 and report.bad_lines_skipped == 1 and report.first_bad == 11
 
 
+def test_a_bare_log_without_ec1_takes_the_engine_it_is_given_and_says_when_it_assumes(tmp_path):
+    """Issue 20: a bare CAN log's N·m took the study's cat_c7 reference torque and friction silently where the log
+    has no EC1 / EEC3. Without --engine it still does, with a warning that names what was assumed and the option;
+    with --engine (here cat_c7 with a 2000 N·m reference) the brake torque is (SPN 513 / 100) x 2000 − friction,
+    computed here by hand from the frames; --engine with a manifest is a usage error."""
+    import json
+
+    from fmtvproc import artifacts
+
+    # EEC1 (PGN 61444): 50 % actual torque (byte 3, offset -125), 1000 rpm (bytes 4-5, 0.125 rpm/bit); CCVS
+    # (PGN 65265): 40 km/h (bytes 2-3, 1/256 km/h per bit)
+    frames = []
+    for i in range(300):
+        frames.append(f"({1.0 + 0.01 * i:.6f}) can0 0CF00400#FFFFAF401FFFFFFF")
+        if i % 10 == 0:
+            frames.append(f"({1.0 + 0.01 * i + 0.005:.6f}) can0 18FEF100#FF0028FFFFFFFFFF")
+    path = tmp_path / "bare.log"
+    path.write_text("\n".join(frames) + "\n")
+    engine_text = (REPO / "configs" / "engines" / "cat_c7.toml").read_text()
+    assert "value = 1169.0" in engine_text
+    mine = tmp_path / "my_engine.toml"
+    mine.write_text(engine_text.replace('name = "cat_c7"', 'name = "my_engine"').replace("value = 1169.0",
+                                                                                         "value = 2000.0"))
+    plain = _fmtvproc("--json", "decode", path, "--dbc", "fmtv_j1939", "--out", tmp_path / "a")
+    assert plain.returncode == 0, plain.stderr
+    warned = [json.loads(line)["warning"] for line in plain.stderr.splitlines()]
+    assert any("reference torque and friction from the engine config cat_c7" in w and "--engine" in w
+               for w in warned), warned
+    given = _fmtvproc("--json", "decode", path, "--dbc", "fmtv_j1939", "--engine", mine, "--out", tmp_path / "b")
+    assert given.returncode == 0, given.stderr
+    assert not any("--engine" in json.loads(line)["warning"] for line in given.stderr.splitlines())
+    a = artifacts.read_table(tmp_path / "a" / "decoded" / "bare.parquet").table
+    b = artifacts.read_table(tmp_path / "b" / "decoded" / "bare.parquet").table
+    ok = np.isfinite(a.engine_torque_nm.to_numpy()) & (a.engine_speed_rpm.to_numpy() == 1000.0)
+    assert ok.sum() >= 25  # 3 s at 10 Hz
+    friction_1000 = 67.4  # cat_c7's friction curve at 1000 rpm
+    assert np.allclose(a.engine_torque_nm.to_numpy()[ok], 0.50 * 1169.0 - friction_1000)
+    assert np.allclose(b.engine_torque_nm.to_numpy()[ok], 0.50 * 2000.0 - friction_1000)
+    _one_error_line(_fmtvproc("decode", REPO / "sample_logs" / "fmtv_m1078_2009" / "manifest.toml", "--engine",
+                              mine, "--out", tmp_path / "c"), "--engine is for CAN log files")
+
+
 def test_warnings_under_json_are_json_lines_on_stderr(tmp_path):
     """Issue 23: under --json every stderr line is a JSON object (a script parses stderr line by line): a skipped
     bad line is ``{"warning": ...}`` naming the file and the line, the summary stays alone on stdout; without

@@ -102,6 +102,21 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
             "folder": str(folder)}
 
 
+#: the engine whose reference torque and friction a bare CAN log's N·m take where the log does not carry them
+DEFAULT_ENGINE = "cat_c7"
+
+
+def _assumed_engine(meta: dict, engine: str) -> list[str]:
+    """Warnings for a bare log's brake torque taken from the default engine config, not from the log."""
+    src = (meta.get("sources") or {}).get("engine_torque_nm") or {}
+    what = [w for w, key in (("reference torque", "reference_from"), ("friction", "friction_from"))
+            if "assumed" in str(src.get(key, ""))]
+    if not what:
+        return []
+    return [f"engine_torque_nm takes {' and '.join(what)} from the engine config {engine} (the log carries no "
+            f"{'EC1' if 'reference torque' in what else 'EEC3'}): give --engine NAME for your truck's engine"]
+
+
 def decode(
     inputs: Annotated[list[str] | None, typer.Argument(help="manifest.toml / campaign folder, or CAN log files")]
     = None,
@@ -116,6 +131,9 @@ def decode(
         "timestamps with this period [s]")] = None,
     all_signals: Annotated[bool, typer.Option("--all-signals", help="CAN log files: every message of the DBC to "
                                               "its own table, <out>/signals/<file>/<message>.parquet")] = False,
+    engine_name: Annotated[str | None, typer.Option(
+        "--engine", help="CAN log files: the engine config (configs/engines) whose reference torque and friction "
+        "give N·m where the log has no EC1 / EEC3 (default: the study's cat_c7, with a warning)")] = None,
 ):
     """Decode J1939 CAN logs, LapDAQ channels and weather into the decoded tables of docs/contract.md §4, 10 Hz by
     default, and split coast-down recordings into runs (build/<campaign>/decoded/, runs/)."""
@@ -133,6 +151,8 @@ def decode(
         raise UsageError("give one manifest, or CAN log files, not both")
     results = []
     if manifest_paths:
+        if engine_name is not None:
+            raise UsageError("--engine is for CAN log files", hint="a campaign's engine is its vehicle config's")
         manifest = load_manifest(manifest_paths[0])
         build = out or campaign_paths(str(manifest.folder)).build_dir
         db = j1939.load_database(dbc or manifest.dbc)
@@ -213,7 +233,7 @@ def decode(
             emit({"exported": results}, [f"{r['file']}: {r['frames']} frames, {len(r['messages'])} of "
                                          f"{r['messages_in_dbc']} messages -> {r['folder']}" for r in results])
             return
-        engine = load_engine("cat_c7")
+        engine = load_engine(engine_name or DEFAULT_ENGINE)
         for path in counted(paths, len(paths), "decode: files", progress):
             counts = StreamCounts(ReadReport(path=str(path)))
             res = table_from_decoded(decoded_chunks(path, db, skip_bad=skip_bad, counts=counts,
@@ -223,6 +243,9 @@ def decode(
             res.meta["read"] = {**report.as_dict(), "path": Path(report.path).name}  # the same bytes however given
             for w in res.warnings:
                 warn(f"{path.name}: {w}")
+            if engine_name is None:
+                for w in _assumed_engine(res.meta, engine.name):
+                    warn(f"{path.name}: {w}")
             _report_reading(path, report)
             target = build / "decoded" / f"{path.name.split('.')[0]}.parquet"
             artifacts.write_table(res.table, target, schema="decoded/1",
