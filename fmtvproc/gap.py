@@ -296,12 +296,12 @@ def _runs_for(name: str, p1: SimParams, m: Measured, base: Runs, driver: Driver,
     return simulate(p1, m, driver, dt_s, dynamic=False)
 
 
-def ecu_meter(m: Measured, density: float, time_constant_s: float, n: int) -> np.ndarray:
+def ecu_meter(m: Measured, fuel_kg_per_l: float, time_constant_s: float, n: int) -> np.ndarray:
     """The truck's ECU fuel rate [kg/h] through a first-order meter lag; NaN without an ECU channel."""
-    ecu = m.col("fuel_rate_lph")[:n] * density
+    ecu = m.col("fuel_rate_lph")[:n] * fuel_kg_per_l
     if not np.isfinite(ecu).any():
         return np.full(n, np.nan)
-    filled = m.derived(("ecu_filled", n, density),
+    filled = m.derived(("ecu_filled", n, fuel_kg_per_l),
                        lambda: pd.Series(ecu).interpolate(limit_direction="both").to_numpy())
     out = first_order_lag(filled, SAMPLE_S, time_constant_s)
     out[~np.isfinite(ecu)] = np.nan
@@ -544,7 +544,7 @@ class ScreenCache:
 
 
 def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measured], base_runs: list,
-               driver: Driver, dt_s: float, density: float, settings: GapSettings,
+               driver: Driver, dt_s: float, fuel_kg_per_l: float, settings: GapSettings,
                cache: ScreenCache | None = None) -> tuple[float, Screened] | None:
     res, sens, masks = [], [], []
     for m, base in zip(tests, base_runs, strict=True):
@@ -553,12 +553,12 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
                                         **nl)])
 
         def with_effect(p1=p1, m=m, base=base):
-            return measure(cand.measure, m, _runs_for(cand.measure, p1, m, base, driver, dt_s), density)[0]
+            return measure(cand.measure, m, _runs_for(cand.measure, p1, m, base, driver, dt_s), fuel_kg_per_l)[0]
 
-        y0, mk = measure(cand.measure, m, base, density)
+        y0, mk = measure(cand.measure, m, base, fuel_kg_per_l)
         y1 = with_effect() if cache is None else cache.get(
-            (m.test, cand.measure, cache.fingerprint(p0), p1.fingerprint(), driver, dt_s, density), with_effect)
-        meas = measured_value(cand.measure, m, density)
+            (m.test, cand.measure, cache.fingerprint(p0), p1.fingerprint(), driver, dt_s, fuel_kg_per_l), with_effect)
+        meas = measured_value(cand.measure, m, fuel_kg_per_l)
         res.append(_residual(cand.measure, meas, y0))
         sens.append(_sensitivity(cand.measure, meas, y1, y0))
         masks.append(mk)
@@ -585,13 +585,14 @@ def _screen_at(cand: Candidate, nl: dict, model_of: Callable, tests: list[Measur
 
 
 def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs: list, driver: Driver,
-           dt_s: float, density: float, settings: GapSettings, cache: ScreenCache | None = None) -> Screened | None:
+           dt_s: float, fuel_kg_per_l: float, settings: GapSettings,
+           cache: ScreenCache | None = None) -> Screened | None:
     """The candidate on top of the model so far (``model_of(test)`` gives its parameters at the test): the grid
     value that explains most of its measure (the grid refined twice around the best, to a quarter of its step),
     with slope, HAC z and held-out gain."""
     scored = {}
     for nl in cand.grid_points():
-        got = _screen_at(cand, nl, model_of, tests, base_runs, driver, dt_s, density, settings, cache)
+        got = _screen_at(cand, nl, model_of, tests, base_runs, driver, dt_s, fuel_kg_per_l, settings, cache)
         if got is not None:
             scored[tuple(nl.items())] = got
     if not scored:
@@ -605,7 +606,7 @@ def screen(cand: Candidate, model_of: Callable, tests: list[Measured], base_runs
                 if 0 <= j < len(known) and math.isfinite(known[i]) and math.isfinite(known[j]):
                     point = {**best, key: 0.5 * (known[i] + known[j])}
                     if tuple(point.items()) not in scored:
-                        got = _screen_at(cand, point, model_of, tests, base_runs, driver, dt_s, density, settings,
+                        got = _screen_at(cand, point, model_of, tests, base_runs, driver, dt_s, fuel_kg_per_l, settings,
                                          cache)
                         if got is not None:
                             scored[tuple(point.items())] = got
@@ -709,7 +710,7 @@ def model_with(base_p: SimParams, accepted: list) -> Callable[[Measured], SimPar
     return at
 
 
-def own_measure_ss(name: str, tests: list[Measured], runs: list, density: float, settings: GapSettings,
+def own_measure_ss(name: str, tests: list[Measured], runs: list, fuel_kg_per_l: float, settings: GapSettings,
                    active: list | None = None) -> float:
     """Sum of squares of a measure's residual on the held-out blocks, from each test's runs. With ``active``, the
     effect's own measure: the residual's systematic part (its ``OWN_MEASURE_WINDOW_S`` moving mean over the
@@ -718,8 +719,8 @@ def own_measure_ss(name: str, tests: list[Measured], runs: list, density: float,
     res, masks = [], []
     w = int(round(OWN_MEASURE_WINDOW_S / SAMPLE_S))
     for i, (m, rn) in enumerate(zip(tests, runs, strict=True)):
-        y, mk = measure(name, m, rn, density)
-        r = _residual(name, measured_value(name, m, density), y)
+        y, mk = measure(name, m, rn, fuel_kg_per_l)
+        r = _residual(name, measured_value(name, m, fuel_kg_per_l), y)
         if active is not None:
             r = _moving_mean(np.where(mk, r, np.nan), w)
         res.append(r)
@@ -734,14 +735,14 @@ def own_measure_ss(name: str, tests: list[Measured], runs: list, density: float,
 ACTIVE_PERCENTILE = 99.0
 
 
-def _active(name: str, tests: list[Measured], base_runs: list, runs: list, density: float) -> list[np.ndarray]:
+def _active(name: str, tests: list[Measured], base_runs: list, runs: list, fuel_kg_per_l: float) -> list[np.ndarray]:
     """Where an effect acts on its measure (``runs`` with it, ``base_runs`` without): on the measure's samples,
     |change| at least 10 % of its ``ACTIVE_PERCENTILE`` percentile."""
     out = []
     for m, base, rn in zip(tests, base_runs, runs, strict=True):
-        y0, mk = measure(name, m, base, density)
-        y1, _ = measure(name, m, rn, density)
-        s = np.abs(_sensitivity(name, measured_value(name, m, density), y1, y0))
+        y0, mk = measure(name, m, base, fuel_kg_per_l)
+        y1, _ = measure(name, m, rn, fuel_kg_per_l)
+        s = np.abs(_sensitivity(name, measured_value(name, m, fuel_kg_per_l), y1, y0))
         s = np.where(mk, s, np.nan)
         top = float(np.nanpercentile(s, ACTIVE_PERCENTILE)) if np.isfinite(s).any() else 0.0
         out.append(np.isfinite(s) & (s >= 0.1 * top) & (top > 0))
@@ -951,7 +952,7 @@ class SearchResult:
     accepted: list  # Accepted, in the order they were added
 
 
-def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
+def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float, track: Track,
            settings: GapSettings = GapSettings(), progress: Progress | None = None,
            workers: int = 1, cache: ScreenCache | None = None) -> SearchResult:
     """Screen, confirm, accept, add and repeat until nothing passes (module docstring). ``workers`` threads
@@ -971,7 +972,7 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         todo = [cand for cand in lib if cand.name not in done]
 
         def screen_one(cand, model_of=model_of, base_runs=base_runs):
-            return screen(cand, model_of, tests, base_runs, driver, dt_s, density, settings, cache)
+            return screen(cand, model_of, tests, base_runs, driver, dt_s, fuel_kg_per_l, settings, cache)
 
         label = f"round {rnd}: screening candidates"
         if workers > 1:
@@ -1010,13 +1011,13 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
             name = effects[0].measure
             trial_of = model_with(base_p, [*accepted, *effects])
             runs = [simulate(trial_of(m), m, driver, dt_s, dynamic=name == "speed") for m in tests]
-            before = own_measure_ss(name, tests, base_runs, density, settings)
-            after = own_measure_ss(name, tests, runs, density, settings)
+            before = own_measure_ss(name, tests, base_runs, fuel_kg_per_l, settings)
+            after = own_measure_ss(name, tests, runs, fuel_kg_per_l, settings)
             gain = 1.0 - after / before if before > 0 else 0.0
             # honest acceptance: the effects' own measure, where they act, must shrink on the held-out blocks
-            act = _active(name, tests, base_runs, runs, density)
-            own_before = own_measure_ss(name, tests, base_runs, density, settings, act)
-            own_after = own_measure_ss(name, tests, runs, density, settings, act)
+            act = _active(name, tests, base_runs, runs, fuel_kg_per_l)
+            own_before = own_measure_ss(name, tests, base_runs, fuel_kg_per_l, settings, act)
+            own_after = own_measure_ss(name, tests, runs, fuel_kg_per_l, settings, act)
             shrink = 1.0 - own_after / own_before if own_before > 0 else 0.0
             for row in trial_rows:
                 rows[row]["confirmed_gain"] = gain
@@ -1097,10 +1098,10 @@ def from_decoded(table: pd.DataFrame, test: str, cycle: DriveCycle) -> tuple[Mea
     return m, notes
 
 
-def _fuel_rate_measured(m: Measured, density: float) -> np.ndarray:
+def _fuel_rate_measured(m: Measured, fuel_kg_per_l: float) -> np.ndarray:
     t = m.table
     if np.isfinite(t["fuel_rate_lph"].to_numpy(float)).any():
-        return t["fuel_rate_lph"].to_numpy(float) * density
+        return t["fuel_rate_lph"].to_numpy(float) * fuel_kg_per_l
     return t["fuel_flow_kgph"].to_numpy(float)
 
 
@@ -1119,7 +1120,7 @@ def _phase(m: Measured) -> np.ndarray:
 SPEED_BANDS_KPH = (0.0, 20.0, 40.0, 60.0, 80.0, 200.0)
 
 
-def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, density: float,
+def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float,
                settings: GapSettings) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """Per test: fuel measured (meter) and modelled [g], the gap (model − measured) [g, %], torque, fuel-rate and
     engine-speed RMSE overall and on the held-out blocks, gear agreement, and the study's comparison (the model
@@ -1134,7 +1135,7 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
         traces[(m.test, "dynamic")] = runs.dynamic
         n = len(m.table)
         dyn_g = float(runs.dynamic["fuel_cum_g"][-1])
-        dv, dv_mask = measure("speed", m, runs, density)
+        dv, dv_mask = measure("speed", m, runs, fuel_kg_per_l)
         dv = m.table["vehicle_speed_kph"].to_numpy(float) - dv
         rpm_model, rpm_mask = _aligned(kin, "engine_speed_rpm", n), m.table["vehicle_speed_kph"].to_numpy() > 1.0
         drpm = m.table["engine_speed_rpm"].to_numpy(float) - rpm_model
@@ -1143,12 +1144,12 @@ def comparison(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: 
         gear_known = rpm_mask & np.isfinite(gear_meas)
         gear_agree = float(np.mean(_aligned(kin, "gear_selected", n)[gear_known] == gear_meas[gear_known])) \
             if gear_known.any() else math.nan
-        meas_fuel = _fuel_rate_measured(m, density)
-        model_fuel = _aligned(kin, "fuel_rate_lph", n) * density
+        meas_fuel = _fuel_rate_measured(m, fuel_kg_per_l)
+        model_fuel = _aligned(kin, "fuel_rate_lph", n) * fuel_kg_per_l
         meter = m.table["fuel_flow_kgph"].to_numpy(float)
         measured_g = float(np.nansum(meter) * SAMPLE_S / KGPH_S_PER_G)
         model_g = float(_aligned(kin, "fuel_cum_g", n)[-1])
-        tq_model, tq_mask = measure("torque", m, runs, density)
+        tq_model, tq_mask = measure("torque", m, runs, fuel_kg_per_l)
         dtq = m.table["engine_torque_nm"].to_numpy(float) - tq_model
         dfu = meas_fuel - model_fuel
         fu_mask = np.isfinite(dfu) & (m.table["vehicle_speed_kph"].to_numpy() > 1.0)
@@ -1200,7 +1201,7 @@ def _long_run_sd(x: np.ndarray, lags: int) -> float:
     return math.sqrt(max(var, 1e-12))
 
 
-def windows(tests: list[Measured], traces: dict, density: float, settings: GapSettings, *,
+def windows(tests: list[Measured], traces: dict, fuel_kg_per_l: float, settings: GapSettings, *,
             min_length_s: float = 20.0, threshold: float = 4.0, max_windows: int = 12) -> pd.DataFrame:
     """Time windows where the fuel-rate residual (averaged over the tests of a cycle) departs
     from its overall level: binary segmentation on its mean, a split kept when the CUSUM statistic exceeds
@@ -1215,8 +1216,8 @@ def windows(tests: list[Measured], traces: dict, density: float, settings: GapSe
         n = min(len(m.table) for m in group)
         with np.errstate(invalid="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # samples no test has (the logs' first instants)
-            dfu = np.nanmean([_fuel_rate_measured(m, density)[:n] - _aligned(traces[m.test], "fuel_rate_lph", n)
-                              * density for m in group], axis=0)
+            dfu = np.nanmean([_fuel_rate_measured(m, fuel_kg_per_l)[:n] - _aligned(traces[m.test], "fuel_rate_lph", n)
+                              * fuel_kg_per_l for m in group], axis=0)
             dtq = np.nanmean([m.table["engine_torque_nm"].to_numpy(float)[:n] - _aligned(traces[m.test],
                               "engine_torque_nm", n) for m in group], axis=0)
         speed = np.nanmean([m.table["vehicle_speed_kph"].to_numpy(float)[:n] for m in group], axis=0)
@@ -1283,7 +1284,7 @@ def _shapes(p: SimParams, m: Measured, kin: Trace, n: int) -> dict[str, np.ndarr
                 "speed-like": per_newton * (v / 100.0) ** 2, "engine-speed-like": (rpm / 2000.0) ** 2}
 
 
-def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, traces: dict, density: float,
+def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, traces: dict, fuel_kg_per_l: float,
                 settings: GapSettings) -> dict:
     """What the accepted effects leave: the fuel gap (model − measured) of the fitted cycle's tests, and the
     signature of the torque residual that is left (the share of its sum of squares each shape of ``SIGNATURES``
@@ -1296,7 +1297,7 @@ def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, 
     for m in tests:
         kin = traces[m.test]
         n = len(m.table)
-        y, mk = measure("torque", m, Runs(kinematic=kin, dynamic=None), density)
+        y, mk = measure("torque", m, Runs(kinematic=kin, dynamic=None), fuel_kg_per_l)
         r = y - m.table["engine_torque_nm"].to_numpy(float)  # model − measured
         shapes = _shapes(model_of(m), m, kin, n)
         ok = mk & np.isfinite(r) & np.all([np.isfinite(v) for v in shapes.values()], axis=0)
@@ -1325,7 +1326,7 @@ def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, 
 ANOMALY_FORCE_N = 150.0
 
 
-def anomalies(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, density: float,
+def anomalies(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float,
               settings: GapSettings) -> list[dict]:
     """Tests whose torque residual carries a constant force of their own: each test's force-like size (the
     least-squares force at the wheels, N, on its torque samples, residual measured − model) against the median of
@@ -1336,7 +1337,7 @@ def anomalies(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: f
     for m in tests:
         p = model_of(m)
         kin = simulate(p, m, driver, dt_s, dynamic=False).kinematic
-        y, mk = measure("torque", m, Runs(kinematic=kin, dynamic=None), density)
+        y, mk = measure("torque", m, Runs(kinematic=kin, dynamic=None), fuel_kg_per_l)
         r = m.table["engine_torque_nm"].to_numpy(float) - y
         x = _shapes(p, m, kin, len(m.table))["force-like"]
         ok = mk & np.isfinite(r) & np.isfinite(x)
@@ -1386,7 +1387,7 @@ class GapReport:
         return out
 
 
-def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, density: float, track: Track,
+def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float, track: Track,
             settings: GapSettings = GapSettings(), progress: Progress | None = None,
             workers: int = 1) -> GapReport:
     """Search on the tests of the most common cycle; the gap before and after on every test (tests of other
@@ -1395,19 +1396,19 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
     primary = str(sorted(counts[counts == counts.max()].index)[0])
     fit_tests = [m for m in tests if m.cycle.name == primary]
     cache = ScreenCache()
-    result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress, workers, cache)
+    result = search(base_p, fit_tests, driver, dt_s, fuel_kg_per_l, track, settings, progress, workers, cache)
     # a test that keeps a constant force of its own once the campaign's effects are in is left out, and the search
     # runs again without it (campaign-wide effects such as the oval's climb differ between tests before)
-    odd = anomalies(model_with(base_p, result.accepted), fit_tests, driver, dt_s, density, settings)
+    odd = anomalies(model_with(base_p, result.accepted), fit_tests, driver, dt_s, fuel_kg_per_l, settings)
     if odd:
         if progress:
             progress("test-specific anomalies, left out of the search: " + ", ".join(a["test"] for a in odd))
         fit_tests = [m for m in fit_tests if m.test not in {a["test"] for a in odd}]
-        result = search(base_p, fit_tests, driver, dt_s, density, track, settings, progress, workers, cache)
-    before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, density, settings)
-    after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, density, settings)
-    left = unexplained(model_with(base_p, result.accepted), fit_tests, after, tr_a, density, settings)
+        result = search(base_p, fit_tests, driver, dt_s, fuel_kg_per_l, track, settings, progress, workers, cache)
+    before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, fuel_kg_per_l, settings)
+    after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, fuel_kg_per_l, settings)
+    left = unexplained(model_with(base_p, result.accepted), fit_tests, after, tr_a, fuel_kg_per_l, settings)
     return GapReport(search=result, primary_cycle=primary, before=before, after=after, regions_before=reg_b,
-                     regions_after=reg_a, windows=windows(tests, tr_b, density, settings),
-                     windows_after=windows(tests, tr_a, density, settings), traces_before=tr_b, traces_after=tr_a,
+                     regions_after=reg_a, windows=windows(tests, tr_b, fuel_kg_per_l, settings),
+                     windows_after=windows(tests, tr_a, fuel_kg_per_l, settings), traces_before=tr_b, traces_after=tr_a,
                      unexplained=left, anomalies=odd)
