@@ -344,6 +344,23 @@ def test_two_tables_on_one_grid_interpolate_as_two_single_calls():
         assert (y, z) == (K.interp1(x, xs, ys), K.interp1(x, xs, zs))
 
 
+@pytest.mark.parametrize("model_name", ["fmtv_allison_baseline", "fmtv_zf_base_fd"])
+def test_every_scalar_slot_is_named_once_and_filled(model_name):
+    """Issue 20: the kernel's scalar slots were numbered by hand, so two parameters could share a slot silently.
+    They are numbered by their order now; every ``S_`` name is a distinct slot below ``N_SCALARS``, and
+    ``pack_scalars`` fills each one (it starts from NaN) for a converter gearbox and an AMT, coasting too."""
+    from fmtvproc.sim import kernel as K
+    from fmtvproc.sim.model import load_sim_model
+
+    slots = {name: getattr(K, name) for name in dir(K) if name.startswith("S_")}
+    assert sorted(slots.values()) == list(range(K.N_SCALARS))
+    sm = load_sim_model(model_name)
+    for kw in ({}, {"neutral": True, "initial_speed_kph": 60.0}):
+        s = S.pack_scalars(sm.params(), sm.driver, sm.time_step_s, **kw)
+        assert s.shape == (K.N_SCALARS,) and np.isfinite(s).all(), [n for n, i in slots.items()
+                                                                    if not np.isfinite(s[i])]
+
+
 def test_the_idle_bisection_reads_the_governors_torque_as_the_engine_model_gives_it(params):
     """The governed idle's bisection evaluates the engine with the pedal released thirty times a call
     (``kernel._governor_spare``, without the slopes the dynamic solver needs): to the bit ``engine_torque``'s

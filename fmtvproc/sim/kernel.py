@@ -23,14 +23,16 @@ from numba import njit
 from fmtvproc.constants import KGPH_S_PER_G, KPH_PER_MPS
 
 # --- scalar slots ---------------------------------------------------------------------------------------------
-S_MASS, S_JWHEEL, S_RADIUS, S_AXLE, S_ETA_AXLE = 0, 1, 2, 3, 4
-S_F0, S_F1, S_F2M, S_F2A, S_BRAKE = 5, 6, 7, 8, 9
-S_JENG, S_IDLE, S_MAXRPM, S_TREF = 10, 11, 12, 13
-S_AUTO, S_LAUNCH, S_TOP, S_SHIFT_S, S_INTERRUPT, S_CLUTCH_CAP, S_LAUNCH_RPM = 14, 15, 16, 17, 18, 19, 20
-S_LAP, S_START, S_WIND, S_ACC_W, S_LIMIT, S_LIMIT_BAND, S_CUTOFF, S_RRA, S_RRD = 21, 22, 23, 24, 25, 26, 27, 28, 29
-S_KP, S_KI, S_KD, S_LOOKAHEAD_S, S_DT, S_NEUTRAL, S_V0_KPH = 30, 31, 32, 33, 34, 35, 36
-S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G, S_SHIFT_LOAD = 37, 38, 39, 40, 41
-S_CUTOFF_RPM, S_CUTOFF_DELAY_S, S_OVERRUN_KGPH, S_SHIFT_DELAY_S, S_SHIFT_INERTIA = 42, 43, 44, 45, 46
+# one name per slot of the scalar vector (``simulate.pack_scalars`` fills every one): numbered by their order here,
+# so a new parameter is a new name at the end and two can never share a slot
+(S_MASS, S_JWHEEL, S_RADIUS, S_AXLE, S_ETA_AXLE,
+ S_F0, S_F1, S_F2M, S_F2A, S_BRAKE,
+ S_JENG, S_IDLE, S_MAXRPM, S_TREF,
+ S_AUTO, S_LAUNCH, S_TOP, S_SHIFT_S, S_INTERRUPT, S_CLUTCH_CAP, S_LAUNCH_RPM,
+ S_LAP, S_START, S_WIND, S_ACC_W, S_LIMIT, S_LIMIT_BAND, S_CUTOFF, S_RRA, S_RRD,
+ S_KP, S_KI, S_KD, S_LOOKAHEAD_S, S_DT, S_NEUTRAL, S_V0_KPH,
+ S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G, S_SHIFT_LOAD,
+ S_CUTOFF_RPM, S_CUTOFF_DELAY_S, S_OVERRUN_KGPH, S_SHIFT_DELAY_S, S_SHIFT_INERTIA) = range(47)
 N_SCALARS = 47
 
 # --- output channels ------------------------------------------------------------------------------------------

@@ -33,7 +33,7 @@ EPA_TIME_TOLERANCE_S = 1.0
 
 def pack_scalars(p: SimParams, driver: Driver, dt_s: float, *, neutral: bool = False,
                  initial_speed_kph: float = 0.0) -> np.ndarray:
-    s = np.zeros(K.N_SCALARS)
+    s = np.full(K.N_SCALARS, np.nan)  # a slot left unset stays NaN (tests/test_simulator.py checks none is)
     s[K.S_MASS], s[K.S_JWHEEL], s[K.S_RADIUS] = p.mass_kg, p.wheel_inertia_kgm2, p.rolling_radius_m
     s[K.S_AXLE], s[K.S_ETA_AXLE] = p.axle_ratio_total, p.axle_efficiency * p.transfer_case_efficiency
     s[K.S_F0], s[K.S_F1] = p.road_load_f0_n, p.road_load_f1_n_per_kph
