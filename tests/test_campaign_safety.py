@@ -471,6 +471,28 @@ def test_a_bare_log_without_ec1_takes_the_engine_it_is_given_and_says_when_it_as
                               mine, "--out", tmp_path / "c"), "--engine is for CAN log files")
 
 
+def test_the_frames_a_decode_does_not_read_are_named(tmp_path):
+    """Issue 21: remote, error and CAN FD frames were counted by the readers but not said, and the 11-bit frames
+    the J1939 decode never reads were not counted at all. A candump log with 2 remote frames, 1 CAN FD frame and 3
+    11-bit frames beside its J1939 traffic: one warning for the skipped kinds with their counts, one for the
+    11-bit frames; the log without them warns of neither."""
+    good = [f"({1.0 + 0.01 * i:.6f}) can0 18FEF100#FF0028FFFFFFFFFF" for i in range(50)]
+    odd = ["(1.101) can0 0CF00400#R", "(1.102) can0 123#R", "(1.103) can0 18FEF100##1" + "00" * 12,
+           "(1.104) can0 123#0102", "(1.105) can0 7DF#0201", "(1.106) can0 123#03"]
+    path = tmp_path / "mixed.log"
+    path.write_text("\n".join([*good[:10], *odd, *good[10:]]) + "\n")
+    proc = _fmtvproc("decode", path, "--dbc", "fmtv_j1939", "--out", tmp_path / "a")
+    assert proc.returncode == 0, proc.stderr
+    warned = proc.stderr.splitlines()
+    assert "warning: mixed.log: skipped 2 remote, 1 CAN FD frame(s): the decode reads classic data frames only" \
+        in warned, warned
+    assert any(w.startswith("warning: mixed.log: 3 11-bit frame(s) not decoded: J1939 is 29-bit") for w in warned)
+    clean = tmp_path / "clean.log"
+    clean.write_text("\n".join(good) + "\n")
+    proc = _fmtvproc("decode", clean, "--dbc", "fmtv_j1939", "--out", tmp_path / "b")
+    assert proc.returncode == 0 and "frame(s)" not in proc.stderr, proc.stderr
+
+
 def test_warnings_under_json_are_json_lines_on_stderr(tmp_path):
     """Issue 23: under --json every stderr line is a JSON object (a script parses stderr line by line): a skipped
     bad line is ``{"warning": ...}`` naming the file and the line, the summary stays alone on stdout; without

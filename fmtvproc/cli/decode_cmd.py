@@ -49,10 +49,18 @@ def _write_csv(table, path: Path) -> None:
     atomic_write(path, lambda fh: fh.write(text.encode()), make_parents=True)
 
 
-def _report_reading(path: Path, report) -> None:
-    """Warn about what the reader skipped or found out of order (docs/contract.md §5: never silently)."""
+def _report_reading(path: Path, report, standard_frames: int = 0) -> None:
+    """Warn about what the reader skipped or found out of order (docs/contract.md §5: never silently), and of the
+    11-bit frames the J1939 decode does not read (``standard_frames``)."""
     for note in report.notes:
         warn(f"{path.name}: {note}")
+    skipped = ", ".join(f"{n} {kind}" for n, kind in ((report.remote_frames, "remote"), (report.error_frames,
+                        "error"), (report.fd_frames, "CAN FD")) if n)
+    if skipped:
+        warn(f"{path.name}: skipped {skipped} frame(s): the decode reads classic data frames only")
+    if standard_frames:
+        warn(f"{path.name}: {standard_frames} 11-bit frame(s) not decoded: J1939 is 29-bit (decode --all-signals "
+             "exports a DBC's 11-bit messages)")
     if report.bad_lines_skipped:
         warn(f"{path.name}: skipped {report.bad_lines_skipped} bad line(s)/record(s), first at {report.first_bad}: "
              f"{report.first_bad_reason}")
@@ -216,7 +224,7 @@ def decode(
                 warn(f"{test.can_log.name}: {w}")
             for w in lap.warnings if lap else ():
                 warn(f"{test.lapdaq.name}: {w}")
-            _report_reading(test.can_log, report)
+            _report_reading(test.can_log, report, counts.standard_frames)
             results.append({"test": test.id, "frames": n_frames, "samples": len(res.table),
                             "duration_s": float(res.table.time_s.iloc[-1]),
                             "clock_offset_s": res.meta["clock_offset_s"], "runs": n_runs,
@@ -246,7 +254,7 @@ def decode(
             if engine_name is None:
                 for w in _assumed_engine(res.meta, engine.name):
                     warn(f"{path.name}: {w}")
-            _report_reading(path, report)
+            _report_reading(path, report, counts.standard_frames)
             target = build / "decoded" / f"{path.name.split('.')[0]}.parquet"
             artifacts.write_table(res.table, target, schema="decoded/1",
                                   sources=artifacts.source_entries([path, db.path]),

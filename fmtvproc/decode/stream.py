@@ -7,6 +7,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from fmtvproc import j1939
 from fmtvproc.canlog.read import ReadReport, iter_log
 
@@ -19,6 +21,8 @@ class StreamCounts:
 
     report: ReadReport
     frames: int = 0
+    #: of them 11-bit (standard) frames: J1939 is 29-bit, so the canonical decode reads none of them
+    standard_frames: int = 0
     epoch: bool = False
     started: bool = field(default=False, repr=False)
 
@@ -36,4 +40,5 @@ def decoded_chunks(path, db, *, skip_bad: bool = False, chunk_frames: int = CHUN
         if not counts.started:
             counts.epoch, counts.started = bool(chunk.epoch), True
         counts.frames += len(chunk)
+        counts.standard_frames += int(len(chunk) - np.count_nonzero(chunk.extended))
         yield j1939.decode(chunk, db)
