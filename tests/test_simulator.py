@@ -269,7 +269,8 @@ def test_a_kinematic_run_says_where_the_trace_asked_more_than_the_engine_has(tmp
 def test_only_what_make_all_runs_lands_in_the_campaigns_folder(tmp_path, monkeypatch, capsys):
     """`simulate` without --out writes a model config over FTP-72, dynamic (a step of make all: the same file) into
     build/<campaign>/sim/, and any other run into build/files/sim/, saying so: a kinematic US06 of another model
-    landed in the sample campaign's folder and its report listed it as the campaign's (issue 23)."""
+    landed in the sample campaign's folder and its report listed it as the campaign's (issue 23). make all names
+    the trace by the model config's file, so a config whose name differs from its file's is found there too."""
     from fmtvproc.cli.main import run
 
     monkeypatch.chdir(tmp_path)
@@ -282,6 +283,17 @@ def test_only_what_make_all_runs_lands_in_the_campaigns_folder(tmp_path, monkeyp
     assert sorted(p.name for p in (tmp_path / "build").rglob("*.parquet")) == \
         ["fmtv_eaton_base_fd_ftp72.parquet", aside.name]
     assert (tmp_path / "build" / "fmtv_m1078_2009" / "sim" / "fmtv_eaton_base_fd_ftp72.parquet").is_file()
+    # a model config whose name is not its file's: make all expects the trace under the file's name
+    import shutil
+
+    configs = tmp_path / "configs"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "configs", configs)
+    text = (configs / "models" / "fmtv_eaton_base_fd.toml").read_text()
+    (configs / "models" / "my_truck.toml").write_text(text.replace('name = "fmtv_eaton_base_fd"',
+                                                                   'name = "called_otherwise"'))
+    monkeypatch.setenv("FMTVPROC_CONFIGS", str(configs))
+    assert run(["simulate", "--model", "my_truck"]) == 0
+    assert (tmp_path / "build" / "fmtv_m1078_2009" / "sim" / "my_truck_ftp72.parquet").is_file()
 
 
 @pytest.mark.parametrize("method", ["kinematic", "dynamic"])

@@ -19,13 +19,15 @@ from fmtvproc.sim.simulate import simulate_cycle
 from fmtvproc.sim.summary import summarize
 
 
-def made_by_the_pipeline(model: str, model_path: Path, cycle: str, cycle_path: Path, method: str) -> bool:
-    """Whether make all writes this run (``fmtvproc.pipeline``: every model config over its cycle, dynamic), so that
-    the command writes make's file and nothing else into the campaign's folder."""
-    if method != "dynamic" or cycle != SIMULATE_CYCLE or model not in available("models"):
-        return False
-    return (resolve("models", model).resolve() == model_path.resolve()
-            and resolve("cycles", cycle).resolve() == cycle_path.resolve())
+def pipeline_trace(model_path: Path, cycle: str, cycle_path: Path, method: str) -> str | None:
+    """The file name make all gives this run's trace (``fmtvproc.pipeline``: every model config over its cycle,
+    dynamic, named by the config's file), or None when make all does not run it."""
+    if method != "dynamic" or cycle != SIMULATE_CYCLE or resolve("cycles", cycle).resolve() != cycle_path.resolve():
+        return None
+    stem = model_path.stem
+    if stem not in available("models") or resolve("models", stem).resolve() != model_path.resolve():
+        return None
+    return f"{stem}_{SIMULATE_CYCLE}.parquet"
 
 
 def simulate(
@@ -54,11 +56,11 @@ def simulate(
     suffix = "" if method == "dynamic" else "_kinematic"
     aside = ""
     if out is None:
-        name = f"{sim_model.name}_{drive_cycle.name}{suffix}.parquet"
-        if made_by_the_pipeline(sim_model.name, sim_model.path, drive_cycle.name, drive_cycle.path, method):
-            out = campaign_paths(OPTIONS.campaign).stage_dir("sim") / name
+        made = pipeline_trace(sim_model.path, drive_cycle.name, drive_cycle.path, method)
+        if made is not None:  # the file make all writes, under the name it expects
+            out = campaign_paths(OPTIONS.campaign).stage_dir("sim") / made
         else:  # a run the campaign's pipeline does not make stays out of its folder (and its report)
-            out = Path("build") / "files" / "sim" / name
+            out = Path("build") / "files" / "sim" / f"{sim_model.name}_{drive_cycle.name}{suffix}.parquet"
             aside = " (not a step of make all, so beside the campaign's folder, not in it)"
     sources = artifacts.source_entries([sim_model.path, drive_cycle.path])
     artifacts.write_table(table, out, schema="sim_trace/1", sources=sources,
