@@ -193,3 +193,58 @@ def test_candump_without_timestamps_decodes_with_a_given_period(tmp_path, capsys
                 "--untimed-period-s", "0.02"]) == 0
     t = artifacts.read_table(tmp_path / "o" / "signals" / "untimed" / "Body.parquet").table
     assert t["time_s"].tolist() == pytest.approx([0.0, 0.02, 0.04]) and len(t) == 3
+
+
+def _tp_id(pgn: int, source: int) -> int:
+    """A TP.CM / TP.DT frame id (PDU1, to the global address 0xFF), priority 7."""
+    return (7 << 26) | ((pgn >> 8) << 16) | (0xFF << 8) | source
+
+
+def test_a_multi_packet_message_is_reassembled_and_decoded_as_cantools_decodes_its_bytes():
+    """Issue 21: the export skipped a J1939 message longer than a frame (EC1, 39 bytes, sent with TP.BAM). Two
+    sources send EC1 with random bytes, interleaved with each other and with EEC1 frames; one session of a third
+    source loses a packet. Each reassembled message is one row at its last packet's time, with its source, and
+    decodes as cantools decodes the same 39 bytes; the broken session gives no row."""
+    db = cantools.database.load_file(str(Path(__file__).resolve().parents[1] / "configs" / "dbc" / "fmtv_j1939.dbc"))
+    ec1 = db.get_message_by_name("EC1")
+    rng = np.random.default_rng(21)
+    rows, sent = [], []
+    t = 0.0
+    for k in range(6):
+        sources = [(0x00, None), (0x17, None)] + ([(0x21, 3)] if k == 2 else [])  # 0x21 drops its 3rd packet
+        sessions = []
+        for source, drop in sources:
+            payload = bytes(rng.integers(0, 256, 39, dtype=np.uint8))
+            cm = [32, 39, 0, 6, 0xFF, 0xE3, 0xFE, 0x00]  # TP.CM_BAM: 39 bytes, 6 packets, PGN 65251
+            packets = [(_tp_id(60416, source), cm)]
+            padded = payload + b"\xff" * 3
+            packets += [(_tp_id(60160, source), [seq, *padded[7 * (seq - 1):7 * seq]]) for seq in range(1, 7)
+                        if seq != drop]
+            sessions.append((source, drop, payload, packets))
+        for i in range(7):  # the sessions' packets interleaved, an EEC1 frame between
+            for source, drop, payload, packets in sessions:
+                if i < len(packets):
+                    t += 0.01
+                    rows.append((t, *packets[i]))
+                    if i == len(packets) - 1 and drop is None:
+                        sent.append((t, source, payload))
+            t += 0.01
+            rows.append((t, 0x0CF00400, [0xFF, 0x7D, 0x7D, 0x00, 0x10, 0xFF, 0xFF, 0xFF]))
+        t += 1.0
+    n = len(rows)
+    data = np.zeros((n, 8), np.uint8)
+    for i, (_, _, d) in enumerate(rows):
+        data[i, :len(d)] = d
+    frames = FrameArrays(np.array([r[0] for r in rows]), np.array([r[1] for r in rows], np.uint32),
+                         np.ones(n, bool), np.full(n, 8, np.uint8), data)
+    got = X.decode_all(frames, X.message_specs(db))
+    table = got["EC1"]
+    assert len(table[X.TIME]) == len(sent) == 12
+    assert np.allclose(table[X.TIME], [s[0] for s in sent])
+    assert table[X.SOURCE].tolist() == [s[1] for s in sent]
+    for sig in ec1.signals:
+        theirs = [float(db.decode_message("EC1", s[2], decode_choices=False)[sig.name]) for s in sent]
+        ours = table[sig.name]
+        valid = np.isfinite(ours)  # the J1939 ranges leave out raw 0xFAxx-0xFFFF, which cantools reads as numbers
+        assert valid.sum() >= 10 and np.allclose(ours[valid], np.array(theirs)[valid]), sig.name
+    assert "EEC1" in got and len(got["EEC1"][X.TIME]) == 42

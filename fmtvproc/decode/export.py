@@ -8,8 +8,13 @@ asammdf's bus-logging export, computed over all frames of a message at once.
 - Any other message matches frames of its exact arbitration id and frame format (11- or 29-bit) and is decoded
   as cantools decodes it: scale × raw + offset, signed and IEEE float signals, Intel and Motorola order, no
   range rule.
-- A signal is missing where its bytes lie past the frame's data length, or where its multiplexer does not
-  select it. Values are numbers; a signal's choices (value tables) and units travel as metadata.
+- A J1939 message longer than 8 bytes (EC1's 39, say) is sent with the transport protocol: its TP.BAM sessions
+  (TP.CM_BAM + TP.DT, ``fmtvproc.j1939.reassemble_bam``) are reassembled and each message is a row at the time of
+  its last packet. A session is reassembled within one chunk of frames (``CHUNK_FRAMES`` of the reader, 1 M): one
+  that straddles a chunk's end is lost, as in the canonical decode.
+- A signal is missing where its bytes lie past the frame's data length (a reassembled message's announced size),
+  or where its multiplexer does not select it. Values are numbers; a signal's choices (value tables) and units
+  travel as metadata.
 
 Pure: frames in, arrays out (``fmtvproc.cli.decode_cmd`` reads the files and writes the tables).
 """
@@ -21,7 +26,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from fmtvproc.canlog.frames import FrameArrays
-from fmtvproc.j1939 import BitLayout, SignalSpec, Status, extract_raw, pgn_of, physical_values, raw_status
+from fmtvproc.j1939 import (
+    BitLayout,
+    SignalSpec,
+    Status,
+    extract_raw,
+    pgn_of,
+    physical_values,
+    raw_status,
+    reassemble_bam,
+)
 
 #: a column name of every message table besides its signals
 TIME, SOURCE = "time_s", "source_address"
@@ -37,10 +51,16 @@ class MessageSpec:
     units: dict  # signal -> unit ("" when the DBC gives none)
     choices: dict  # signal -> {raw value: name}, for the signals with a value table
     senders: tuple[str, ...] = ()
+    length: int = 8  # [bytes] the DBC's message length
 
     @property
     def j1939(self) -> bool:
         return self.pgn is not None
+
+    @property
+    def multi_packet(self) -> bool:
+        """A J1939 message longer than a frame: it travels by the transport protocol (TP.BAM)."""
+        return self.j1939 and self.length > 8
 
 
 def message_specs(db) -> list[MessageSpec]:
@@ -63,7 +83,7 @@ def message_specs(db) -> list[MessageSpec]:
             name=message.name, frame_id=int(message.frame_id), extended=bool(message.is_extended_frame), pgn=pgn,
             signals=tuple(specs), units={s.name: s.unit or "" for s in message.signals},
             choices={s.name: {int(k): str(v) for k, v in s.choices.items()} for s in message.signals if s.choices},
-            senders=tuple(message.senders or ())))
+            senders=tuple(message.senders or ()), length=int(message.length)))
     return out
 
 
@@ -93,11 +113,18 @@ def decode_message(frames: FrameArrays, spec: MessageSpec, pgn: np.ndarray | Non
     rows = _rows(frames, spec, pgn)
     if rows.size == 0:
         return None
-    payload = np.ascontiguousarray(frames.data[rows])
-    dlc = frames.dlc[rows].astype(np.int64)
-    out = {TIME: frames.timestamp_s[rows].astype(np.float64)}
+    return decode_payloads(spec, frames.timestamp_s[rows], frames.can_id[rows] & 0xFF,
+                           np.ascontiguousarray(frames.data[rows]), frames.dlc[rows])
+
+
+def decode_payloads(spec: MessageSpec, time_s: np.ndarray, source: np.ndarray, payload: np.ndarray,
+                    length: np.ndarray) -> dict:
+    """The columns of one message from its payloads (rows x bytes, single frames or reassembled messages), their
+    times, J1939 source addresses and data lengths [bytes]."""
+    dlc = np.asarray(length).astype(np.int64)
+    out = {TIME: np.asarray(time_s).astype(np.float64)}
     if spec.j1939:
-        out[SOURCE] = (frames.can_id[rows] & 0xFF).astype(np.uint8)
+        out[SOURCE] = np.asarray(source).astype(np.uint8)
     by_name = {s.signal: s for s in spec.signals}
     cache: dict = {}
     for sig in spec.signals:
@@ -112,11 +139,19 @@ def decode_message(frames: FrameArrays, spec: MessageSpec, pgn: np.ndarray | Non
 
 
 def decode_all(frames: FrameArrays, specs: list[MessageSpec]) -> dict[str, dict]:
-    """Every message of ``specs`` that has frames: name -> its columns (``decode_message``)."""
+    """Every message of ``specs`` that has frames: name -> its columns (``decode_message``; a multi-packet message
+    from its reassembled TP.BAM sessions)."""
     pgn = pgn_of(frames.can_id)[0] if any(s.j1939 for s in specs) else None
+    long = {s.pgn for s in specs if s.multi_packet}
+    bam = reassemble_bam(frames, pgns=sorted(long)).messages if long else {}
     out = {}
     for spec in specs:
-        cols = decode_message(frames, spec, pgn)
+        if spec.multi_packet:
+            got = bam.get(spec.pgn)
+            cols = None if got is None or not len(got) else decode_payloads(
+                spec, got.timestamp_s, got.source_address, got.data, got.size_bytes)
+        else:
+            cols = decode_message(frames, spec, pgn)
         if cols is not None:
             out[spec.name] = cols
     return out
