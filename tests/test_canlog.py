@@ -23,6 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fmtvproc.canlog import read as R
+from fmtvproc.canlog import text as TX
 from fmtvproc.canlog.frames import FrameArrays
 from fmtvproc.canlog.read import ReadReport, iter_log, read_log, write_log
 from fmtvproc.errors import ArtifactError, InputDataError, UsageError
@@ -471,7 +472,7 @@ def test_bulk_path_equals_per_line_path(tmp_path, monkeypatch, fmt, seed):
     path = write_log(tmp_path / f"x{SUFFIX[fmt]}", random_frames(600, epoch=seed == 2, seed=seed))
     path.write_bytes(mutated(path.read_bytes(), seed))
     fast, fast_rep = read_log(path, skip_bad=True)
-    monkeypatch.setattr(R, "MIN_BULK_LINES", 10 ** 9)  # every line through the per-line parser
+    monkeypatch.setattr(TX, "MIN_BULK_LINES", 10 ** 9)  # every line through the per-line parser
     slow, slow_rep = read_log(path, skip_bad=True)
     assert_same_frames(fast, slow, 0)
     assert fast_rep == slow_rep

@@ -38,18 +38,15 @@ import numpy as np
 
 from fmtvproc.canlog import registry
 from fmtvproc.canlog.frames import FrameArrays
-from fmtvproc.canlog.read import (
+from fmtvproc.canlog.read import MAX_EXT_ID, MAX_STD_ID, ReadContext, first_lines
+from fmtvproc.canlog.text import (
     COMMENT,
-    MAX_EXT_ID,
-    MAX_STD_ID,
     BadLine,
     Layout,
     LineAssembler,
     LineFrame,
     LineParser,
-    ReadContext,
     Skip,
-    first_lines,
     is_digits,
     read_text_frames,
     tokens,

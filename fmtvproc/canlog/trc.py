@@ -29,21 +29,17 @@ from pathlib import Path
 import numpy as np
 
 from fmtvproc.canlog.frames import FrameArrays
-from fmtvproc.canlog.read import (
+from fmtvproc.canlog.read import MAX_EXT_ID, MAX_STD_ID, ReadContext, first_lines, timestamps_origin
+from fmtvproc.canlog.text import (
     COMMENT,
-    MAX_EXT_ID,
-    MAX_STD_ID,
     BadLine,
     Layout,
     LineAssembler,
     LineFrame,
     LineParser,
-    ReadContext,
     Skip,
-    first_lines,
     is_digits,
     iter_text_blocks_numbered,
-    timestamps_origin,
     tokens,
     write_in_chunks,
 )
