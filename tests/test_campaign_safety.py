@@ -20,6 +20,7 @@ import pytest
 
 from fmtvproc import artifacts
 from fmtvproc import report as R
+from fmtvproc import report_render as RR
 from fmtvproc.cli.main import run
 from fmtvproc.decode.manifest import load_manifest
 from fmtvproc.errors import InputDataError
@@ -264,7 +265,7 @@ def test_summary_md_escapes_markup_from_ids_and_names():
     evil = "<script>alert(1)</script><img src=x onerror=alert(2)>"
     table = R.Table(title=f"Tests {evil}", columns=("test", "cycle"), rows=((evil, f"`{evil}`"),))
     section = R.Section(key="k", title=evil, status="PRESENT", paragraphs=(f"test {evil}",), tables=(table,))
-    md = R.render_markdown(R.Report(title=f"fmtvproc report: {evil}", campaign="c", build_label="b", version="0",
+    md = RR.render_markdown(R.Report(title=f"fmtvproc report: {evil}", campaign="c", build_label="b", version="0",
                                     sections=(section,)))
     outside_code = re.sub(r"`[^`]*`", "", md)
     assert "<script>" not in outside_code and "<img" not in outside_code

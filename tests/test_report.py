@@ -25,6 +25,7 @@ import pytest
 
 from fmtvproc import artifacts
 from fmtvproc import report as R
+from fmtvproc import report_render as RR
 from fmtvproc.cli.main import run
 from fmtvproc.config import configs_root
 from fmtvproc.config.report import load_study_tables
@@ -402,14 +403,14 @@ def test_figures_sit_in_their_sections_with_what_they_show(synthetic, tmp_path):
                             ("shifts", "params/figures/shift_schedule.png", "study Figure 28"),
                             ("amt", "sim/variants/cumulative_fuel_ftp72.png", "study Figures 42, 43, 51")):
         sec = _section(page, key)
-        assert f'<figure id="{R.figure_anchor(rel)}">' in sec and f"({study}). <code>{rel}</code>" in sec, key
+        assert f'<figure id="{RR.figure_anchor(rel)}">' in sec and f"({study}). <code>{rel}</code>" in sec, key
         assert 'width="16"' in sec  # the test PNGs are 16 px wide: shown at their size, not stretched
     assert "is shown in its section (3 figures)" in _section(page, "figures")
-    assert R.figure_caption("sim/variants/optimizer_zf_fdr.png")[0].startswith("Shift-schedule optimization of "
+    assert RR.figure_caption("sim/variants/optimizer_zf_fdr.png")[0].startswith("Shift-schedule optimization of "
                                                                                "zf_fdr:")
-    caption, study = R.figure_caption("params/coastdown/runs_2009-02-17.png")
+    caption, study = RR.figure_caption("params/coastdown/runs_2009-02-17.png")
     assert caption.startswith("The coast-down runs of 2009-02-17, a panel each") and study == "study Appendix 3"
-    assert R.figure_caption("misc/x.png") == ("misc/x.png", "")
+    assert RR.figure_caption("misc/x.png") == ("misc/x.png", "")
     copy = tmp_path / "build" / CAMPAIGN
     shutil.copytree(build, copy)
     _png(copy / "extra" / "odd.png", 4)

@@ -21,6 +21,7 @@ import typer
 
 from fmtvproc import __version__, artifacts
 from fmtvproc import report as R
+from fmtvproc import report_render as RR
 from fmtvproc.atomic import atomic_write
 from fmtvproc.cli.output import OPTIONS, emit
 from fmtvproc.config.registry import configs_root, resolve
@@ -227,7 +228,7 @@ def report(
                             configs=_configs(study, infos), software=_software(), study_label=_shown(study.path),
                             figure_link_prefix=prefix)
     rep = R.build_report(inputs, study, __version__)
-    page, summary_md = R.render_html(rep), R.render_markdown(rep)
+    page, summary_md = RR.render_html(rep), RR.render_markdown(rep)
     index = atomic_write(out_dir / "index.html", lambda fh: fh.write(page.encode("utf-8")), make_parents=True)
     md = atomic_write(out_dir / "summary.md", lambda fh: fh.write(summary_md.encode("utf-8")), make_parents=True)
     info = rep.summary()
