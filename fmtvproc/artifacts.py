@@ -8,6 +8,7 @@ required columns and say what is missing. CSV with the same header is accepted w
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -83,6 +84,41 @@ def units_for(columns: Iterable[str], overrides: Mapping[str, str] | None = None
     return units
 
 
+def write_table_parts(parts: Iterable[pd.DataFrame], path: str | Path, *, schema: str,
+                      sources: Iterable[Mapping] = (), units: Mapping[str, str] | None = None,
+                      config: Mapping | None = None, meta: Mapping | None = None) -> Path:
+    """Write a table given as consecutive parts (the same columns and types, each a row group) as one Parquet
+    artifact, atomically and deterministically, holding one part in memory at a time; as :func:`write_table`
+    otherwise (no ``keys``). ``parts`` must yield at least one part."""
+    path = Path(path)
+    if "/" not in schema:
+        raise ArtifactError(f"schema '{schema}' is not '<name>/<version>'", path=path)
+    parts = iter(parts)
+    first = next(parts, None)
+    if first is None:
+        raise ArtifactError("no rows to write", path=path)
+    schema_arrow = pa.Schema.from_pandas(first.iloc[:0], preserve_index=False).with_metadata(
+        {k.encode(): v.encode() for k, v in _metadata(schema, first.columns, units, sources, config, meta).items()})
+
+    def write(fh):
+        with pq.ParquetWriter(fh, schema_arrow, compression="zstd", write_statistics=True) as writer:
+            for part in itertools.chain([first], parts):
+                writer.write_table(pa.Table.from_pandas(part, schema=schema_arrow, preserve_index=False))
+
+    return atomic_write(path, write, make_parents=True)
+
+
+def _metadata(schema: str, columns, units, sources, config, meta) -> dict[str, str]:
+    return {
+        META_SCHEMA: schema,
+        META_VERSION: __version__,
+        META_UNITS: _json(units_for(columns, units)),
+        META_SOURCES: _json(list(sources)),
+        META_CONFIG: _json(dict(config or {})),
+        META_EXTRA: _json(dict(meta or {})),
+    }
+
+
 def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: Iterable[Mapping] = (),
                 units: Mapping[str, str] | None = None, config: Mapping | None = None,
                 meta: Mapping | None = None, keys: Mapping[str, str] | None = None) -> Path:
@@ -107,16 +143,8 @@ def write_table(table: pd.DataFrame, path: str | Path, *, schema: str, sources: 
                                 for k, v in missing_keys.items()})
     if "/" not in schema:
         raise ArtifactError(f"schema '{schema}' is not '<name>/<version>'", path=path)
-    column_units = units_for(table.columns, units)
     schema_arrow = pa.Schema.from_pandas(table.iloc[:0], preserve_index=False)
-    metadata = {
-        META_SCHEMA: schema,
-        META_VERSION: __version__,
-        META_UNITS: _json(column_units),
-        META_SOURCES: _json(list(sources)),
-        META_CONFIG: _json(dict(config or {})),
-        META_EXTRA: _json(dict(meta or {})),
-    }
+    metadata = _metadata(schema, table.columns, units, sources, config, meta)
     # keep pandas' own metadata out: it records the pandas version and index details that would make the
     # bytes depend on the environment rather than on the data
     schema_arrow = schema_arrow.with_metadata({k.encode(): v.encode() for k, v in metadata.items()})

@@ -248,3 +248,32 @@ def test_a_multi_packet_message_is_reassembled_and_decoded_as_cantools_decodes_i
         valid = np.isfinite(ours)  # the J1939 ranges leave out raw 0xFAxx-0xFFFF, which cantools reads as numbers
         assert valid.sum() >= 10 and np.allclose(ours[valid], np.array(theirs)[valid]), sig.name
     assert "EEC1" in got and len(got["EEC1"][X.TIME]) == 42
+
+
+def test_the_export_holds_one_chunk_at_a_time_and_gives_the_whole_logs_tables(tmp_path):
+    """Issue 21: the export gathered every message's columns over the whole log before writing. It now spools each
+    reader chunk's rows and writes each table from its spool a row group at a time. Exported in chunks of 20 000
+    frames, a CANedge recording gives, message by message, the tables of decoding the whole log at once, each in
+    as many row groups as the chunks that carried it; no spool is left behind."""
+    import pyarrow.parquet as pq
+
+    from fmtvproc import j1939
+    from fmtvproc.cli.decode_cmd import _export_all
+
+    log = CSS_LOGS[0]
+    db = j1939.load_database(str(CSS_DBC))
+    frames, _ = read_log(log)
+    assert len(frames) > 60_000  # several chunks of 20 000
+    whole = X.decode_all(frames, X.message_specs(db.db))
+    got = _export_all(log, db, tmp_path, False, None, chunk_frames=20_000)
+    assert got["messages"] == sorted(whole)
+    folder = Path(got["folder"])
+    for name, cols in whole.items():
+        path = folder / f"{name}.parquet"
+        table = artifacts.read_table(path, schema="signals").table
+        assert len(table) == len(cols[X.TIME])
+        for key, values in cols.items():
+            np.testing.assert_array_equal(table[key].to_numpy(), values, err_msg=f"{name}.{key}")
+        assert pq.ParquetFile(path).num_row_groups == len(np.unique(np.searchsorted(
+            frames.timestamp_s[::20_000][1:], cols[X.TIME], side="right")))
+    assert sorted(p.name for p in folder.parent.iterdir()) == [folder.name]  # no spool left

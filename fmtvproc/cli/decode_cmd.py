@@ -8,7 +8,6 @@ from datetime import UTC
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
 from fmtvproc import artifacts, j1939
@@ -69,44 +68,66 @@ def _report_reading(path: Path, report, standard_frames: int = 0) -> None:
              f"{report.first_backwards}, by up to {report.largest_backwards_s:.6f} s")
 
 
-def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: float | None) -> dict:
-    """Every message of the DBC found in one log to its own table (``fmtvproc.decode.export``); the folder's
-    tables of messages this log no longer has are removed, so none is stale."""
-    import pandas as pd
+def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: float | None,
+                chunk_frames: int | None = None) -> dict:
+    """Every message of the DBC found in one log to its own table (``fmtvproc.decode.export``), in memory bounded
+    by the reader's chunk: each chunk's rows go to a spool file per message, then each table is written from its
+    spool a row group at a time. The folder's tables of messages this log no longer has are removed, so none is
+    stale; the spools are removed whatever happens."""
+    import shutil
+    import tempfile
 
-    from fmtvproc.canlog.read import ReadReport, iter_log
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from fmtvproc.canlog.read import CHUNK_FRAMES, ReadReport, iter_log
     from fmtvproc.decode import export as X
 
     specs = X.message_specs(db.db)
     report = ReadReport(path=str(path))
-    parts: dict[str, list[dict]] = {}
-    frames, epoch = 0, False
-    for chunk in iter_log(path, skip_bad=skip_bad, report=report, untimed_period_s=untimed_period_s):
-        frames += len(chunk)
-        epoch = epoch or bool(chunk.epoch)
-        for name, cols in X.decode_all(chunk, specs).items():
-            parts.setdefault(name, []).append(cols)
-    _report_reading(path, report)
     folder = build / "signals" / path.name.split(".")[0]
-    sources = artifacts.source_entries([path, db.path])
-    written = set()
-    for spec in specs:
-        if spec.name not in parts:
-            continue
-        table = pd.DataFrame({k: np.concatenate([p[k] for p in parts[spec.name]]) for k in parts[spec.name][0]})
-        units = {**spec.units, X.TIME: "s", X.SOURCE: ""}
-        target = artifacts.write_table(
-            table, folder / f"{spec.name}.parquet", schema="signals/1", sources=sources, units=units,
-            config={"dbc": Path(db.path).stem, "message": spec.name},
-            meta={"frame_id": spec.frame_id, "extended": spec.extended, "pgn": spec.pgn, "j1939": spec.j1939,
-                  "choices": {k: {str(v): n for v, n in c.items()} for k, c in spec.choices.items()},
-                  "epoch": epoch, "read": {**report.as_dict(), "path": path.name}})
-        written.add(target.name)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    spool = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".spool", dir=folder.parent))
+    spools: dict[str, pq.ParquetWriter] = {}
+    frames, epoch = 0, False
+    try:
+        for chunk in iter_log(path, skip_bad=skip_bad, report=report, untimed_period_s=untimed_period_s,
+                              chunk_frames=chunk_frames or CHUNK_FRAMES):
+            frames += len(chunk)
+            epoch = epoch or bool(chunk.epoch)
+            for name, cols in X.decode_all(chunk, specs).items():
+                part = pa.table(cols)
+                if name not in spools:
+                    spools[name] = pq.ParquetWriter(spool / f"{len(spools)}.parquet", part.schema)
+                spools[name].write_table(part)
+        for w in spools.values():
+            w.close()
+        _report_reading(path, report)
+        sources = artifacts.source_entries([path, db.path])
+        written = set()
+        order = list(spools)
+        for spec in specs:
+            if spec.name not in spools:
+                continue
+            spooled = pq.ParquetFile(spool / f"{order.index(spec.name)}.parquet")
+            target = artifacts.write_table_parts(
+                (spooled.read_row_group(k).to_pandas() for k in range(spooled.num_row_groups)),
+                folder / f"{spec.name}.parquet", schema="signals/1", sources=sources,
+                units={**spec.units, X.TIME: "s", X.SOURCE: ""},
+                config={"dbc": Path(db.path).stem, "message": spec.name},
+                meta={"frame_id": spec.frame_id, "extended": spec.extended, "pgn": spec.pgn, "j1939": spec.j1939,
+                      "choices": {k: {str(v): n for v, n in c.items()} for k, c in spec.choices.items()},
+                      "epoch": epoch, "read": {**report.as_dict(), "path": path.name}})
+            written.add(target.name)
+    finally:
+        for w in spools.values():
+            w.close()
+        shutil.rmtree(spool, ignore_errors=True)
     if folder.is_dir():
         for old in folder.glob("*.parquet"):
             if old.name not in written:
                 old.unlink()
-    return {"file": path.name, "frames": frames, "messages": sorted(parts), "messages_in_dbc": len(specs),
+    return {"file": path.name, "frames": frames, "messages": sorted(spools), "messages_in_dbc": len(specs),
             "folder": str(folder)}
 
 
