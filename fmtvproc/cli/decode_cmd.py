@@ -88,7 +88,7 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
     folder = build / "signals" / path.name.split(".")[0]
     folder.parent.mkdir(parents=True, exist_ok=True)
     spool = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", suffix=".spool", dir=folder.parent))
-    spools: dict[str, pq.ParquetWriter] = {}
+    spools: dict[str, tuple[pq.ParquetWriter, Path]] = {}  # message -> its spool's writer and file
     frames, epoch = 0, False
     try:
         for chunk in iter_log(path, skip_bad=skip_bad, report=report, untimed_period_s=untimed_period_s,
@@ -98,18 +98,18 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
             for name, cols in X.decode_all(chunk, specs).items():
                 part = pa.table(cols)
                 if name not in spools:
-                    spools[name] = pq.ParquetWriter(spool / f"{len(spools)}.parquet", part.schema)
-                spools[name].write_table(part)
-        for w in spools.values():
-            w.close()
+                    file = spool / f"{len(spools)}.parquet"
+                    spools[name] = (pq.ParquetWriter(file, part.schema), file)
+                spools[name][0].write_table(part)
+        for writer, _ in spools.values():
+            writer.close()
         _report_reading(path, report)
         sources = artifacts.source_entries([path, db.path])
         written = set()
-        order = list(spools)
         for spec in specs:
             if spec.name not in spools:
                 continue
-            spooled = pq.ParquetFile(spool / f"{order.index(spec.name)}.parquet")
+            spooled = pq.ParquetFile(spools[spec.name][1])
             target = artifacts.write_table_parts(
                 (spooled.read_row_group(k).to_pandas() for k in range(spooled.num_row_groups)),
                 folder / f"{spec.name}.parquet", schema="signals/1", sources=sources,
@@ -119,9 +119,9 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
                       "choices": {k: {str(v): n for v, n in c.items()} for k, c in spec.choices.items()},
                       "epoch": epoch, "read": {**report.as_dict(), "path": path.name}})
             written.add(target.name)
-    finally:
-        for w in spools.values():
-            w.close()
+    finally:  # a writer left open by an error is closed before its file goes (closing twice is a no-op)
+        for writer, _ in spools.values():
+            writer.close()
         shutil.rmtree(spool, ignore_errors=True)
     if folder.is_dir():
         for old in folder.glob("*.parquet"):

@@ -33,7 +33,7 @@ from fmtvproc.constants import KGPH_S_PER_G, KPH_PER_MPS
  S_KP, S_KI, S_KD, S_LOOKAHEAD_S, S_DT, S_NEUTRAL, S_V0_KPH,
  S_LOCKUP_S, S_LOCKUP_HYST, S_GOV_BAND, S_G, S_SHIFT_LOAD,
  S_CUTOFF_RPM, S_CUTOFF_DELAY_S, S_OVERRUN_KGPH, S_SHIFT_DELAY_S, S_SHIFT_INERTIA) = range(47)
-N_SCALARS = 47
+N_SCALARS = S_SHIFT_INERTIA + 1  # the last slot's number + 1
 
 # --- output channels ------------------------------------------------------------------------------------------
 (C_TIME, C_SPEED, C_TARGET, C_RPM, C_TORQUE, C_PEDAL, C_BRAKE, C_FUEL, C_GEAR, C_LOCKUP, C_MODE, C_DIST, C_GRADE,
@@ -646,7 +646,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         t_min = -tfr - t_acc
         # a power upshift (pulling, to a lower ratio) releases the engine's inertia: the share S_SHIFT_INERTIA
         # reaches the output (the engine gives that much less), the rest the clutches take as heat
-        shift_release = (mode == SLIP and auto and ratio_from > ratio and t_inertia < 0.0 and t_p > 0.0)
+        shift_release = mode == SLIP and auto and ratio_from > ratio and t_inertia < 0.0 and t_p > 0.0
         t_passed = s[S_SHIFT_INERTIA] * t_inertia if shift_release else t_inertia
         t_e = t_p + t_passed
         if t_e < t_min and mode != CONVERTER:
