@@ -187,6 +187,71 @@ def test_python_can_reads_our_files(tmp_path, fmt):
 
 
 # --------------------------------------------------------------------------------------------------------------
+# buses (issue 21): each frame keeps the bus its log names, two buses are never one stream
+# --------------------------------------------------------------------------------------------------------------
+
+#: python-can's channel of a frame -> the label the file itself writes: python-can counts ASC and BLF channels from
+#: 0 (the files from 1), TRC buses from 1 as the file does, and keeps candump's interface names
+PC_TO_LABEL = {".log": str, ".asc": lambda ch: str(ch + 1), ".blf": lambda ch: str(ch + 1), ".trc": str}
+
+
+@pytest.mark.parametrize("suffix,writer", [(".log", can.CanutilsLogWriter), (".asc", can.ASCWriter),
+                                           (".blf", can.BLFWriter), (".trc", can.TRCWriter)])
+def test_two_buses_kept_apart_like_python_can(tmp_path, suffix, writer):
+    """A log of two buses written by python-can, the same identifiers on both with other data: every frame
+    comes back on the bus python-can reads it on, and one bus alone is exactly python-can's frames of it."""
+    rng = np.random.default_rng(7)
+    path = tmp_path / f"two{suffix}"
+    channels = ["can0", "vcan1"] if suffix == ".log" else [0, 1]
+    with writer(str(path)) as w:
+        for k in range(600):
+            ch = channels[int(rng.random() < 0.4)]
+            w.on_message_received(can.Message(timestamp=1.7e9 + k * 1e-3, arbitration_id=0x18FEF100 + (k % 3),
+                                              is_extended_id=True, data=bytes(rng.integers(0, 256, 8).tolist()),
+                                              channel=ch))
+    msgs = list(can.LogReader(str(path)))
+    got, report = read_log(path, header_utc=suffix in (".trc", ".blf"))
+    labels = [PC_TO_LABEL[suffix](m.channel) for m in msgs]
+    assert got.bus_of().tolist() == labels
+    assert report.buses == {b: labels.count(b) for b in dict.fromkeys(labels)} and len(report.buses) == 2
+    assert "buses" in report.summary()
+    for label in report.buses:
+        mine = [m for m, b in zip(msgs, labels, strict=True) if b == label]
+        assert_same_frames(got.on_bus(label), frames_from_messages(mine), 1e-6)
+    assert len(got.on_bus("no such bus")) == 0
+
+
+@pytest.mark.parametrize("fmt", list(SUFFIX))
+def test_our_writers_keep_the_buses(tmp_path, fmt):
+    """Frames of three buses through our writer and reader: each frame on its bus, labelled as the format
+    labels buses (numbers; candump the interface names)."""
+    frames = random_frames(900, epoch=True, seed=5)
+    rng = np.random.default_rng(2)
+    channel = rng.integers(0, 3, len(frames)).astype(np.uint16)
+    named = fmt in ("candump", "candump-console")
+    buses = ("can0", "can1", "vcan7") if named else ("1", "2", "9")
+    three = FrameArrays(frames.timestamp_s, frames.can_id, frames.extended, frames.dlc, frames.data, True,
+                        channel=channel, buses=buses)
+    got, report = read_log(write_log(tmp_path / f"x{SUFFIX[fmt]}", three), header_utc=True)
+    assert got.bus_of().tolist() == three.bus_of().tolist()
+    assert set(report.buses) == set(buses)
+    for b in buses:
+        assert_same_frames(got.on_bus(b), three.on_bus(b), 2e-6)
+
+
+def test_frame_arrays_concat_matches_buses_by_label():
+    a = FrameArrays(np.arange(3.0), np.zeros(3, np.uint32), np.ones(3, bool), np.zeros(3, np.uint8),
+                    np.zeros((3, 8), np.uint8), channel=np.array([0, 1, 0], np.uint16), buses=("1", "2"))
+    b = FrameArrays(np.arange(2.0), np.zeros(2, np.uint32), np.ones(2, bool), np.zeros(2, np.uint8),
+                    np.zeros((2, 8), np.uint8), channel=np.array([0, 1], np.uint16), buses=("2", "3"))
+    c = FrameArrays.concat([a, b])
+    assert c.bus_of().tolist() == ["1", "2", "1", "2", "3"] and c.buses == ("1", "2", "3")
+    with pytest.raises(ValueError):
+        FrameArrays(np.arange(1.0), np.zeros(1, np.uint32), np.ones(1, bool), np.zeros(1, np.uint8),
+                    np.zeros((1, 8), np.uint8), channel=np.array([2], np.uint16), buses=("1", "2"))
+
+
+# --------------------------------------------------------------------------------------------------------------
 # real CANedge MF4 files (CSS Electronics, MIT licence; see tests/data/can/README.md)
 # --------------------------------------------------------------------------------------------------------------
 
@@ -209,6 +274,13 @@ def test_real_mf4_asammdf_basics():
     chunks = list(iter_log(real_mf4("css_asammdf_basics_00000001.MF4"), chunk_frames=20_000))
     assert max(len(c) for c in chunks) <= 20_000
     assert_same_frames(FrameArrays.concat(chunks), frames, 0)
+    # two buses (README): the J1939 frames on CAN1, the logger's 11-bit frames on CAN9, as python-can reads them
+    assert report.buses == {"9": 11_275, "1": 139_136}
+    assert FrameArrays.concat(chunks).bus_of().tolist() == frames.bus_of().tolist()
+    on_1 = frames.on_bus("1")
+    assert len(on_1) == 139_136 and on_1.extended.all()
+    pc = [m for m in can.MF4Reader(str(real_mf4("css_asammdf_basics_00000001.MF4"))) if m.channel == 1]
+    assert_same_frames(on_1, frames_from_messages(pc), 1e-6)
 
 
 def test_real_mf4_matlab_equals_python_can():
@@ -216,8 +288,11 @@ def test_real_mf4_matlab_equals_python_can():
     frames, report = read_log(path)
     assert len(frames) == 57_849  # shared/data/README.md
     assert report.start_time.utcoffset().total_seconds() == 6 * 3600  # header in UTC+6, epoch time regardless
-    want = frames_from_messages(list(can.MF4Reader(str(path))))
+    msgs = list(can.MF4Reader(str(path)))
+    want = frames_from_messages(msgs)
     assert_same_frames(frames, want, 0)
+    assert frames.bus_of().tolist() == [str(m.channel) for m in msgs]  # buses 1 and 2
+    assert report.buses == {"1": 45_571, "2": 12_278}
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -90,3 +90,87 @@ def test_streaming_decode_equals_whole_log_decode(frames, db, tmp_path):
     assert list(streamed.columns) == list(whole.columns) and len(streamed) == len(whole)
     for column in whole.columns:
         np.testing.assert_allclose(streamed[column], whole[column], rtol=1e-12, atol=1e-9, err_msg=column)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# two buses (issue 21): one bus is decoded, never the two merged
+# --------------------------------------------------------------------------------------------------------------
+
+def _two_buses(frames, trailer_pgns: bool):
+    """The truck's frames on bus 1 and a second bus 2 beside them, 0.3 ms later: the same J1939 messages with
+    other bytes (a trailer bus carrying EEC1/CCVS of its own), or only 11-bit frames (a body bus)."""
+    from fmtvproc.canlog.frames import FrameArrays
+
+    n = len(frames)
+    if trailer_pgns:
+        other = FrameArrays(frames.timestamp_s + 3e-4, frames.can_id, frames.extended, frames.dlc,
+                            frames.data ^ np.uint8(0x5A), frames.epoch)
+    else:
+        other = FrameArrays(frames.timestamp_s + 3e-4, np.full(n, 0x123, np.uint32), np.zeros(n, bool),
+                            np.full(n, 8, np.uint8), np.zeros((n, 8), np.uint8), frames.epoch)
+    both = FrameArrays.concat([FrameArrays(f.timestamp_s, f.can_id, f.extended, f.dlc, f.data, f.epoch, buses=(b,))
+                               for f, b in ((frames, "1"), (other, "2"))])
+    return both.select(np.argsort(both.timestamp_s, kind="stable"))
+
+
+def _table(path, db, bus=None):
+    from fmtvproc.canlog.read import ReadReport
+    from fmtvproc.config import load_engine
+    from fmtvproc.decode.stage import table_from_decoded
+    from fmtvproc.decode.stream import StreamCounts, decoded_chunks
+
+    counts = StreamCounts(ReadReport(path=str(path)))
+    res = table_from_decoded(decoded_chunks(path, db, chunk_frames=5_001, counts=counts, bus=bus),
+                             start_epoch_s=None, lapdaq=None, engine=load_engine("cat_c7"), lap_length_m=1.0)
+    return res.table, counts
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".mf4"])
+def test_two_buses_decode_the_named_bus_or_the_only_one_with_the_dbc(frames, db, tmp_path, suffix):
+    """A log of two buses: the 10 Hz table of bus 1 is the table of bus 1's frames alone, whichever bus the
+    other frames are on; two buses with the DBC's messages are refused unless one is named."""
+    from fmtvproc.canlog.frames import FrameArrays
+    from fmtvproc.errors import InputDataError
+
+    alone = write_log(tmp_path / f"alone{suffix}", FrameArrays(frames.timestamp_s, frames.can_id, frames.extended,
+                                                                frames.dlc, frames.data, frames.epoch, buses=("1",)))
+    want, _ = _table(alone, db)
+    body = write_log(tmp_path / f"body{suffix}", _two_buses(frames, trailer_pgns=False))
+    got, counts = _table(body, db)  # the body bus has none of the DBC's messages: bus 1 is the one
+    assert counts.bus == "1" and counts.frames == len(frames) and not counts.other_bus_frames
+    pd_equal(got, want)
+    trailer = write_log(tmp_path / f"trailer{suffix}", _two_buses(frames, trailer_pgns=True))
+    with pytest.raises(InputDataError, match="2 buses carry the database's messages") as err:
+        _table(trailer, db)
+    assert "--bus" in str(err.value.hint)
+    got, counts = _table(trailer, db, bus="1")
+    pd_equal(got, want)
+    other, counts = _table(trailer, db, bus="2")
+    assert counts.bus == "2" and not np.allclose(other["vehicle_speed_kph"], want["vehicle_speed_kph"],
+                                                 equal_nan=True)
+    with pytest.raises(InputDataError, match="no frames on bus '7'"):
+        _table(trailer, db, bus="7")
+
+
+def pd_equal(got, want):
+    assert list(got.columns) == list(want.columns) and len(got) == len(want)
+    for column in want.columns:
+        np.testing.assert_allclose(got[column], want[column], rtol=0, atol=1e-9, err_msg=column)
+
+
+def test_the_cli_names_the_buses_and_decodes_the_one_asked(frames, tmp_path, capsys):
+    """`decode LOG --dbc X` on a two-bus log whose buses both carry the DBC's messages exits 2 with one line
+    naming both and the option; with --bus it decodes that bus and records it in the table's metadata."""
+    from fmtvproc import artifacts
+    from fmtvproc.cli.main import run
+
+    log = write_log(tmp_path / "two.asc", _two_buses(frames, trailer_pgns=True))
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert run(["decode", str(log), "--dbc", "fmtv_j1939", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bus 1" in err[0] and "bus 2" in err[0] and "--bus" in err[0]
+    assert not (out / "decoded" / "two.parquet").exists()
+    assert run(["decode", str(log), "--dbc", "fmtv_j1939", "--out", str(out), "--bus", "2"]) == 0
+    art = artifacts.read_table(out / "decoded" / "two.parquet")
+    assert art.meta["bus"] == "2" and art.meta["read"]["buses"] == {"1": len(frames), "2": len(frames)}

@@ -172,8 +172,8 @@ class AscParser(LineParser):
             layout = Layout(length=len(line), ts=(0, dot, end), ts_padded=True,
                             can_id=(toks[2][0], toks[2][0] + len(id_text)), id_base=self.base,
                             data=tuple((t[0], t[1]) for t in data_toks), data_base=self.base,
-                            digits=((toks[1][0], toks[1][1]),), choices=((toks[3][0], (b"Rx", b"Tx")),))
-        return LineFrame(ts_text, can_id, extended, n, bytes(values), layout)
+                            choices=((toks[3][0], (b"Rx", b"Tx")),))
+        return LineFrame(ts_text, can_id, extended, n, bytes(values), layout, bus=second)
 
     def _canfd(self, toks, ts_text: str) -> LineFrame | Skip:
         # <ts> CANFD <ch> <dir> <id> [<symbolic name>] <brs> <esi> <dlc> <data length> <data...> <duration>
@@ -249,7 +249,8 @@ def read_asc(path: Path, ctx: ReadContext, compressed: bool):
 
 
 def write_asc(fh, frames: FrameArrays) -> None:
-    """ASC with 'base hex timestamps absolute', channel 1, all frames Rx, microseconds, CRLF line ends.
+    """ASC with 'base hex timestamps absolute', each frame on its bus's channel (``FrameArrays.bus_numbers``),
+    all frames Rx, microseconds, CRLF line ends.
 
     The header date is the earliest frame's time (UTC, milliseconds) for epoch frames and 1970-01-01 00:00 for
     relative frames; the timestamps are the offsets from it."""
@@ -261,7 +262,7 @@ def write_asc(fh, frames: FrameArrays) -> None:
     def lines(part: FrameArrays, _first: int) -> bytes:
         ext = part.extended.astype(bool)
         asm = LineAssembler(len(part)).fixed(part.timestamp_s - origin, 6, min_int_width=4, pad=" ")
-        asm.text(" 1  ").hex(part.can_id, None).text("x", mask=ext)
+        asm.text(" ").decimal(part.bus_numbers()).text("  ").hex(part.can_id, None).text("x", mask=ext)
         id_len = asm.pieces[-2][1] + ext
         asm.spaces(16 - id_len).text("Rx   d ").decimal(part.dlc)
         asm.text(" ", mask=part.dlc > 0).data_hex(part.data, part.dlc, sep=" ")

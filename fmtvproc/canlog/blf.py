@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmtvproc.canlog.frames import FrameArrays
+from fmtvproc.canlog.frames import NO_BUS, FrameArrays
 from fmtvproc.canlog.read import ReadContext, timestamps_origin
 
 FILE_HEADER = struct.Struct("<4sLBBBBBBBBQQLL8H8H")
@@ -243,13 +243,16 @@ def _parse_objects(data: bytes, ctx: ReadContext, piece: _Piece, final: bool) ->
         data = rec["data"][keep].copy()
         dlc = dlc[keep].astype(np.uint8)
         data[np.arange(8)[None, :] >= dlc[:, None]] = 0
-        parts.append((sel[keep], seconds[sel[keep]], raw_id & 0x1FFFFFFF, (raw_id & CAN_MSG_EXT) != 0, dlc, data))
+        parts.append((sel[keep], seconds[sel[keep]], raw_id & 0x1FFFFFFF, (raw_id & CAN_MSG_EXT) != 0, dlc, data,
+                      rec["channel"][keep].astype(np.int64)))
     if not parts:
         return FrameArrays.empty(), end
     order_idx = np.concatenate([p[0] for p in parts])
     order = np.argsort(order_idx, kind="stable")
-    cols = [np.concatenate([p[i] for p in parts])[order] for i in range(1, 6)]
-    return FrameArrays(cols[0], cols[1].astype(np.uint32), cols[2], cols[3], cols[4]), end
+    cols = [np.concatenate([p[i] for p in parts])[order] for i in range(1, 7)]
+    uniq, code = np.unique(cols[5], return_inverse=True)
+    return FrameArrays(cols[0], cols[1].astype(np.uint32), cols[2], cols[3], cols[4], channel=code.astype(np.uint16),
+                       buses=tuple(str(int(u)) for u in uniq) or (NO_BUS,)), end
 
 
 def read_blf(path: Path, ctx: ReadContext, compressed: bool):
@@ -355,7 +358,7 @@ def _container(body: bytes, ctx: ReadContext, file_pos: int) -> bytes | None:
 
 
 def write_blf(fh, frames: FrameArrays) -> None:
-    """BLF with CAN_MESSAGE objects on channel 1 (see the module docstring)."""
+    """BLF with CAN_MESSAGE objects, each on its bus's channel (see the module docstring)."""
     origin = timestamps_origin(frames)
     n = len(frames)
     ticks = np.rint((frames.timestamp_s - origin) * 1e9)
@@ -369,7 +372,7 @@ def write_blf(fh, frames: FrameArrays) -> None:
     obj["hdr"]["otype"] = CAN_MESSAGE
     obj["hdr"]["tflags"] = 2  # 1 ns
     obj["hdr"]["ticks"] = ticks.astype(np.uint64)
-    obj["can"]["channel"] = 1
+    obj["can"]["channel"] = frames.bus_numbers()
     obj["can"]["dlc"] = frames.dlc
     obj["can"]["id"] = frames.can_id.astype(np.uint32) | np.where(frames.extended, CAN_MSG_EXT, 0).astype(np.uint32)
     obj["can"]["data"] = frames.data

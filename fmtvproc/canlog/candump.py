@@ -54,8 +54,6 @@ from fmtvproc.canlog.text import (
 )
 
 CAN_ERR_FLAG = 0x20000000
-#: interface name the writers put in every line
-WRITE_INTERFACE = "can0"
 
 _HEXDIGITS = frozenset("0123456789abcdefABCDEF")
 
@@ -143,9 +141,8 @@ class LogParser(LineParser):
             id_start = fstart
             d0 = id_start + len(id_text) + 1
             layout = Layout(length=len(line), ts=ts_span, can_id=(id_start, id_start + len(id_text)), id_base=16,
-                            data=tuple((d0 + 2 * k, d0 + 2 * k + 2) for k in range(dlc)),
-                            free=((toks[1][0], toks[1][1]),), choices=choices)
-        return LineFrame(ts_text, can_id, extended, dlc, bytes.fromhex(data), layout)
+                            data=tuple((d0 + 2 * k, d0 + 2 * k + 2) for k in range(dlc)), choices=choices)
+        return LineFrame(ts_text, can_id, extended, dlc, bytes.fromhex(data), layout, bus=toks[1][2])
 
 
 class ConsoleParser(LineParser):
@@ -179,7 +176,7 @@ class ConsoleParser(LineParser):
             raise BadLine("a timestamp in a file whose first frame has none")
         if len(toks) < i + 3:
             raise BadLine("expected 'interface id [dlc] data'")
-        free = [(toks[i][0], toks[i][1])]
+        bus = toks[i][2]
         i += 1
         choices = []
         if toks[i][2] in ("RX", "TX"):  # -x: direction and the CAN FD flags BRS, ESI
@@ -217,8 +214,8 @@ class ConsoleParser(LineParser):
         layout = None
         if not binary:
             layout = Layout(length=len(line), ts=ts_span, can_id=(id_start, id_end), id_base=16,
-                            data=tuple((t[0], t[1]) for t in data_toks), free=tuple(free), choices=tuple(choices))
-        return LineFrame(ts_text, can_id, extended, n, bytes(values), layout)
+                            data=tuple((t[0], t[1]) for t in data_toks), choices=tuple(choices))
+        return LineFrame(ts_text, can_id, extended, n, bytes(values), layout, bus=bus)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -264,12 +261,15 @@ def _id_fields(asm: LineAssembler, part: FrameArrays) -> LineAssembler:
 
 
 def write_candump(fh, frames: FrameArrays) -> None:
-    """candump ``-L`` lines on interface can0, microseconds; epoch seconds with 10 digits as candump does."""
+    """candump ``-L`` lines, each frame on its bus's interface (``FrameArrays.bus_interfaces``), microseconds;
+    epoch seconds with 10 digits as candump does."""
     min_int = 10 if frames.epoch else 1
 
     def lines(part: FrameArrays, _first: int) -> bytes:
         asm = LineAssembler(len(part)).text("(").fixed(part.timestamp_s, 6, min_int_width=min_int)
-        asm.text(f") {WRITE_INTERFACE} ")
+        asm.text(") ")
+        for name, on in part.bus_interfaces():
+            asm.text(f"{name} ", mask=on)
         _id_fields(asm, part).text("#").data_hex(part.data, part.dlc)
         return asm.build()
 
@@ -277,7 +277,8 @@ def write_candump(fh, frames: FrameArrays) -> None:
 
 
 def write_console(fh, frames: FrameArrays) -> None:
-    """candump console lines as ``candump -ta`` (epoch) or ``-tz`` (relative) prints them, can0, microseconds.
+    """candump console lines as ``candump -ta`` (epoch) or ``-tz`` (relative) prints them, each frame on its
+    bus's interface, microseconds.
 
     As candump does, 11-bit identifiers are indented once a 29-bit frame has been seen."""
     min_int = 10 if frames.epoch else 3
@@ -287,7 +288,10 @@ def write_console(fh, frames: FrameArrays) -> None:
         n = len(part)
         seen = eff_seen[first:first + n]
         asm = LineAssembler(n).text(" (").fixed(part.timestamp_s, 6, min_int_width=min_int)
-        asm.text(f")  {WRITE_INTERFACE}  ").text("     ", mask=seen & ~part.extended.astype(bool))
+        asm.text(")  ")
+        for name, on in part.bus_interfaces():
+            asm.text(f"{name}  ", mask=on)
+        asm.text("     ", mask=seen & ~part.extended.astype(bool))
         _id_fields(asm, part).text("   [").decimal(part.dlc).text("] ")
         asm.text(" ", mask=part.dlc > 0).data_hex(part.data, part.dlc, sep=" ")
         return asm.build()

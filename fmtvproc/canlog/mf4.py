@@ -16,13 +16,14 @@ Timestamps are seconds from the header's start time, which MDF 4 stores with its
 epoch time (start + offset), unless the start time is 1970-01-01 (a logger without a clock, or relative frames
 written by :func:`write_mf4`), which gives relative time.
 
-The frames of all buses are returned together (FrameArrays has no bus column); the CANedge sample files carry
-J1939 on CAN1 and 11-bit frames of another bus (CAN9, the logger's internal GNSS/IMU bus, or CAN2).
+Each frame keeps its bus: ``CAN_DataFrame.BusChannel`` where the group has it, else the bus its group's name or
+source states (``CAN1``), as labels '1', '9' (FrameArrays.buses); the CANedge sample files carry J1939 on CAN1
+and 11-bit frames of another bus (CAN9, the logger's internal GNSS/IMU bus, or CAN2).
 
-The writer writes one ``CAN_DataFrame`` group (BusChannel 1, Rx) without compression; the start time is the
-earliest frame's millisecond (UTC) for epoch frames and 1970-01-01 for relative frames; the file history block
-carries the same time, so the same frames give the same bytes (for one asammdf version, whose name and version
-go into the file). Resolution: float64 offsets in the file, about 0.2 us for epoch times.
+The writer writes one ``CAN_DataFrame`` group (each frame's BusChannel its bus's number, Rx) without compression;
+the start time is the earliest frame's millisecond (UTC) for epoch frames and 1970-01-01 for relative frames; the
+file history block carries the same time, so the same frames give the same bytes (for one asammdf version, whose
+name and version go into the file). Resolution: float64 offsets in the file, about 0.2 us for epoch times.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import contextlib
 import gc
 import io
 import logging
+import re
 import struct
 import sys
 import zlib
@@ -39,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmtvproc.canlog.frames import FrameArrays
+from fmtvproc.canlog.frames import NO_BUS, FrameArrays
 from fmtvproc.canlog.read import MAX_EXT_ID, ReadContext, timestamps_origin
 
 #: bytes of records read from a channel group at a time
@@ -180,6 +182,31 @@ def _vlsd_bytes(signal: np.ndarray, offsets: np.ndarray, width: int = 8) -> tupl
     return data, length
 
 
+def _group_bus(cg) -> str:
+    """The bus a group's name or source states (CANedge: ``CAN1_Rx_IDE``, source ``CAN1``): '1', or NO_BUS."""
+    names = [cg.acq_name or ""]
+    src = getattr(cg, "acq_source", None)
+    if src is not None:
+        names += [getattr(src, "name", "") or "", getattr(src, "path", "") or ""]
+    for name in names:
+        m = re.match(r"CAN(\d+)", name)
+        if m:
+            return str(int(m.group(1)))
+    return NO_BUS
+
+
+def _bus_channel(recs: np.ndarray, by_name: dict, first: int, group_bus: str, n: int
+                 ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Each record's bus as (index, labels): ``CAN_DataFrame.BusChannel`` where the group has it (as asammdf's
+    bus-logging export reads it), else the group's own bus."""
+    entry = by_name.get("CAN_DataFrame.BusChannel")
+    if entry is None:
+        return np.zeros(n, np.uint16), (group_bus,)
+    values = np.nan_to_num(_physical(_raw_channel(recs, entry[1], first), entry[1]), nan=0.0).astype(np.int64)
+    uniq, inverse = np.unique(values, return_inverse=True)
+    return inverse.astype(np.uint16).reshape(n), tuple(str(int(u)) for u in uniq)
+
+
 def _read_group(mdf, index: int, names: set[str], ctx: ReadContext, start_s: float):
     """(frames, running-maximum timestamps) of one group, in chunks of about RECORD_CHUNK records.
 
@@ -199,6 +226,7 @@ def _read_group(mdf, index: int, names: set[str], ctx: ReadContext, start_s: flo
     signal = None
     if c_bytes.channel_type == 1:
         signal = np.frombuffer(raw._load_signal_data(group, k_bytes), np.uint8)
+    group_bus = _group_bus(cg)
     high = -np.inf
     try:
         fragments = raw._load_data(group, record_offset=0, record_count=None)
@@ -229,7 +257,9 @@ def _read_group(mdf, index: int, names: set[str], ctx: ReadContext, start_s: flo
             dl = np.clip(np.nan_to_num(length), 0, 8).astype(np.uint8)
             data8[np.arange(8)[None, :] >= dl[:, None]] = 0
             ids = (can_id.astype(np.uint64) & np.uint64(MAX_EXT_ID)).astype(np.uint32)
-            frames = FrameArrays(ts[keep], ids[keep], (ide != 0)[keep], dl[keep], data8[keep])
+            channel, buses = _bus_channel(recs, by_name, first, group_bus, n)
+            frames = FrameArrays(ts[keep], ids[keep], (ide != 0)[keep], dl[keep], data8[keep],
+                                 channel=channel[keep], buses=buses)
             run = np.maximum.accumulate(np.maximum(frames.timestamp_s, high)) if len(frames) else frames.timestamp_s
             if run.size:
                 high = float(run[-1])
@@ -322,7 +352,7 @@ def write_mf4(fh, frames: FrameArrays) -> None:
     start = datetime(1970, 1, 1, tzinfo=UTC) + timedelta(seconds=origin)
     n = len(frames)
     rec = np.zeros(n, _DTYPE)
-    rec["CAN_DataFrame.BusChannel"] = 1
+    rec["CAN_DataFrame.BusChannel"] = frames.bus_numbers()
     rec["CAN_DataFrame.ID"] = frames.can_id
     rec["CAN_DataFrame.IDE"] = frames.extended
     rec["CAN_DataFrame.DLC"] = frames.dlc

@@ -110,10 +110,14 @@ class ReadReport:
     timestamps_synthesized: bool = False
     #: what else the reader set aside or could not read (a header value, say), for the user to be told
     notes: list = field(default_factory=list)
+    #: data frames per bus, by the bus's label in the log (``FrameArrays.buses``), in order of first appearance
+    buses: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
         """The report as JSON-ready values (the start time as ISO 8601 text)."""
         out = {k: v for k, v in vars(self).items()}
+        if len(self.buses) <= 1:  # one bus: the frame count says it all (and a one-bus log's report is as before)
+            out.pop("buses")
         out["start_time"] = self.start_time.isoformat() if self.start_time is not None else None
         return out
 
@@ -129,11 +133,17 @@ class ReadReport:
         if self.bad_lines_skipped:
             parts.append(f"{self.bad_lines_skipped:,} bad {'records' if where != 'line' else 'lines'} skipped "
                          f"(first at {where} {self.first_bad}: {self.first_bad_reason})")
+        if len(self.buses) > 1:
+            parts.append("buses " + ", ".join(f"{_bus_name(b)}: {n:,}" for b, n in self.buses.items()))
         if self.backwards_timestamps:
             at = "frame" if where != "line" else "line"
             parts.append(f"{self.backwards_timestamps:,} timestamps go backwards (first at {at} "
                          f"{self.first_backwards}, largest step {self.largest_backwards_s:.6f} s)")
         return "; ".join(parts)
+
+
+def _bus_name(label: str) -> str:
+    return label if label else "(unnamed)"
 
 
 class ReadContext:
@@ -410,6 +420,7 @@ def _checked_chunks(chunks: Iterator[tuple[FrameArrays, np.ndarray | None]], ctx
     pending: list[FrameArrays] = []
     pending_n = 0
     index = 0
+    labels: list[str] = []  # the file's buses in order of first appearance: every chunk indexes into them
     for frames, where in chunks:
         n = len(frames)
         if n == 0:
@@ -429,8 +440,11 @@ def _checked_chunks(chunks: Iterator[tuple[FrameArrays, np.ndarray | None]], ctx
             ts = frames.timestamp_s
         if epoch is None:
             epoch = bool(ts[0] > EPOCH_THRESHOLD_S)
+        frames = _file_buses(frames, labels)
         if frames.epoch != epoch:
             frames = replace(frames, epoch=epoch)
+        for label, k in frames.bus_counts().items():
+            rep.buses[label] = rep.buses.get(label, 0) + k
         steps = np.diff(ts, prepend=last_ts)
         back = np.flatnonzero(steps < 0)
         if back.size:
@@ -457,6 +471,18 @@ def _checked_chunks(chunks: Iterator[tuple[FrameArrays, np.ndarray | None]], ctx
         detail = f" ({skipped:,} other lines or records skipped)" if skipped else ""
         raise InputDataError(f"no CAN data frames in the file{detail}", path=ctx.path,
                              hint="check the file is a CAN log of the stated format and not truncated")
+
+
+def _file_buses(frames: FrameArrays, labels: list[str]) -> FrameArrays:
+    """The frames with their bus indices into the file's labels (extended by the new ones), so that the chunks
+    of one file agree on them."""
+    for b in frames.bus_counts():
+        if b not in labels:
+            labels.append(b)
+    if tuple(labels) == frames.buses:
+        return frames
+    remap = np.array([labels.index(b) if b in labels else 0 for b in frames.buses], np.uint16)
+    return replace(frames, channel=remap[frames.channel], buses=tuple(labels))
 
 
 def timestamps_origin(frames: FrameArrays) -> float:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmtvproc.canlog.frames import FrameArrays
+from fmtvproc.canlog.frames import NO_BUS, FrameArrays
 from fmtvproc.canlog.read import MAX_EXT_ID, MAX_STD_ID, ReadContext, _Damaged, iter_text_blocks
 
 # --------------------------------------------------------------------------------------------------------------
@@ -48,7 +48,8 @@ class Layout:
     #: data bytes, one span each
     data: tuple[tuple[int, int], ...]
     data_base: int = 16
-    #: spans of any printable non-space characters (interface names, channel or message numbers)
+    #: spans of any printable non-space characters (message numbers); a bus label is not one of them but a
+    #: literal of the layout, so that a layout reads the lines of one bus (a log of two buses has two layouts)
     free: tuple[tuple[int, int], ...] = ()
     #: (start, alternatives): a span holding one of a few fixed strings of equal length (Rx/Tx)
     choices: tuple[tuple[int, tuple[bytes, ...]], ...] = ()
@@ -56,7 +57,7 @@ class Layout:
     ts_padded: bool = False
     #: right-aligned columns of printable characters (message numbers): spaces, then at least one character
     padded_free: tuple[tuple[int, int], ...] = ()
-    #: spans of decimal digits that are not read (channel numbers)
+    #: spans of decimal digits that are not read (message numbers)
     digits: tuple[tuple[int, int], ...] = ()
     #: right-aligned columns of decimal digits that are not read: spaces, then at least one digit
     padded_digits: tuple[tuple[int, int], ...] = ()
@@ -72,6 +73,8 @@ class LineFrame:
     dlc: int
     data: bytes
     layout: Layout | None = None
+    #: the bus the line names (candump's interface, ASC's channel, TRC's bus), NO_BUS if the format has none
+    bus: str = NO_BUS
 
 
 @dataclass(frozen=True)
@@ -333,15 +336,29 @@ class TextBlock:
     extended: np.ndarray
     dlc: np.ndarray
     data: np.ndarray
+    channel: np.ndarray  # index into ``buses``
+    buses: list = field(default_factory=list)
+
+    def bus_code(self, label: str) -> int:
+        if label not in self.buses:
+            self.buses.append(label)
+        return self.buses.index(label)
 
     def frames(self) -> tuple[FrameArrays, np.ndarray]:
         """The data frames of the block and their 1-based line numbers."""
+        if len(self.buses) > 1:  # the layouts met the buses in their own order: put them in the lines' order
+            on = [(self.channel == k) & self.is_frame for k in range(len(self.buses))]
+            first = [int(np.argmax(m)) if m.any() else m.size for m in on]
+            order = np.argsort(first, kind="stable")
+            self.channel = np.argsort(order).astype(np.uint16)[self.channel]
+            self.buses = [self.buses[k] for k in order]
+        buses = tuple(self.buses) or (NO_BUS,)
         if self.is_frame.all():
-            return (FrameArrays(self.ts, self.can_id, self.extended, self.dlc, self.data),
-                    np.arange(self.first_line, self.first_line + self.is_frame.size))
+            return (FrameArrays(self.ts, self.can_id, self.extended, self.dlc, self.data, channel=self.channel,
+                                buses=buses), np.arange(self.first_line, self.first_line + self.is_frame.size))
         idx = np.flatnonzero(self.is_frame)
-        return (FrameArrays(self.ts[idx], self.can_id[idx], self.extended[idx], self.dlc[idx], self.data[idx]),
-                idx + self.first_line)
+        return (FrameArrays(self.ts[idx], self.can_id[idx], self.extended[idx], self.dlc[idx], self.data[idx],
+                            channel=self.channel[idx], buses=buses), idx + self.first_line)
 
 
 def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: ReadContext) -> TextBlock:
@@ -369,7 +386,7 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
     lengths = eff - starts
 
     out = TextBlock(first_line, np.zeros(n, bool), np.full(n, np.nan), np.zeros(n, np.uint32), np.zeros(n, bool),
-                    np.zeros(n, np.uint8), np.zeros((n, 8), np.uint8))
+                    np.zeros(n, np.uint8), np.zeros((n, 8), np.uint8), np.zeros(n, np.uint16))
     slow: list[np.ndarray] = []
     windows_cache: dict[int, np.ndarray] = {}
 
@@ -408,6 +425,7 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
                 out.ts, out.can_id, out.data = ts, can_id.astype(np.uint32, copy=False), data
                 out.extended[:] = res.extended
                 out.dlc[:] = res.dlc
+                out.channel[:] = out.bus_code(res.bus)
                 pending = pending[:0]
                 break
             rows = pending[ok]
@@ -417,6 +435,7 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
             out.extended[rows] = res.extended
             out.dlc[rows] = res.dlc
             out.data[rows] = data[ok]
+            out.channel[rows] = out.bus_code(res.bus)
             pending = pending[~ok]
         slow.append(pending)
 
@@ -433,6 +452,7 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
                 out.can_id[r] = res.can_id
                 out.extended[r] = res.extended
                 out.dlc[r] = res.dlc
+                out.channel[r] = out.bus_code(res.bus)
                 out.data[r, :len(res.data)] = np.frombuffer(res.data, np.uint8)
             else:
                 if res.ts_text is not None:

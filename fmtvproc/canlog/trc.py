@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fmtvproc.canlog.frames import FrameArrays
+from fmtvproc.canlog.frames import NO_BUS, FrameArrays
 from fmtvproc.canlog.read import MAX_EXT_ID, MAX_STD_ID, ReadContext, first_lines, timestamps_origin
 from fmtvproc.canlog.text import (
     COMMENT,
@@ -111,12 +111,12 @@ class TrcParser(LineParser):
         ts_span = (toks[0][1] + 1, ts_span[1], ts_span[2])  # right-aligned after 'N) '
         padded = [(0, toks[0][1] - 1)]
         free: list[tuple[int, int]] = []
-        bus: list[tuple[int, int]] = []
+        bus = NO_BUS
         i = 2
         choices = []
         if self.version != "1.0":
             if is_digits(toks[i][2]):  # 1.2/1.3 bus
-                bus.append((toks[i][0], toks[i][1]))
+                bus = toks[i][2]
                 i += 1
             kind = toks[i][2]
             if kind == "Error":
@@ -146,8 +146,8 @@ class TrcParser(LineParser):
             raise BadLine(f"data length code {dlc} above 8")
         data = _data(rest, dlc)
         layout = Layout(len(line), ts_span, id_span, 16, tuple((t[0], t[1]) for t in rest[:dlc]), free=tuple(free),
-                        choices=tuple(choices), ts_padded=True, padded_digits=tuple(padded), digits=tuple(bus))
-        return LineFrame(ts_text, can_id, extended, dlc, data, layout)
+                        choices=tuple(choices), ts_padded=True, padded_digits=tuple(padded))
+        return LineFrame(ts_text, can_id, extended, dlc, data, layout, bus=bus)
 
     def _v2(self, line: str, toks) -> LineFrame | Skip:
         col = self.columns
@@ -181,7 +181,7 @@ class TrcParser(LineParser):
         data = _data(rest, dlc)
         if len(rest) > dlc:
             raise BadLine(f"unexpected '{rest[dlc][2]}' after the data bytes")
-        free, padded, digits, choices = [], [], [], []
+        free, padded, digits, choices, bus = [], [], [], [], NO_BUS
         o_index = col["O"]
         o_start = toks[o_index - 1][1] + 1 if o_index > 0 else 0  # right-aligned column after the one before
         ts_span = (o_start, ts_span[1], ts_span[2])
@@ -191,7 +191,7 @@ class TrcParser(LineParser):
             elif name == "N":
                 digits.append((toks[index][0], toks[index][1]))
             elif name == "B" and index < len(toks):
-                free.append((toks[index][0], toks[index][1]))
+                bus = toks[index][2]
             elif name == "d" and index < len(toks):
                 if toks[index][2] not in ("Rx", "Tx"):
                     raise BadLine(f"direction '{toks[index][2]}' must be Rx or Tx")
@@ -199,7 +199,7 @@ class TrcParser(LineParser):
         layout = Layout(len(line), ts_span, (toks[col["I"]][0], toks[col["I"]][1]), 16,
                         tuple((t[0], t[1]) for t in rest[:dlc]), free=tuple(free), choices=tuple(choices),
                         ts_padded=True, padded_digits=tuple(padded), digits=tuple(digits))
-        return LineFrame(ts_text, can_id, extended, dlc, data, layout)
+        return LineFrame(ts_text, can_id, extended, dlc, data, layout, bus=bus)
 
 
 def _header(path: Path, compressed: bool) -> tuple[str | None, float | None, str | None, str | None, str | None]:
@@ -253,7 +253,7 @@ def read_trc(path: Path, ctx: ReadContext, compressed: bool):
 
 
 def write_trc(fh, frames: FrameArrays) -> None:
-    """TRC version 2.1 (columns N,O,T,B,I,d,R,L,D), bus 1, all frames Rx, 1 us, CRLF line ends.
+    """TRC version 2.1 (columns N,O,T,B,I,d,R,L,D), each frame on its bus's number, Rx, 1 us, CRLF line ends.
 
     ``$STARTTIME`` is the earliest frame's time (UTC, milliseconds) for epoch frames and 1970-01-01 for relative
     frames; the offsets count from it. Messages are numbered from 1 as PCAN-View does."""
@@ -284,7 +284,8 @@ def write_trc(fh, frames: FrameArrays) -> None:
         n = len(part)
         ext = part.extended.astype(bool)
         asm = LineAssembler(n).decimal(first + 1 + np.arange(n, dtype=np.int64), min_width=7, pad=" ").text(" ")
-        asm.fixed((part.timestamp_s - origin) * 1000.0, 3, min_int_width=9, pad=" ").text(" DT  1 ")
+        asm.fixed((part.timestamp_s - origin) * 1000.0, 3, min_int_width=9, pad=" ").text(" DT  ")
+        asm.decimal(part.bus_numbers()).text(" ")
         asm.text("    ", mask=~ext).hex(part.can_id, ext * 4 + 4).text(" Rx -  ").decimal(part.dlc).text("   ")
         asm.text(" ", mask=part.dlc > 0).data_hex(part.data, part.dlc, sep=" ")
         return asm.build("\r\n")

@@ -19,7 +19,7 @@ from fmtvproc.decode.manifest import load_manifest
 from fmtvproc.decode.runs import split_runs
 from fmtvproc.decode.stage import add_weather, table_from_decoded
 from fmtvproc.decode.weather import read_weather, test_window
-from fmtvproc.errors import UsageError
+from fmtvproc.errors import InputDataError, UsageError
 from fmtvproc.paths import campaign_paths
 from fmtvproc.progress import counted
 
@@ -69,14 +69,16 @@ def _report_reading(path: Path, report, standard_frames: int = 0) -> None:
 
 
 def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: float | None,
-                chunk_frames: int | None = None) -> dict:
+                chunk_frames: int | None = None, bus: str | None = None) -> dict:
     """Every message of the DBC found in one log to its own table (``fmtvproc.decode.export``), in memory bounded
     by the reader's chunk: each chunk's rows go to a spool file per message, then each table is written from its
     spool a row group at a time. The folder's tables of messages this log no longer has are removed, so none is
-    stale; the spools are removed whatever happens."""
+    stale; the spools are removed whatever happens. Each bus is decoded on its own (its rows carry its label in
+    the ``bus`` column), or only ``bus``."""
     import shutil
     import tempfile
 
+    import numpy as np
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -93,16 +95,23 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
     try:
         for chunk in iter_log(path, skip_bad=skip_bad, report=report, untimed_period_s=untimed_period_s,
                               chunk_frames=chunk_frames or CHUNK_FRAMES):
-            frames += len(chunk)
             epoch = epoch or bool(chunk.epoch)
-            for name, cols in X.decode_all(chunk, specs).items():
-                part = pa.table(cols)
-                if name not in spools:
-                    file = spool / f"{len(spools)}.parquet"
-                    spools[name] = (pq.ParquetWriter(file, part.schema), file)
-                spools[name][0].write_table(part)
+            for label in ([bus] if bus is not None else list(chunk.bus_counts())):
+                on_bus = chunk.on_bus(label)
+                frames += len(on_bus)
+                for name, cols in X.decode_all(on_bus, specs).items():
+                    n = len(cols[X.TIME])
+                    part = pa.table({**cols, X.BUS: pa.DictionaryArray.from_arrays(np.zeros(n, np.int8), [label])})
+                    if name not in spools:
+                        file = spool / f"{len(spools)}.parquet"
+                        spools[name] = (pq.ParquetWriter(file, part.schema), file)
+                    spools[name][0].write_table(part)
         for writer, _ in spools.values():
             writer.close()
+        if bus is not None and bus not in report.buses:
+            raise InputDataError(f"no frames on bus {bus!r}; the log's buses are "
+                                 f"{', '.join(repr(b) for b in report.buses)}", path=path,
+                                 hint="name one of the log's buses (decode --bus LABEL)")
         _report_reading(path, report)
         sources = artifacts.source_entries([path, db.path])
         written = set()
@@ -113,7 +122,7 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
             target = artifacts.write_table_parts(
                 (spooled.read_row_group(k).to_pandas() for k in range(spooled.num_row_groups)),
                 folder / f"{spec.name}.parquet", schema="signals/1", sources=sources,
-                units={**spec.units, X.TIME: "s", X.SOURCE: ""},
+                units={**spec.units, X.TIME: "s", X.SOURCE: "", X.BUS: ""},
                 config={"dbc": Path(db.path).stem, "message": spec.name},
                 meta={"frame_id": spec.frame_id, "extended": spec.extended, "pgn": spec.pgn, "j1939": spec.j1939,
                       "choices": {k: {str(v): n for v, n in c.items()} for k, c in spec.choices.items()},
@@ -129,6 +138,18 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
                 old.unlink()
     return {"file": path.name, "frames": frames, "messages": sorted(spools), "messages_in_dbc": len(specs),
             "folder": str(folder)}
+
+
+def _note_bus(meta: dict, counts, path: Path) -> None:
+    """The decoded bus into the table's meta where the log has more than one (a one-bus log's table stays as it
+    was), and a warning for the database's messages seen on other buses and not decoded."""
+    if len(counts.report.buses) > 1:
+        meta["bus"] = counts.bus
+    others = counts.other_bus_frames
+    if others:
+        listed = ", ".join(f"bus {b!r}: {n:,}" for b, n in others.items())
+        warn(f"{path.name}: decoded bus {counts.bus!r} only; frames of the DBC's messages on other buses were not "
+             f"decoded ({listed}): name the bus with --bus (or bus = in the manifest) if that was not the one")
 
 
 #: the engine whose reference torque and friction a bare CAN log's N·m take where the log does not carry them
@@ -160,6 +181,9 @@ def decode(
         "timestamps with this period [s]")] = None,
     all_signals: Annotated[bool, typer.Option("--all-signals", help="CAN log files: every message of the DBC to "
                                               "its own table, <out>/signals/<file>/<message>.parquet")] = False,
+    bus: Annotated[str | None, typer.Option(
+        "--bus", help="CAN log files: the bus to decode, as the log labels it (candump: can0; ASC, BLF, TRC, MF4: "
+        "1, 2 ...); default: the one bus that carries the DBC's messages")] = None,
     engine_name: Annotated[str | None, typer.Option(
         "--engine", help="CAN log files: the engine config (configs/engines) whose reference torque and friction "
         "give N·m where the log has no EC1 / EEC3 (default: the study's cat_c7, with a warning)")] = None,
@@ -182,6 +206,9 @@ def decode(
     if manifest_paths:
         if engine_name is not None:
             raise UsageError("--engine is for CAN log files", hint="a campaign's engine is its vehicle config's")
+        if bus is not None:
+            raise UsageError("--bus is for CAN log files", hint="a campaign names its tests' bus in the manifest: "
+                             "bus = \"LABEL\" in [campaign] or in a [[test]] table")
         manifest = load_manifest(manifest_paths[0])
         build = out or campaign_paths(str(manifest.folder)).build_dir
         db = j1939.load_database(dbc or manifest.dbc)
@@ -195,7 +222,7 @@ def decode(
         manifest_sha = artifacts.sha256_of(manifest.path)
         for test in counted(selected, len(selected), "decode: tests", progress):
             counts = StreamCounts(ReadReport(path=str(test.can_log)))
-            chunks = decoded_chunks(test.can_log, db, skip_bad=skip_bad, counts=counts)
+            chunks = decoded_chunks(test.can_log, db, skip_bad=skip_bad, counts=counts, bus=test.bus)
             lap = read_lapdaq(test.lapdaq, track, vane_offset_deg=manifest.vane_offset_deg) if test.lapdaq else None
             start = lap.start_utc.timestamp() if lap and lap.start_utc else None
             if start is None and test.date is not None:
@@ -213,6 +240,7 @@ def decode(
                 res.meta["weather_means"] = add_weather(res.table, window, start)
             report, n_frames = counts.report, counts.frames
             res.meta["read"] = {**report.as_dict(), "path": Path(report.path).name}  # the same bytes however given
+            _note_bus(res.meta, counts, test.can_log)
             inputs_used = [p for p in (test.can_log, test.lapdaq, test.weather, db.path, manifest.path) if p]
             sources = artifacts.source_entries(inputs_used)
             # what every later stage needs of the manifest travels with the table, so that no stage reads
@@ -257,7 +285,7 @@ def decode(
         db = j1939.load_database(dbc)
         build = out or Path("build") / "files"
         if all_signals:
-            results = [_export_all(path, db, build, skip_bad, untimed_period_s)
+            results = [_export_all(path, db, build, skip_bad, untimed_period_s, bus=bus)
                        for path in counted(paths, len(paths), "decode: files", progress)]
             emit({"exported": results}, [f"{r['file']}: {r['frames']} frames, {len(r['messages'])} of "
                                          f"{r['messages_in_dbc']} messages -> {r['folder']}" for r in results])
@@ -266,10 +294,11 @@ def decode(
         for path in counted(paths, len(paths), "decode: files", progress):
             counts = StreamCounts(ReadReport(path=str(path)))
             res = table_from_decoded(decoded_chunks(path, db, skip_bad=skip_bad, counts=counts,
-                                                    untimed_period_s=untimed_period_s), start_epoch_s=None,
+                                                    untimed_period_s=untimed_period_s, bus=bus), start_epoch_s=None,
                                      lapdaq=None, engine=engine, lap_length_m=1.0, period_s=period_s, can_path=path)
             report, n_frames = counts.report, counts.frames
             res.meta["read"] = {**report.as_dict(), "path": Path(report.path).name}  # the same bytes however given
+            _note_bus(res.meta, counts, path)
             for w in res.warnings:
                 warn(f"{path.name}: {w}")
             if engine_name is None:

@@ -39,6 +39,8 @@ from fmtvproc.j1939 import (
 
 #: a column name of every message table besides its signals
 TIME, SOURCE = "time_s", "source_address"
+#: the column of the exported tables that names each row's bus (``FrameArrays.buses``): each bus is decoded alone
+BUS = "bus"
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,8 @@ class TestEntry:
     lapdaq: Path | None
     weather: Path | None
     cycle: str | None
+    #: the bus of the CAN log to decode, as the log labels it (None: the one that carries the DBC's messages)
+    bus: str | None = None
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,18 @@ class Manifest:
     @property
     def folder(self) -> Path:
         return self.path.parent
+
+
+def _bus(table: dict, where: str, path: Path) -> str | None:
+    """A ``bus`` key: the label of a CAN log's bus as text (``bus = 2`` and ``bus = "2"`` are the same bus)."""
+    value = table.get("bus")
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, str | int) or (isinstance(value, int) and value < 0) \
+            or str(value).strip() == "":
+        raise InputDataError(f"key '{where}bus' must be a bus as the CAN log labels it, got {value!r}", path=path,
+                             hint="e.g. bus = \"can1\" (candump) or bus = 2 (ASC, BLF, TRC, MF4)")
+    return str(value)
 
 
 def load_manifest(path: str | Path) -> Manifest:
@@ -106,6 +120,7 @@ def load_manifest(path: str | Path) -> Manifest:
     outside = campaign.get("files_outside", False)
     if not isinstance(outside, bool):
         raise InputDataError(f"key 'campaign.files_outside' must be true or false, got {outside!r}", path=path)
+    campaign_bus = _bus(campaign, "campaign.", path)
     tests = []
     raw_tests = data.get("test")
     if not isinstance(raw_tests, list) or not raw_tests:
@@ -141,7 +156,9 @@ def load_manifest(path: str | Path) -> Manifest:
         cycle = t.get("cycle")
         if cycle is not None and not isinstance(cycle, str):
             raise InputDataError(f"key '{where}cycle' must be a cycle name, got {cycle!r}", path=path)
-        tests.append(TestEntry(id=test_id, kind=kind, date=date, cycle=cycle, **files))
+        test_bus = _bus(t, where, path)
+        tests.append(TestEntry(id=test_id, kind=kind, date=date, cycle=cycle,
+                               bus=test_bus if test_bus is not None else campaign_bus, **files))
     return Manifest(name=need(campaign, "name", "campaign."), vehicle=need(campaign, "vehicle", "campaign."),
                     dbc=need(campaign, "dbc", "campaign."), track=need(campaign, "track", "campaign."),
                     vane_offset_deg=vane, tests=tuple(tests), path=path, files_outside=outside, model=model)
