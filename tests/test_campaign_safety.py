@@ -126,6 +126,28 @@ def test_a_vane_offset_that_is_no_angle_is_refused(tmp_path, value, needle):
     assert needle in exc.value.message()
 
 
+def test_the_bus_of_a_test_is_the_tests_or_the_campaigns(tmp_path):
+    """`bus` (issue 21): a test's own, else the campaign's, else None (the bus carrying the DBC's messages);
+    a number and its text are the same bus; anything else is refused naming the key."""
+    test = 'id = "a"\nkind = "drive_cycle"\ncan_log = "021709_0003.blf"'
+    assert load_manifest(_write_manifest(tmp_path / "c", test)).tests[0].bus is None
+    assert load_manifest(_write_manifest(tmp_path / "d", test, "bus = 2")).tests[0].bus == "2"
+    assert load_manifest(_write_manifest(tmp_path / "e", test + '\nbus = "can1"', "bus = 2")).tests[0].bus == "can1"
+    with pytest.raises(InputDataError, match="key 'test\\[0\\].bus' must be a bus"):
+        load_manifest(_write_manifest(tmp_path / "f", test + "\nbus = true"))
+
+
+def test_decode_reads_the_manifests_bus(tmp_path, capsys):
+    """The manifest's bus reaches the decode: the sample's BLF has bus 1 only, so bus 7 is refused with the
+    log's buses named, and nothing is written."""
+    path = _write_manifest(tmp_path / "c", 'id = "a"\nkind = "drive_cycle"\ncan_log = "021709_0003.blf"\nbus = 7')
+    capsys.readouterr()
+    assert run(["decode", str(path), "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "no frames on bus '7'" in err and "'1'" in err
+    assert not (tmp_path / "b" / "decoded" / "a.parquet").exists()
+
+
 def test_clearing_a_tests_old_runs_touches_no_other_tests_runs(tmp_path):
     """Old coast-down runs are found by exact name, never by a glob built from the id (an id '*' once deleted
     every other test's runs)."""

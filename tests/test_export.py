@@ -180,6 +180,42 @@ def test_the_cli_writes_a_table_per_message_with_units_and_choices(tmp_path, cap
     assert sorted(p.name for p in folder.glob("*.parquet")) == ["Body.parquet"]
 
 
+def test_the_export_decodes_each_bus_alone(tmp_path):
+    """A two-bus log with the same messages on both (python-can's ASC writer, channels 0 and 1 = ASC channels 1
+    and 2): each table's rows carry their bus, each bus's rows are the decode of that bus's frames alone, and
+    --bus keeps one bus; a bus the log lacks is refused."""
+    import can
+
+    dbc = _plain_db(tmp_path)
+    db = cantools.database.load_file(str(dbc))
+    frames = _random_frames(db, 2000, seed=8)
+    rng = np.random.default_rng(1)
+    on = rng.integers(0, 2, len(frames))
+    log = tmp_path / "two.asc"
+    with can.ASCWriter(str(log)) as w:
+        for t, i, x, d, row, ch in zip(frames.timestamp_s, frames.can_id, frames.extended, frames.dlc, frames.data,
+                                       on, strict=True):
+            w.on_message_received(can.Message(timestamp=1.7e9 + float(t), arbitration_id=int(i),
+                                              is_extended_id=bool(x), dlc=int(d), data=bytes(row[:d]),
+                                              channel=int(ch)))
+    out = tmp_path / "out"
+    assert run(["decode", str(log), "--dbc", str(dbc), "--all-signals", "--out", str(out)]) == 0
+    back, _ = read_log(log)
+    spec = next(s for s in X.message_specs(db) if s.name == "Body")
+    table = artifacts.read_table(out / "signals" / "two" / "Body.parquet", schema="signals").table
+    assert set(table["bus"].astype(str)) == {"1", "2"}
+    for bus in ("1", "2"):
+        want = X.decode_message(back.on_bus(bus), spec)
+        mine = table[table["bus"].astype(str) == bus]
+        assert len(mine) == len(want["time_s"]) > 100
+        np.testing.assert_array_equal(mine["Temp"].to_numpy(), want["Temp"])
+        np.testing.assert_array_equal(mine["time_s"].to_numpy(), want["time_s"])
+    assert run(["decode", str(log), "--dbc", str(dbc), "--all-signals", "--out", str(out), "--bus", "2"]) == 0
+    only = artifacts.read_table(out / "signals" / "two" / "Body.parquet", schema="signals").table
+    assert set(only["bus"].astype(str)) == {"2"} and len(only) == int((table["bus"].astype(str) == "2").sum())
+    assert run(["decode", str(log), "--dbc", str(dbc), "--all-signals", "--out", str(out), "--bus", "3"]) == 2
+
+
 def test_candump_without_timestamps_decodes_with_a_given_period(tmp_path, capsys):
     """candump console output recorded without -t: refused with a hint naming the option, and numbered with
     --untimed-period-s when given (issue 21: the reader could, the CLI had no option)."""
