@@ -435,6 +435,27 @@ def test_candump_log_details(tmp_path):
     assert frames.can_id.tolist() == [0x18FEF100, 0x1FF, 0x7FF] and frames.dlc.tolist() == [3, 8, 0]
     assert (report.remote_frames, report.error_frames, report.fd_frames, report.other_records) == (1, 1, 1, 1)
     assert not frames.epoch
+    assert frames.bus_of().tolist() == ["can1", "can0", "can0"]  # vcan12's only frame is an error frame
+    # the _C suffix (DLC code 12 of a classic frame) is read as 8 bytes and said so (issue 21: clipped silently)
+    assert report.notes == ["1 frame(s) with a data length code of 9 to 15: read as 8 data bytes, which is what "
+                            "classic CAN means by them"]
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf"])
+def test_a_data_length_code_above_8_is_read_as_8_bytes_with_a_note(tmp_path, suffix):
+    """Classic frames with DLC codes 9-15 (python-can writes the code it is given): 8 data bytes, as python-can
+    reads them, and a note in the report with their count."""
+    path = tmp_path / f"x{suffix}"
+    with (can.ASCWriter if suffix == ".asc" else can.BLFWriter)(str(path)) as w:
+        for k, dlc in enumerate([8, 12, 15, 3]):
+            w.on_message_received(can.Message(timestamp=1.7e9 + k, arbitration_id=0x18FEF100, is_extended_id=True,
+                                              dlc=dlc, data=bytes(range(1, 1 + min(dlc, 8))), channel=0))
+    frames, report = read_log(path)
+    assert frames.dlc.tolist() == [8, 8, 8, 3]
+    assert frames.data[1].tolist() == list(range(1, 9))
+    assert [len(m.data) for m in can.LogReader(str(path))] == [8, 8, 8, 3]
+    assert report.notes == ["2 frame(s) with a data length code of 9 to 15: read as 8 data bytes, which is what "
+                            "classic CAN means by them"]
 
 
 def test_console_sniffing_and_variants(tmp_path):

@@ -173,7 +173,7 @@ class AscParser(LineParser):
                             can_id=(toks[2][0], toks[2][0] + len(id_text)), id_base=self.base,
                             data=tuple((t[0], t[1]) for t in data_toks), data_base=self.base,
                             choices=((toks[3][0], (b"Rx", b"Tx")),))
-        return LineFrame(ts_text, can_id, extended, n, bytes(values), layout, bus=second)
+        return LineFrame(ts_text, can_id, extended, n, bytes(values), layout, bus=second, long_dlc=dlc > 8)
 
     def _canfd(self, toks, ts_text: str) -> LineFrame | Skip:
         # <ts> CANFD <ch> <dir> <id> [<symbolic name>] <brs> <esi> <dlc> <data length> <data...> <duration>

@@ -225,6 +225,7 @@ def _parse_objects(data: bytes, ctx: ReadContext, piece: _Piece, final: bool) ->
             rec = _records(arr, payload[sel], _CAN)
             remote = (rec["flags"] & REMOTE_FLAG) != 0
             fd = np.zeros(sel.size, bool)
+            ctx.count("long_dlc", int(((rec["dlc"] > 8) & ~remote).sum()))
             dlc = np.minimum(rec["dlc"], 8)
         elif kind == CAN_FD_MESSAGE:
             rec = _records(arr, payload[sel], _CAN_FD)

@@ -124,12 +124,12 @@ class LogParser(LineParser):
             if len(data) > 2 or (len(data) == 2 and not is_digits(data[1])):
                 raise BadLine(f"remote frame '{frame}' has a bad length")
             return Skip("remote", ts_text)
-        reusable = True
+        reusable, long_dlc = True, False
         if "_" in data:
             data, _, code = data.partition("_")
             if len(data) != 16 or len(code) != 1 or code not in "9ABCDEFabcdef":
                 raise BadLine(f"bad data length code suffix in '{frame}'")
-            reusable = False
+            reusable, long_dlc = False, True
         if "." in data:
             data = data.replace(".", "")
             reusable = False
@@ -142,7 +142,8 @@ class LogParser(LineParser):
             d0 = id_start + len(id_text) + 1
             layout = Layout(length=len(line), ts=ts_span, can_id=(id_start, id_start + len(id_text)), id_base=16,
                             data=tuple((d0 + 2 * k, d0 + 2 * k + 2) for k in range(dlc)), choices=choices)
-        return LineFrame(ts_text, can_id, extended, dlc, bytes.fromhex(data), layout, bus=toks[1][2])
+        return LineFrame(ts_text, can_id, extended, dlc, bytes.fromhex(data), layout, bus=toks[1][2],
+                         long_dlc=long_dlc)
 
 
 class ConsoleParser(LineParser):

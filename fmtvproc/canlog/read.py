@@ -159,6 +159,8 @@ class ReadContext:
         self.untimed_period_s = untimed_period_s
         #: locations are byte offsets (binary formats), not lines
         self.binary = False
+        #: classic frames whose data length code is 9-15 (8 data bytes)
+        self.long_dlc = 0
 
     def bad(self, where: int | None, what: str, *, hint: str = SKIP_HINT, count: int = 1) -> None:
         """A bad line (1-based) or record (byte offset): raise, or count it (``count`` of them at ``where``) when
@@ -179,7 +181,8 @@ class ReadContext:
         return InputDataError(what, path=self.path, line=where, hint=hint)
 
     def count(self, kind: str, n: int = 1) -> None:
-        """Count skipped records by kind: remote, error, fd, other (comment is not counted)."""
+        """Count skipped records by kind: remote, error, fd, other (comment is not counted); and long_dlc, the
+        frames read as 8 bytes whose data length code was 9-15 (a note in the report)."""
         rep = self.report
         if kind == "remote":
             rep.remote_frames += n
@@ -189,6 +192,8 @@ class ReadContext:
             rep.fd_frames += n
         elif kind == "other":
             rep.other_records += n
+        elif kind == "long_dlc":
+            self.long_dlc += n
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -464,6 +469,9 @@ def _checked_chunks(chunks: Iterator[tuple[FrameArrays, np.ndarray | None]], ctx
             rest = whole.select(slice(limit, None))
             pending, pending_n = ([rest], len(rest)) if len(rest) else ([], 0)
     rep.epoch = bool(epoch)
+    if ctx.long_dlc:
+        rep.notes.append(f"{ctx.long_dlc:,} frame(s) with a data length code of 9 to 15: read as 8 data bytes, "
+                         "which is what classic CAN means by them")
     if pending_n:
         yield FrameArrays.concat(pending) if len(pending) > 1 else pending[0]
     if rep.frames == 0:

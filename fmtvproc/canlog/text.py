@@ -75,6 +75,8 @@ class LineFrame:
     layout: Layout | None = None
     #: the bus the line names (candump's interface, ASC's channel, TRC's bus), NO_BUS if the format has none
     bus: str = NO_BUS
+    #: the line's data length code was 9-15 (classic CAN: 8 data bytes), read as dlc 8
+    long_dlc: bool = False
 
 
 @dataclass(frozen=True)
@@ -453,6 +455,8 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
                 out.extended[r] = res.extended
                 out.dlc[r] = res.dlc
                 out.channel[r] = out.bus_code(res.bus)
+                if res.long_dlc:
+                    ctx.count("long_dlc")
                 out.data[r, :len(res.data)] = np.frombuffer(res.data, np.uint8)
             else:
                 if res.ts_text is not None:
