@@ -431,8 +431,9 @@ def test_a_dbc_without_a_message_the_stages_need_is_said_at_decode(tmp_path):
     dbc.write_text(text[:start] + text[end:])
     proc = _fmtvproc("decode", SAMPLE / "021709_0003.blf", "--dbc", dbc, "--out", tmp_path / "b")
     assert proc.returncode == 0, proc.stderr
-    warned = [line for line in proc.stderr.splitlines() if "no frame carries" in line]
-    assert any("engine_speed_rpm (PGN 61444 EEC1): bsfc, gap cannot use this test" in w for w in warned), warned
+    warned = [line for line in proc.stderr.splitlines() if "in the log (" in line]
+    assert any("no engine_speed_rpm in the log (PGN 61444 SPN 190, channel map fmtv_m1078): bsfc, gap cannot use "
+               "this test" in w for w in warned), warned
     assert not any("vehicle_speed_kph" in w or "fuel_rate_lph" in w for w in warned), warned
 
 

@@ -168,3 +168,22 @@ def test_configs_root_can_be_moved(tmp_path, monkeypatch):
     shutil.copytree(ROOT / "fuels", tmp_path / "fuels")
     monkeypatch.setenv("FMTVPROC_CONFIGS", str(tmp_path))
     assert config.load_fuel("df2").path == tmp_path / "fuels" / "df2.toml"
+
+
+@pytest.mark.parametrize("edit, key, needle", [
+    (lambda t: t.replace("[[coolant_temp_c]]", "[[coolant_temperature]]"), "coolant_temperature",
+     "not a canonical channel"),
+    (lambda t: t.replace("pgn = 65265\nspn = 84", "pgn = 65265"), "vehicle_speed_kph[0]", "needs pgn and spn"),
+    (lambda t: t.replace("pgn = 65265\nspn = 84", 'pgn = 65265\nspn = 84\nsignal = "CCVS.Speed"'),
+     "vehicle_speed_kph[0].signal", "not both"),
+    (lambda t: t.replace("pgn = 65265\nspn = 84", 'signal = "WheelSpeed"'), "vehicle_speed_kph[0].signal",
+     "MESSAGE.SIGNAL"),
+    (lambda t: t.replace("pgn = 65265\nspn = 84", "pgn = 65265\nspn = 84\nscale = 0.0"),
+     "vehicle_speed_kph[0].scale", "must not be zero"),
+    (lambda t: t.replace("pgn = 65265\nspn = 84", "pgn = 65265\nspn = 84\nsource_adress = 0"),
+     "vehicle_speed_kph[0].source_adress", "unknown key"),
+])
+def test_a_bad_channel_map_names_the_file_and_the_channel(tmp_path, edit, key, needle):
+    """Channel maps (issue 21): a typo in a channel or a key, a source named by half, a zero scale."""
+    err = _error(config.load_channel_map, _copy(tmp_path, "channels", "fmtv_m1078", edit))
+    assert err.key == key and needle in err.message(), err.message()

@@ -174,3 +174,99 @@ def test_the_cli_names_the_buses_and_decodes_the_one_asked(frames, tmp_path, cap
     assert run(["decode", str(log), "--dbc", "fmtv_j1939", "--out", str(out), "--bus", "2"]) == 0
     art = artifacts.read_table(out / "decoded" / "two.parquet")
     assert art.meta["bus"] == "2" and art.meta["read"]["buses"] == {"1": len(frames), "2": len(frames)}
+
+
+# --------------------------------------------------------------------------------------------------------------
+# channel maps (issue 21): a truck without CCVS decoded by config alone
+# --------------------------------------------------------------------------------------------------------------
+
+#: [km/h per output-shaft rpm] of the study truck: 2π × 0.574 m (study §5.2.2 rolling radius) / 60 s/min × 3.6
+#: km/h per m/s / (1.2 × 0.84 × 3.9 × 2.0 = 7.8624, the transfer cases, final drive and wheel ends of §5.2.2, §7.3)
+KPH_PER_SHAFT_RPM = 2 * math.pi * 0.574 / 60.0 * 3.6 / (1.2 * 0.84 * 3.9 * 2.0)
+
+NO_CCVS_MAP = f'''name = "no_ccvs"
+description = "a truck that does not broadcast CCVS: its speed from the transmission's output shaft"
+source = "docs/contract.md §3; the scale from study §5.2.2 and §7.3"
+
+[[vehicle_speed_kph]]
+pgn = 65265
+spn = 84
+
+[[vehicle_speed_kph]]
+pgn = 61442
+spn = 191
+scale = {{ value = {KPH_PER_SHAFT_RPM!r}, source = "2 pi r / 60 x 3.6 / axle ratio 7.8624 (study §5.2.2, §7.3)" }}
+
+''' + "".join(f"\n[[{c.column}]]\npgn = {c.pgn}\nspn = {c.spn}\n" for c in j1939.CANONICAL_SIGNALS
+              if c.column != "vehicle_speed_kph")  # the rest as the study truck's map has it
+
+
+def test_a_truck_without_ccvs_decodes_by_its_channel_map(tmp_path, capsys):
+    """The emulator's bus without its CCVS frames: the default map stops (exit 2, naming where it looked); a map
+    whose speed falls back to ETC1's output shaft speed (SPN 191) scaled by the study truck's driveline gives the
+    speed that the same log's CCVS gives, and every other channel as the default map does. Tolerances: CCVS is
+    1/256 km/h at 10 Hz and ETC1 0.125 rpm (0.0034 km/h) at 100 Hz, both sampled off the emulator's 10 Hz trace, so the median
+    differs by the resolution and the largest by a 10 ms broadcast offset at the truck's peak acceleration
+    (about 1 m/s²: 0.04 km/h; 0.15 allowed)."""
+    from fmtvproc import artifacts
+    from fmtvproc.cli.main import run
+
+    rec = C.build_campaign(5, tests=["021909_0001"])[1][0]
+    f = rec.frames.select(rec.frames.timestamp_s < rec.frames.timestamp_s[0] + 300.0)
+    pgn = j1939.pgn_of(f.can_id)[0]
+    first = int(np.argmax(pgn != 65265))  # both logs start with the same frame: the same 10 Hz grid
+    f, pgn = f.select(slice(first, None)), pgn[first:]
+    full = write_log(tmp_path / "full.log", f)
+    bare = write_log(tmp_path / "bare.log", f.select(pgn != 65265))
+    (tmp_path / "no_ccvs.toml").write_text(NO_CCVS_MAP)
+    capsys.readouterr()
+    assert run(["decode", str(bare), "--dbc", "fmtv_j1939", "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "no frame carries vehicle_speed_kph (PGN 65265 SPN 84, channel map fmtv_m1078)" in err and \
+        "--channels" in err
+    assert run(["decode", str(full), "--dbc", "fmtv_j1939", "--out", str(tmp_path / "b")]) == 0
+    assert run(["decode", str(bare), "--dbc", "fmtv_j1939", "--out", str(tmp_path / "c"),
+                "--channels", str(tmp_path / "no_ccvs.toml")]) == 0
+    want = artifacts.read_table(tmp_path / "b" / "decoded" / "full.parquet").table
+    got = artifacts.read_table(tmp_path / "c" / "decoded" / "bare.parquet")
+    assert sorted(got.table.columns) == sorted(want.columns)
+    assert got.meta["sources"]["vehicle_speed_kph"]["spn"] == 191
+    assert "channel map" in got.meta["sources"]["vehicle_speed_kph"]["chosen_by"]
+    n = min(len(want), len(got.table))
+    diff = np.abs(got.table["vehicle_speed_kph"].to_numpy()[:n] - want["vehicle_speed_kph"].to_numpy()[:n])
+    assert np.isfinite(diff).sum() > 0.9 * n and float(np.nanmax(want["vehicle_speed_kph"])) > 60.0
+    assert np.nanmedian(diff) <= 0.005 and np.nanmax(diff) <= 0.15
+    for column in want.columns.drop("vehicle_speed_kph"):
+        np.testing.assert_array_equal(got.table[column].to_numpy()[:n], want[column].to_numpy()[:n], column)
+
+
+def test_a_channel_maps_source_address_takes_that_sender_only(frames, db):
+    """LFE sent by the engine (0x00) and by a second controller (0x01, other bytes, twice as often): the automatic
+    choice takes the one with more valid samples; a map that names 0x00 takes the engine's; one PGN asked from two
+    senders is refused."""
+    from fmtvproc.canlog.frames import FrameArrays
+    from fmtvproc.config.channels import ChannelMap, ChannelSource
+    from fmtvproc.decode import channel_map as CM
+    from fmtvproc.errors import ConfigError
+
+    pgn = j1939.pgn_of(frames.can_id)[0]
+    lfe = frames.select(pgn == 65266)
+    other = [FrameArrays(lfe.timestamp_s + dt, (lfe.can_id & ~np.uint32(0xFF)) | np.uint32(0x01), lfe.extended,
+                         lfe.dlc, lfe.data ^ np.uint8(0x0F), lfe.epoch) for dt in (1e-3, 2e-3)]
+    both = FrameArrays.concat([frames, *other])
+    both = both.select(np.argsort(both.timestamp_s, kind="stable"))
+
+    def fuel(sources):
+        cmap = ChannelMap("t", "t", {"fuel_rate_lph": sources}, {}, None)
+        return CM.apply(j1939.decode(both, db, source_address=CM.plan(db, cmap).source_addresses or None),
+                        CM.plan(db, cmap))["fuel_rate_lph"]
+
+    assert fuel((ChannelSource(65266, 183, None),)).source_address == 0x01
+    engine = fuel((ChannelSource(65266, 183, None, source_address=0x00),))
+    assert engine.source_address == 0x00
+    ref_values, ref_sources, _ = reference(frames, db, "fuel_rate_lph")
+    np.testing.assert_array_equal(engine.values, ref_values[ref_sources == 0x00])
+    two = ChannelMap("t", "t", {"fuel_rate_lph": (ChannelSource(65266, 183, None, source_address=0),),
+                                "engine_speed_rpm": (ChannelSource(65266, 183, None, source_address=1),)}, {}, None)
+    with pytest.raises(ConfigError, match="two source addresses"):
+        CM.plan(db, two)

@@ -14,6 +14,8 @@ from fmtvproc import artifacts, j1939
 from fmtvproc.atomic import atomic_write
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
 from fmtvproc.config import load_engine, load_track, load_vehicle
+from fmtvproc.config.channels import DEFAULT_CHANNEL_MAP, load_channel_map
+from fmtvproc.decode.channel_map import plan as channel_plan
 from fmtvproc.decode.lapdaq import read_lapdaq
 from fmtvproc.decode.manifest import load_manifest
 from fmtvproc.decode.runs import split_runs
@@ -181,6 +183,9 @@ def decode(
         "timestamps with this period [s]")] = None,
     all_signals: Annotated[bool, typer.Option("--all-signals", help="CAN log files: every message of the DBC to "
                                               "its own table, <out>/signals/<file>/<message>.parquet")] = False,
+    channels: Annotated[str | None, typer.Option(
+        "--channels", help="CAN log files: the channel map (configs/channels name or .toml path) that says which "
+        "DBC signal gives each canonical channel (default: fmtv_m1078, the study truck's)")] = None,
     bus: Annotated[str | None, typer.Option(
         "--bus", help="CAN log files: the bus to decode, as the log labels it (candump: can0; ASC, BLF, TRC, MF4: "
         "1, 2 ...); default: the one bus that carries the DBC's messages")] = None,
@@ -206,12 +211,16 @@ def decode(
     if manifest_paths:
         if engine_name is not None:
             raise UsageError("--engine is for CAN log files", hint="a campaign's engine is its vehicle config's")
+        if channels is not None:
+            raise UsageError("--channels is for CAN log files", hint="a campaign names its channel map in the "
+                             "manifest: channels = \"NAME\" in [campaign]")
         if bus is not None:
             raise UsageError("--bus is for CAN log files", hint="a campaign names its tests' bus in the manifest: "
                              "bus = \"LABEL\" in [campaign] or in a [[test]] table")
         manifest = load_manifest(manifest_paths[0])
         build = out or campaign_paths(str(manifest.folder)).build_dir
         db = j1939.load_database(dbc or manifest.dbc)
+        plan = channel_plan(db, load_channel_map(manifest.channels or DEFAULT_CHANNEL_MAP))
         vehicle = load_vehicle(manifest.vehicle)
         engine = load_engine(vehicle.engine)
         track = load_track(manifest.track)
@@ -222,7 +231,7 @@ def decode(
         manifest_sha = artifacts.sha256_of(manifest.path)
         for test in counted(selected, len(selected), "decode: tests", progress):
             counts = StreamCounts(ReadReport(path=str(test.can_log)))
-            chunks = decoded_chunks(test.can_log, db, skip_bad=skip_bad, counts=counts, bus=test.bus)
+            chunks = decoded_chunks(test.can_log, db, skip_bad=skip_bad, counts=counts, bus=test.bus, channels=plan)
             lap = read_lapdaq(test.lapdaq, track, vane_offset_deg=manifest.vane_offset_deg) if test.lapdaq else None
             start = lap.start_utc.timestamp() if lap and lap.start_utc else None
             if start is None and test.date is not None:
@@ -230,7 +239,8 @@ def decode(
 
                 start = datetime(test.date.year, test.date.month, test.date.day, tzinfo=UTC).timestamp()
             res = table_from_decoded(chunks, start_epoch_s=start, lapdaq=lap, engine=engine,
-                                     lap_length_m=track.lap_length_m, period_s=period_s, can_path=test.can_log)
+                                     lap_length_m=track.lap_length_m, period_s=period_s, can_path=test.can_log,
+                                     describe=plan.describe)
             start = res.meta["start_epoch_s"]  # the test's start: the LapDAQ's, or the log's first frame
             if test.weather is not None and start is not None:
                 if test.weather not in weather_cache:
@@ -291,11 +301,13 @@ def decode(
                                          f"{r['messages_in_dbc']} messages -> {r['folder']}" for r in results])
             return
         engine = load_engine(engine_name or DEFAULT_ENGINE)
+        plan = channel_plan(db, load_channel_map(channels or DEFAULT_CHANNEL_MAP))
         for path in counted(paths, len(paths), "decode: files", progress):
             counts = StreamCounts(ReadReport(path=str(path)))
             res = table_from_decoded(decoded_chunks(path, db, skip_bad=skip_bad, counts=counts,
-                                                    untimed_period_s=untimed_period_s, bus=bus), start_epoch_s=None,
-                                     lapdaq=None, engine=engine, lap_length_m=1.0, period_s=period_s, can_path=path)
+                                                    untimed_period_s=untimed_period_s, bus=bus, channels=plan),
+                                     start_epoch_s=None, lapdaq=None, engine=engine, lap_length_m=1.0,
+                                     period_s=period_s, can_path=path, describe=plan.describe)
             report, n_frames = counts.report, counts.frames
             res.meta["read"] = {**report.as_dict(), "path": Path(report.path).name}  # the same bytes however given
             _note_bus(res.meta, counts, path)

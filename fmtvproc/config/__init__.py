@@ -9,6 +9,7 @@ from fmtvproc.config.registry import KINDS, available, configs_root, resolve
 
 #: public name -> the module of this package that defines it
 _WHERE = {
+    "ChannelMap": "channels", "load_channel_map": "channels",
     "CoastdownSettings": "coastdown", "load_coastdown_settings": "coastdown",
     "DriveCycle": "cycle", "load_cycle": "cycle",
     "EngineConfig": "engine", "load_engine": "engine",
@@ -36,6 +37,7 @@ LOADERS = {
     "variants": "load_variant_study",
     "report": "load_study_tables",
     "cycles": "load_cycle",
+    "channels": "load_channel_map",
 }
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from fmtvproc.errors import ConfigError
 
 KINDS = ("vehicles", "engines", "transmissions", "shift_schedules", "tracks", "fuels", "fuel_maps", "coastdown",
-         "models", "variants", "report", "cycles")
+         "models", "variants", "report", "cycles", "channels")
 
 
 def configs_root() -> Path:

@@ -65,6 +65,7 @@ class Manifest:
     path: Path
     files_outside: bool = False
     model: str | None = None  # the truck's analysis model (configs/models); None: the one its vehicle names
+    channels: str | None = None  # its channel map (configs/channels); None: the study truck's
 
     @property
     def folder(self) -> Path:
@@ -117,6 +118,10 @@ def load_manifest(path: str | Path) -> Manifest:
     if model is not None and (not isinstance(model, str) or not model):
         raise InputDataError(f"key 'campaign.model' must be a model config's name, got {model!r}", path=path,
                              hint="name a config under configs/models, e.g. model = \"my_truck\"")
+    channels = campaign.get("channels")
+    if channels is not None and (not isinstance(channels, str) or not channels):
+        raise InputDataError(f"key 'campaign.channels' must be a channel map's name, got {channels!r}", path=path,
+                             hint="name a config under configs/channels, e.g. channels = \"my_truck\"")
     outside = campaign.get("files_outside", False)
     if not isinstance(outside, bool):
         raise InputDataError(f"key 'campaign.files_outside' must be true or false, got {outside!r}", path=path)
@@ -161,7 +166,8 @@ def load_manifest(path: str | Path) -> Manifest:
                                bus=test_bus if test_bus is not None else campaign_bus, **files))
     return Manifest(name=need(campaign, "name", "campaign."), vehicle=need(campaign, "vehicle", "campaign."),
                     dbc=need(campaign, "dbc", "campaign."), track=need(campaign, "track", "campaign."),
-                    vane_offset_deg=vane, tests=tuple(tests), path=path, files_outside=outside, model=model)
+                    vane_offset_deg=vane, tests=tuple(tests), path=path, files_outside=outside, model=model,
+                    channels=channels)
 
 
 __all__ = ["TEST_ID", "TEST_ID_RULE", "Manifest", "TestEntry", "check_test_id", "inside_folder", "load_manifest"]

@@ -11,6 +11,7 @@ from datetime import UTC, datetime
 import numpy as np
 import pandas as pd
 
+from fmtvproc import j1939
 from fmtvproc.config.engine import EngineConfig
 from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.decode.align import estimate_offset_s, resample, time_base
@@ -25,16 +26,17 @@ POOR_MATCH_KPH = 3.0
 #: a channel reads missing where its source is silent this long (or 5 broadcast periods, if longer)
 MIN_GAP_S = 1.0
 REQUIRED = ("vehicle_speed_kph",)
-REQUIRED_PGN = {"vehicle_speed_kph": "65265 CCVS"}
 #: channels the later stages read, and who reads them: a test decoded without one is warned about at decode,
 #: not found out stage by stage
 STAGE_CHANNELS = {
-    "engine_speed_rpm": ("61444 EEC1", "bsfc, gap"),
-    "engine_torque_pct": ("61444 EEC1", "bsfc, gap"),
-    "gear_selected": ("61445 ETC2", "shifts"),
-    "gear_current": ("61445 ETC2", "shifts, gap"),
-    "fuel_rate_lph": ("65266 LFE", "economy (ECU fuel), gap"),
+    "engine_speed_rpm": "bsfc, gap",
+    "engine_torque_pct": "bsfc, gap",
+    "gear_selected": "shifts",
+    "gear_current": "shifts, gap",
+    "fuel_rate_lph": "economy (ECU fuel), gap",
 }
+#: docs/contract.md §3's PGN of a channel, for messages where no channel map is given
+_CONTRACT_PGN = {c.column: f"{c.pgn} {c.message}" for c in j1939.CANONICAL_SIGNALS}
 #: decoded but not written: SPN 899 torque mode is optional in docs/contract.md §3, and the artifact checker of
 #: shared/tools refuses its name (it looks physical without a unit suffix); its states go to the metadata
 NOT_IN_TABLE = frozenset({"torque_mode"})
@@ -100,7 +102,7 @@ def decode_signals_to_table(signals: DecodedSignals, **kwargs) -> DecodedTest:
 
 def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_s: float | None,
                        lapdaq: LapdaqRecord | None, engine: EngineConfig, lap_length_m: float,
-                       period_s: float = 0.1, can_path=None,
+                       period_s: float = 0.1, can_path=None, describe=None,
                        search_s: float = 5.0, offset_window_s: float = 600.0) -> DecodedTest:
     """The decoded table of one test from decoded CAN signals that arrive in time-ordered chunks (one
     ``DecodedSignals`` per chunk of frames), and its LapDAQ record.
@@ -109,7 +111,9 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
     first ``offset_window_s`` of wheel speed against the LapDAQ), then each chunk is resampled as it comes.
     ``frames_epoch`` None takes the chunks' own flag (epoch or relative timestamps). A
     signal's source is the one its first chunk chose; a later chunk that chose another source for it is left out
-    and noted."""
+    and noted. ``describe``: column -> where the channel map takes it from, for the messages of a missing channel
+    (None: its docs/contract.md §3 PGN)."""
+    where = describe if describe is not None else (lambda column: f"PGN {_CONTRACT_PGN.get(column, '?')}")
     warnings: list[str] = []
     notes: list[str] = []
     meta_of: dict = {}  # key -> first SignalSeries (names, PGN, SPN, source)
@@ -192,9 +196,9 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
         else:
             feed(chunk)
     if "vehicle_speed_kph" not in meta_of:
-        raise InputDataError(f"no frame carries vehicle_speed_kph (PGN {REQUIRED_PGN['vehicle_speed_kph']})",
-                             path=can_path,
-                             hint="check the log is of this vehicle's J1939 bus, or give the DBC with --dbc")
+        raise InputDataError(f"no frame carries vehicle_speed_kph ({where('vehicle_speed_kph')})", path=can_path,
+                             hint="check the log is of this vehicle's J1939 bus, give its DBC (--dbc), or a channel "
+                                  "map that says where its speed is (--channels, configs/channels)")
     if offset is None:
         set_offset()
     end_s = float(lapdaq.table["time_s"].iloc[-1]) if lapdaq is not None else t_max - shift - offset
@@ -215,9 +219,9 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
             sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
                                "states": {str(k): v for k, v in sorted(states.items())}}
     finish_table(table, sources, engine=engine, lapdaq=lapdaq, lap_length_m=lap_length_m)
-    for column, (pgn, readers) in STAGE_CHANNELS.items():
+    for column, readers in STAGE_CHANNELS.items():
         if column not in table or not np.isfinite(table[column].to_numpy(float)).any():
-            warnings.append(f"no frame carries {column} (PGN {pgn}): {readers} cannot use this test")
+            warnings.append(f"no {column} in the log ({where(column)}): {readers} cannot use this test")
     if not np.isfinite(table["vehicle_speed_kph"].to_numpy()).any():
         raise NoResultError("vehicle_speed_kph has no valid sample in the test's time window", path=can_path,
                             hint="check the CAN log belongs to this LapDAQ record (start times)")

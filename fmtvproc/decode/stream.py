@@ -9,13 +9,14 @@ EEC1, and which is the truck's is not for the decoder to guess."""
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from fmtvproc import j1939
 from fmtvproc.canlog.frames import FrameArrays
 from fmtvproc.canlog.read import ReadReport, iter_log
+from fmtvproc.decode import channel_map as CM
 from fmtvproc.errors import InputDataError
 
 CHUNK_FRAMES = 250_000
@@ -91,10 +92,12 @@ class BusChoice:
 
 def decoded_chunks(path, db, *, skip_bad: bool = False, chunk_frames: int = CHUNK_FRAMES,
                    counts: StreamCounts | None = None, untimed_period_s: float | None = None,
-                   bus: str | None = None) -> Iterator[j1939.DecodedSignals]:
+                   bus: str | None = None, channels: CM.ChannelPlan | None = None
+                   ) -> Iterator[j1939.DecodedSignals]:
     """Yield the J1939 decode of each chunk of frames of a log, in file order (``untimed_period_s``: the frame
     period that numbers candump console output recorded without timestamps; ``bus``: the label of the bus to
-    decode, None for the one that carries the database's messages)."""
+    decode, None for the one that carries the database's messages; ``channels``: the channel map's plan for this
+    database, ``fmtvproc.decode.channel_map.plan``, None for the database's own §3 columns)."""
     counts = counts if counts is not None else StreamCounts(ReadReport(path=str(path)))
     db = j1939._as_database(db)
     choice = BusChoice(path, db, bus, counts)
@@ -109,5 +112,9 @@ def decoded_chunks(path, db, *, skip_bad: bool = False, chunk_frames: int = CHUN
             continue
         counts.frames += len(chunk)
         counts.standard_frames += int(len(chunk) - np.count_nonzero(chunk.extended))
-        yield j1939.decode(chunk, db)
+        if channels is None:
+            yield j1939.decode(chunk, db)
+            continue
+        decoded = CM.apply(j1939.decode(chunk, db, source_address=channels.source_addresses or None), channels)
+        yield replace(decoded, notes=decoded.notes + channels.notes) if channels.notes else decoded
     choice.check()
