@@ -205,8 +205,8 @@ def test_a_truck_without_ccvs_decodes_by_its_channel_map(tmp_path, capsys):
     """The emulator's bus without its CCVS frames: the default map stops (exit 2, naming where it looked); a map
     whose speed falls back to ETC1's output shaft speed (SPN 191) scaled by the study truck's driveline gives the
     speed that the same log's CCVS gives, and every other channel as the default map does. Tolerances: CCVS is
-    1/256 km/h at 10 Hz and ETC1 0.125 rpm (0.0034 km/h) at 100 Hz, both sampled off the emulator's 10 Hz trace, so the median
-    differs by the resolution and the largest by a 10 ms broadcast offset at the truck's peak acceleration
+    1/256 km/h at 10 Hz and ETC1 0.125 rpm (0.0034 km/h) at 100 Hz, both sampled off the emulator's 10 Hz trace,
+    so the median differs by the resolution and the largest by a 10 ms broadcast offset at the truck's peak acceleration
     (about 1 m/s²: 0.04 km/h; 0.15 allowed)."""
     from fmtvproc import artifacts
     from fmtvproc.cli.main import run
