@@ -709,3 +709,42 @@ def test_a_step_stopped_after_its_figures_is_redone(two_campaigns, tmp_path, mon
     assert run(["shifts", str(build / "decoded" / "*.parquet")]) == 130  # interrupted, as the CLI reports it
     assert table.stat().st_mtime < (build / "decoded" / "021709_0003.parquet").stat().st_mtime
     assert not [p for p in (build / "params").rglob("*") if p.name.startswith(".")]  # no temporary left
+
+
+def _map_without(tmp_path: Path, *columns: str) -> Path:
+    """The study truck's channel map without some channels (a truck that does not broadcast them)."""
+    text = (REPO / "configs" / "channels" / "fmtv_m1078.toml").read_text()
+    for column in columns:
+        text = re.sub(rf"\[\[{column}\]\][^\n]*\npgn = \d+\nspn = \d+\n", "", text)
+    path = tmp_path / f"without_{'_'.join(columns)}.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("missing, stage, others", [
+    (("gear_selected", "gear_current"), "economy", "shifts"),
+    (("fuel_rate_lph",), "shifts", "economy (ECU fuel)"),
+])
+def test_a_stage_runs_without_the_channels_it_does_not_need(tmp_path, capsys, missing, stage, others):
+    """Issue 21: a truck without gears on its bus (or without LFE) decodes by its channel map; decode names the
+    stages that cannot use the test, and the stage that does not need the channel runs: economy without gears,
+    shifts without the ECU's fuel rate."""
+    folder = tmp_path / "c"
+    folder.mkdir()
+    for name in ("021909_0001.log.gz", "021909_0001_lapdaq.csv.gz", "weather_20090219.csv"):
+        shutil.copy(SAMPLE / name, folder / name)
+    cmap = _map_without(tmp_path, *missing)
+    (folder / "manifest.toml").write_text(
+        f'[campaign]\nname = "t"\nvehicle = "fmtv_m1078_a1r"\ndbc = "fmtv_j1939"\ntrack = "apg_oval"\n'
+        f'channels = "{cmap}"\n\n[[test]]\nid = "021909_0001"\nkind = "drive_cycle"\ndate = 2009-02-19\n'
+        'can_log = "021909_0001.log.gz"\nlapdaq = "021909_0001_lapdaq.csv.gz"\nweather = "weather_20090219.csv"\n'
+        'cycle = "ftp72"\n')
+    build = tmp_path / "b"
+    capsys.readouterr()
+    assert run(["decode", str(folder / "manifest.toml"), "--out", str(build)]) == 0
+    err = capsys.readouterr().err
+    assert all(f"no {c} in the log (not in the channel map" in err for c in missing), err
+    assert others in err
+    table = artifacts.read_table(build / "decoded" / "021909_0001.parquet").table
+    assert not set(missing) & set(table.columns)
+    assert run([stage, str(build / "decoded" / "021909_0001.parquet"), "--out", str(build / "params")]) == 0
