@@ -84,12 +84,13 @@ def units_for(columns: Iterable[str], overrides: Mapping[str, str] | None = None
     return units
 
 
-def write_table_parts(parts: Iterable[pd.DataFrame], path: str | Path, *, schema: str,
+def write_table_parts(parts: Iterable[pd.DataFrame | pa.Table], path: str | Path, *, schema: str,
                       sources: Iterable[Mapping] = (), units: Mapping[str, str] | None = None,
                       config: Mapping | None = None, meta: Mapping | None = None) -> Path:
     """Write a table given as consecutive parts (the same columns and types, each a row group) as one Parquet
     artifact, atomically and deterministically, holding one part in memory at a time; as :func:`write_table`
-    otherwise (no ``keys``). ``parts`` must yield at least one part."""
+    otherwise (no ``keys``). ``parts`` must yield at least one part: DataFrames, or Arrow tables of one schema
+    (written as they are, without a round trip through pandas)."""
     path = Path(path)
     if "/" not in schema:
         raise ArtifactError(f"schema '{schema}' is not '<name>/<version>'", path=path)
@@ -97,13 +98,17 @@ def write_table_parts(parts: Iterable[pd.DataFrame], path: str | Path, *, schema
     first = next(parts, None)
     if first is None:
         raise ArtifactError("no rows to write", path=path)
-    schema_arrow = pa.Schema.from_pandas(first.iloc[:0], preserve_index=False).with_metadata(
-        {k.encode(): v.encode() for k, v in _metadata(schema, first.columns, units, sources, config, meta).items()})
+    arrow = isinstance(first, pa.Table)
+    columns = first.column_names if arrow else first.columns
+    own = first.schema if arrow else pa.Schema.from_pandas(first.iloc[:0], preserve_index=False)
+    schema_arrow = own.with_metadata(
+        {k.encode(): v.encode() for k, v in _metadata(schema, columns, units, sources, config, meta).items()})
 
     def write(fh):
         with pq.ParquetWriter(fh, schema_arrow, compression="zstd", write_statistics=True) as writer:
             for part in itertools.chain([first], parts):
-                writer.write_table(pa.Table.from_pandas(part, schema=schema_arrow, preserve_index=False))
+                writer.write_table(part if arrow else pa.Table.from_pandas(part, schema=schema_arrow,
+                                                                            preserve_index=False))
 
     return atomic_write(path, write, make_parents=True)
 

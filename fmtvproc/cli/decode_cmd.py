@@ -106,7 +106,7 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
                     part = pa.table({**cols, X.BUS: pa.DictionaryArray.from_arrays(np.zeros(n, np.int8), [label])})
                     if name not in spools:
                         file = spool / f"{len(spools)}.parquet"
-                        spools[name] = (pq.ParquetWriter(file, part.schema), file)
+                        spools[name] = (pq.ParquetWriter(file, part.schema, compression="none"), file)
                     spools[name][0].write_table(part)
         for writer, _ in spools.values():
             writer.close()
@@ -122,7 +122,7 @@ def _export_all(path: Path, db, build: Path, skip_bad: bool, untimed_period_s: f
                 continue
             spooled = pq.ParquetFile(spools[spec.name][1])
             target = artifacts.write_table_parts(
-                (spooled.read_row_group(k).to_pandas() for k in range(spooled.num_row_groups)),
+                (spooled.read_row_group(k) for k in range(spooled.num_row_groups)),
                 folder / f"{spec.name}.parquet", schema="signals/1", sources=sources,
                 units={**spec.units, X.TIME: "s", X.SOURCE: "", X.BUS: ""},
                 config={"dbc": Path(db.path).stem, "message": spec.name},
