@@ -285,7 +285,47 @@ def bench_export(repeats: int = 3) -> list[str]:
                          f"API {ours:.2f} s vs {reference}{how} {ref:.1f} s: ratio {ref / ours:.1f}x; CLI to "
                          f"Parquet {cli:.2f} s: ratio {ref / cli:.1f}x")
             print(lines[-1], flush=True)
+        lines.append(_export_memory(Path(tmp), frames))
+        print(lines[-1], flush=True)
     return lines
+
+
+def _peak_rss_mb(cmd: list[str]) -> float:
+    """The peak resident memory [MB] of a command run as a process of its own (getrusage of its children)."""
+    probe = ("import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True, capture_output=True); "
+             "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)")
+    out = subprocess.run([sys.executable, "-c", probe, *cmd], check=True, capture_output=True, text=True)
+    return int(out.stdout.split()[-1]) / 1024.0
+
+
+def _export_memory(tmp: Path, frames, target_bytes: int = 2 << 30) -> str:
+    """Issue 21: the export's memory is bounded by the reader's chunk, not the log: the CLI's peak resident memory
+    on the traffic once (candump -L) and on copies of it one after the other up to ``target_bytes`` (2 GiB)."""
+    from fmtvproc.canlog.frames import FrameArrays
+    from fmtvproc.canlog.read import write_log
+
+    one = write_log(tmp / "once.log", frames)
+    copies = max(1, -(-target_bytes // one.stat().st_size))
+    span = float(frames.timestamp_s[-1] - frames.timestamp_s[0]) + 1.0
+    big = tmp / "big.log"
+    with open(big, "wb") as out:
+        for k in range(copies):
+            part = write_log(tmp / "part.log", FrameArrays(frames.timestamp_s + k * span, frames.can_id,
+                                                          frames.extended, frames.dlc, frames.data, False))
+            out.write(part.read_bytes())
+    exe = str(Path(sys.executable).parent / "fmtvproc")
+    rss, took = {}, {}
+    for path in (one, big):
+        cmd = [exe, "decode", str(path), "--dbc", "fmtv_j1939", "--all-signals", "--out", str(tmp / "mem")]
+        start = time.perf_counter()
+        rss[path] = _peak_rss_mb(cmd)
+        took[path] = time.perf_counter() - start
+    line = (f"export memory (the CLI's peak resident memory, candump -L): {one.stat().st_size / 1e6:.0f} MB log "
+            f"({len(frames) / 1e6:.2f} M frames) {rss[one]:.0f} MB in {took[one]:.1f} s; {big.stat().st_size / 1e9:.2f}"
+            f" GB log ({copies * len(frames) / 1e6:.1f} M frames) {rss[big]:.0f} MB in {took[big]:.1f} s")
+    for path in (one, big, tmp / "part.log"):
+        path.unlink(missing_ok=True)
+    return line
 
 
 def bench_start_up(repeats: int = 5) -> str:

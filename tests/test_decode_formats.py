@@ -7,6 +7,7 @@ original frames one by one with cantools ``Message.decode`` and applies the J193
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -270,3 +271,52 @@ def test_a_channel_maps_source_address_takes_that_sender_only(frames, db):
                                 "engine_speed_rpm": (ChannelSource(65266, 183, None, source_address=1),)}, {}, None)
     with pytest.raises(ConfigError, match="two source addresses"):
         CM.plan(db, two)
+
+
+def test_a_real_two_bus_recording_decodes_its_j1939_bus(tmp_path, capsys):
+    """The CANedge recording of CSS Electronics (tests/data/can, MIT): J1939 on CAN1, the logger's 11-bit frames on
+    CAN9 (shared/data/README.md counts). The decode takes bus 1, the only one with the DBC's messages, says so,
+    and keeps the bus and the frames per bus in the table's metadata."""
+    from conftest import CAN_DATA
+
+    from fmtvproc import artifacts
+    from fmtvproc.cli.main import run
+
+    capsys.readouterr()
+    assert run(["decode", str(CAN_DATA / "css_asammdf_basics_00000001.MF4"), "--dbc",
+                str(CAN_DATA / "CSS-Electronics-SAE-J1939-DEMO.dbc"), "--out", str(tmp_path)]) == 0
+    assert "decoded bus '1' of the log's buses ('9' 11,275 frames, '1' 139,136 frames)" in capsys.readouterr().err
+    art = artifacts.read_table(tmp_path / "decoded" / "css_asammdf_basics_00000001.parquet")
+    assert art.meta["bus"] == "1" and art.meta["read"]["buses"] == {"9": 11_275, "1": 139_136}
+    # cantools reads 0 rpm and 0 km/h in every one of the recording's 3993 EEC1 and CCVS1 frames (a truck at rest)
+    speed = art.table["engine_speed_rpm"].to_numpy()
+    assert np.isfinite(speed).sum() > 3900 and np.nanmax(np.abs(speed)) == 0.0
+
+
+def test_the_study_trucks_map_changes_no_byte_of_the_decode(db, tmp_path):
+    """The channel map fmtv_m1078 over the sample's test 021909_0001 gives the table and metadata of the
+    database's own §3 mapping (the decode before channel maps), value for value and bit for bit."""
+    from fmtvproc.canlog.read import ReadReport
+    from fmtvproc.config import load_engine
+    from fmtvproc.config.channels import load_channel_map
+    from fmtvproc.decode import channel_map as CM
+    from fmtvproc.decode.stage import table_from_decoded
+    from fmtvproc.decode.stream import StreamCounts, decoded_chunks
+
+    path = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009" / "021909_0001.log.gz"
+    plan = CM.plan(db, load_channel_map("fmtv_m1078"))
+    assert not plan.notes and not plan.source_addresses
+
+    def table(channels):
+        counts = StreamCounts(ReadReport(path=str(path)))
+        return table_from_decoded(decoded_chunks(path, db, counts=counts, channels=channels), start_epoch_s=None,
+                                  lapdaq=None, engine=load_engine("cat_c7"), lap_length_m=1.0)
+
+    mapped, own = table(plan), table(None)
+    assert list(mapped.table.columns) == list(own.table.columns)
+    for column in own.table.columns:
+        np.testing.assert_array_equal(mapped.table[column].to_numpy().view(np.uint64)
+                                      if mapped.table[column].dtype == np.float64 else mapped.table[column],
+                                      own.table[column].to_numpy().view(np.uint64)
+                                      if own.table[column].dtype == np.float64 else own.table[column], column)
+    assert mapped.meta == own.meta

@@ -152,6 +152,10 @@ def _note_bus(meta: dict, counts, path: Path) -> None:
         listed = ", ".join(f"bus {b!r}: {n:,}" for b, n in others.items())
         warn(f"{path.name}: decoded bus {counts.bus!r} only; frames of the DBC's messages on other buses were not "
              f"decoded ({listed}): name the bus with --bus (or bus = in the manifest) if that was not the one")
+    elif len(counts.report.buses) > 1:
+        listed = ", ".join(f"{b!r} {n:,} frames" for b, n in counts.report.buses.items())
+        warn(f"{path.name}: decoded bus {counts.bus!r} of the log's buses ({listed}): the others carry none of the "
+             "DBC's messages (decode --all-signals with their DBC exports them)")
 
 
 #: the engine whose reference torque and friction a bare CAN log's N·m take where the log does not carry them
