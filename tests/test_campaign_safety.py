@@ -151,7 +151,7 @@ def test_decode_reads_the_manifests_bus(tmp_path, capsys):
 def test_clearing_a_tests_old_runs_touches_no_other_tests_runs(tmp_path):
     """Old coast-down runs are found by exact name, never by a glob built from the id (an id '*' once deleted
     every other test's runs)."""
-    from fmtvproc.cli.decode_cmd import _runs_of
+    from fmtvproc.stages.decode import runs_of as _runs_of
 
     names = ["a_run01.parquet", "a_run02.csv", "ab_run01.parquet", "a_run01.parquet.tmp", "a_runx.parquet",
              "b_run01.parquet", "x.a_run01.parquet"]
@@ -748,3 +748,23 @@ def test_a_stage_runs_without_the_channels_it_does_not_need(tmp_path, capsys, mi
     table = artifacts.read_table(build / "decoded" / "021909_0001.parquet").table
     assert not set(missing) & set(table.columns)
     assert run([stage, str(build / "decoded" / "021909_0001.parquet"), "--out", str(build / "params")]) == 0
+
+
+def test_the_decode_stage_is_a_python_function(tmp_path):
+    """Issue 20: the decode stage without the CLI, in a few lines (fmtvproc/stages/__init__.py shows them): the
+    same table, byte for byte, as `fmtvproc decode`, its warnings given to the caller, and no import of the CLI."""
+    import subprocess
+
+    from fmtvproc.stages.decode import decode_campaign
+
+    said: list[str] = []
+    rows = decode_campaign(SAMPLE, out=tmp_path / "py", tests=["021909_0001"], warn=said.append)
+    assert [r["test"] for r in rows] == ["021909_0001"] and rows[0]["samples"] > 10_000
+    assert run(["decode", str(SAMPLE), "--out", str(tmp_path / "cli"), "--tests", "021909_0001"]) == 0
+    name = "decoded/021909_0001.parquet"
+    assert (tmp_path / "py" / name).read_bytes() == (tmp_path / "cli" / name).read_bytes()
+    assert all(isinstance(w, str) for w in said)
+    probe = ("import sys, fmtvproc.stages.decode; "
+             "print(sorted(m for m in sys.modules if m.startswith('fmtvproc.cli')))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=REPO)
+    assert out.stdout.strip() == "[]"

@@ -294,14 +294,14 @@ def test_the_export_holds_one_chunk_at_a_time_and_gives_the_whole_logs_tables(tm
     import pyarrow.parquet as pq
 
     from fmtvproc import j1939
-    from fmtvproc.cli.decode_cmd import _export_all
+    from fmtvproc.stages.decode import export_log as _export_all
 
     log = CSS_LOGS[0]
     db = j1939.load_database(str(CSS_DBC))
     frames, _ = read_log(log)
     assert len(frames) > 60_000  # several chunks of 20 000
     whole = X.decode_all(frames, X.message_specs(db.db))
-    got = _export_all(log, db, tmp_path, False, None, chunk_frames=20_000)
+    got = _export_all(log, db, tmp_path, chunk_frames=20_000)
     assert got["messages"] == sorted(whole)
     folder = Path(got["folder"])
     for name, cols in whole.items():

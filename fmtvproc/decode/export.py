@@ -16,7 +16,7 @@ asammdf's bus-logging export, computed over all frames of a message at once.
   or where its multiplexer does not select it. Values are numbers; a signal's choices (value tables) and units
   travel as metadata.
 
-Pure: frames in, arrays out (``fmtvproc.cli.decode_cmd`` reads the files and writes the tables).
+Pure: frames in, arrays out (``fmtvproc.stages.decode`` reads the files and writes the tables).
 """
 
 from __future__ import annotations
