@@ -195,7 +195,7 @@ def test_decoded_tables_carry_their_manifests_identity(two_campaigns):
 def test_gap_takes_each_tests_cycle_from_its_decoded_table(two_campaigns):
     """Tests whose ids the default campaign's manifest does not name were once dropped ('the manifest names no
     cycle'); the cycle now travels with the table."""
-    from fmtvproc.cli.gap_cmd import read_tests
+    from fmtvproc.stages.gap import read_tests
 
     files = sorted((two_campaigns["other_ids"] / "decoded").glob("*.parquet"))
     tests, used, _, configs = read_tests(files, None)

@@ -14,6 +14,7 @@ import typer
 from fmtvproc.cli.output import warn
 from fmtvproc.errors import UsageError
 from fmtvproc.paths import CampaignPaths
+from fmtvproc.stages import common as C
 
 if TYPE_CHECKING:
     from fmtvproc.sim.fitted import CampaignParams
@@ -104,76 +105,14 @@ def inputs_of(files: list[Path], folder: str) -> StageInputs:
     return StageInputs(files, files[0].parent.parent, every == {os.path.abspath(f) for f in files})
 
 
-def one_campaign(configs: list[dict], files: list[Path]) -> dict:
-    """What the decoded tables say of their campaign (``campaign``, ``vehicle``, ``track``, ``model``: the values
-    all of them that carry one agree on); tables of two campaigns are a usage error."""
-    found: dict = {}
-    for cfg, f in zip(configs, files, strict=True):
-        for key in ("campaign", "vehicle", "track", "model"):
-            value = cfg.get(key)
-            if value is None:
-                continue
-            first = found.setdefault(key, (value, f))
-            if first[0] != value:
-                raise UsageError(f"{f.name} is of {key} '{value}', {first[1].name} of '{first[0]}'",
-                                 hint="give the tables of one campaign")
-    return {k: v for k, (v, _) in found.items()}
-
-
 def fitted_inputs(params_dir: Path, fitted: bool) -> tuple[CampaignParams | None, dict, list[Path]]:
-    """The campaign's fitted road load and fuel map (when ``fitted``; with its converter curve where the converter
-    stage ran) and its measured schedules by transmission name, with the files read. A missing measured schedule
-    is a warning, not an error."""
-    from fmtvproc import artifacts
-    from fmtvproc.config import load_transmission
-    from fmtvproc.fitted_io import read_campaign_params, schedule_from_artifact
-
-    campaign = read_campaign_params(params_dir) if fitted else None
-    sources = list(campaign.sources) if campaign else []
-    measured = {}
-    path = params_dir / "shift_schedule.parquet"
-    if path.is_file():
-        art = artifacts.read_table(path, schema="shift_schedule",
-                                   required=("direction", "from_gear", "to_gear", "speed_kph"))
-        name = art.config.get("transmission")
-        if name:
-            measured[name] = schedule_from_artifact(art, load_transmission(name).n_gears, name)
-            sources.append(path)
-    else:
-        warn(f"{path}: no measured shift schedule (run fmtvproc shifts); models keep their own schedules")
-    return campaign, measured, sources
+    """``fmtvproc.stages.common.fitted_inputs`` with its warnings printed."""
+    return C.fitted_inputs(params_dir, fitted, warn)
 
 
 def correlated_inputs(campaign: CampaignParams | None, gap_dir: Path, correlated: bool) -> CampaignParams | None:
-    """The fitted parameters with the gap stage's accepted vehicle effects when ``correlated`` (a missing gap
-    result is a warning: the fitted model runs uncorrelated)."""
-    from fmtvproc.fitted_io import read_correlation
-
-    if not correlated or campaign is None:
-        return campaign
-    path = gap_dir / "accepted.parquet"
-    if not path.is_file():
-        warn(f"{path}: no gap result (run fmtvproc gap): the fitted model runs without the truck's own effects")
-        return campaign
-    return campaign.correlated_by(read_correlation(path), path)
+    """``fmtvproc.stages.common.correlated_inputs`` with its warnings printed."""
+    return C.correlated_inputs(campaign, gap_dir, correlated, warn)
 
 
-def analysis_model(option: str | None, identity: dict) -> tuple[str, bool]:
-    """The analysis model of a stage, and whether it is the option's rather than the campaign's own: ``--model``
-    when given; else the model the manifest names (``[campaign] model``, carried by the decoded tables); else the
-    one model config of the tables' vehicle with its own gearbox (``fmtvproc.sim.model.model_for_vehicle``)."""
-    from fmtvproc.sim.model import model_for_vehicle
-
-    own = identity.get("model")
-    if own is None and "vehicle" in identity:
-        try:
-            own = model_for_vehicle(identity["vehicle"])
-        except UsageError:
-            if option is None:
-                raise
-    if option is None:
-        if own is None:
-            raise UsageError("the decoded tables name no vehicle, so the analysis model is unknown",
-                             hint="give --model (a config under configs/models)")
-        return own, False
-    return option, option != own
+one_campaign, analysis_model = C.one_campaign, C.analysis_model

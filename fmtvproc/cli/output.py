@@ -6,6 +6,8 @@ import json
 import sys
 from dataclasses import dataclass
 
+from fmtvproc.stages.common import FileErrors as _FileErrors
+
 
 @dataclass
 class Options:
@@ -46,28 +48,11 @@ def warn(text: str) -> None:
         sys.stderr.write(f"warning: {text}\n")
 
 
-class FileErrors:
-    """The files a stage reading many could not use: one bad file does not stop the others (each is a warning),
-    but when none was usable the first one's error is the stage's error, so a single bad file gives one error
-    line, not a warning and a vaguer error."""
+class FileErrors(_FileErrors):
+    """``fmtvproc.stages.common.FileErrors`` with its warnings printed."""
 
     def __init__(self) -> None:
-        self.errors: list = []
-
-    def add(self, exc, path=None) -> None:
-        """Keep ``exc``, naming ``path`` (the file being read) when the error itself names none."""
-        if exc.path is None and path is not None:
-            exc.path = str(path)
-        self.errors.append(exc)
-
-    def report(self, used: list) -> None:
-        """Warn of the skipped files; raise the first file's error when ``used`` is empty."""
-        first = self.errors[0] if self.errors and not used else None
-        for exc in self.errors:
-            if exc is not first:
-                warn(exc.message())
-        if first is not None:
-            raise first
+        super().__init__(warn)
 
 
 class Bars:
