@@ -1,36 +1,24 @@
 """``fmtvproc variants``: the transmission-variant study (study §7, Figures 42-52) with uncertainty bands and the
-readings of the study's own tables."""
+readings of the study's own tables; the work is ``fmtvproc.stages.variants``."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
-from fmtvproc import artifacts, plots
-from fmtvproc import variants as V
 from fmtvproc.cli.inputs import (
     CorrelatedOption,
     FittedOption,
     ParamsOption,
     WorkersOption,
     changed_options,
-    correlated_inputs,
     default_output,
-    fitted_inputs,
 )
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
-from fmtvproc.config import load_cycle, load_shift_schedule, load_transmission, load_variant_study
 from fmtvproc.errors import UsageError
-from fmtvproc.optimize import OptimizerSettings
 from fmtvproc.paths import campaign_paths
-from fmtvproc.sim import assumptions as A
-from fmtvproc.sim.model import load_sim_model
-
-#: [km/h] speeds of the road-load / wheel-power figure (study Figures 45/46 run to about 100 km/h)
-POWER_SPEEDS_KPH = np.arange(0.0, 100.5, 1.0)
 
 
 def variants(
@@ -51,6 +39,8 @@ def variants(
     """Run the study's transmission variants (study §7): optimize the schedules the study optimizes, then compare
     every variant on every cycle against the baseline (fuel, Δ, fuel-mass reduction, mi/gal gain) with a paired
     uncertainty band from the fitted parameters, and run the readings of the study's printed tables."""
+    from fmtvproc.stages.variants import run_variants
+
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
     if draws is not None and draws < 0:
@@ -60,99 +50,23 @@ def variants(
         ("--study", study != "study_s7"), ("--cycle", bool(cycles)), ("--draws", draws is not None),
         ("--no-fitted", not fitted), ("--params", params is not None), ("--no-correlated", not correlated),
         ("--gap", gap is not None)))
-    cfg = load_variant_study(study)
-    if draws is not None:
-        cfg = V.with_draws(cfg, draws)
-    models = {v.model: load_sim_model(v.model) for v in cfg.variants}
-    names = list(dict.fromkeys([cfg.optimize_cycle, *(cycles or cfg.cycles)]))
-    drive_cycles = {n: load_cycle(n) for n in names}
-    campaign, measured, sources = fitted_inputs(params or paths.stage_dir("params"), fitted)
     # the gap folder of the same build as the parameters: never another campaign's
     gap_dir = gap or (params.parent / "gap" if params else paths.stage_dir("gap"))
-    campaign = correlated_inputs(campaign, gap_dir, correlated)
-    if campaign is not None:
-        sources = [*dict.fromkeys([*sources, *campaign.sources])]
-    effects = list(campaign.correlated) if campaign is not None else []
-    if campaign is None and cfg.draws > 0:
-        warn("no uncertainty band without the fitted parameters (--no-fitted)")
-    setups, notes = V.prepare(cfg, models, drive_cycles[cfg.optimize_cycle], campaign=campaign, measured=measured,
-                              settings=OptimizerSettings(), workers=workers, progress=progress)
-    progress(f"{len(setups)} variants over {', '.join(drive_cycles)}, {cfg.draws if campaign else 0} draws")
-    table, draw_table, traces = V.evaluate(cfg, setups, drive_cycles, campaign=campaign, workers=workers,
-                                           progress=progress)
-    base_row = table[(table.cycle == cfg.optimize_cycle) & (table.variant == cfg.baseline)].iloc[0]
-    printed = {n: load_shift_schedule(n) for rd in cfg.readings for n in rd.schedules}
-    boxes = {t: load_transmission(t) for rd in cfg.readings for t in rd.transmissions}
-    readings = V.readings(cfg, setups, models, drive_cycles[cfg.optimize_cycle], float(base_row.fuel_g),
-                          float(base_row.distance_km), campaign=campaign,
-                          schedules=printed, transmissions=boxes, workers=workers, progress=progress)
-    notes += V.following_notes(table)
-    spreads = campaign.spreads() if campaign is not None else A.Spreads({})
-    sensitivity = V.sensitivity(cfg, setups, drive_cycles[cfg.optimize_cycle], spreads, table, workers=workers,
-                                progress=progress)
-    inputs = [cfg.path, *(m.path for m in models.values()), *(c.path for c in drive_cycles.values()), *sources,
-              *(s.path for s in printed.values())]
-    src = artifacts.source_entries(dict.fromkeys(inputs))
-    converter = campaign.converter.transmission if campaign is not None and campaign.converter is not None else None
-    config = {"study": cfg.name, "baseline": cfg.baseline, "optimize_cycle": cfg.optimize_cycle,
-              "cycles": list(drive_cycles), "draws": cfg.draws if campaign else 0, "seed": cfg.seed,
-              "fitted": fitted, "correlated": effects, "converter": converter}
-    points, iterations, curves = V.optimizer_tables(setups)
-    # the figures before the tables: make's targets are the tables, so a step stopped in between is redone
-    figures = []
-    base_label = setups[cfg.baseline].variant.label
-    for cname in drive_cycles:
-        figures.append(plots.variants_fuel(table, cname, base_label, f"{cfg.name} over {cname}: end-of-cycle fuel "
-                                           f"and the reduction against {base_label}",
-                                           folder / "variants" / f"fuel_{cname}.png"))
-        figures.append(plots.cumulative_fuel({s.variant.label: traces[(n, cname)] for n, s in setups.items()},
-                                             f"{cfg.name}: cumulative fuel over {cname}",
-                                             folder / "variants" / f"cumulative_fuel_{cname}.png"))
-    for n, s in setups.items():
-        if s.optimization is not None:
-            figures.append(plots.optimizer_curves(s.optimization.points, s.optimization.curves,
-                                                  f"{s.variant.label}: last sweep per shift point",
-                                                  folder / "variants" / f"optimizer_{n}.png"))
-    if len(sensitivity):
-        opt = table[table.cycle == cfg.optimize_cycle]
-        figures.append(plots.tornado(sensitivity, {n: s.variant.label for n, s in setups.items()},
-                                     dict(zip(opt.variant, opt.study_reduction_pct, strict=True)),
-                                     {r.variant: (r.reduction_lo_pct, r.reduction_hi_pct) for r in opt.itertuples()},
-                                     f"{cfg.name}: what each assumption alone moves (2.5-97.5 %), "
-                                     f"{cfg.optimize_cycle}, against {cfg.baseline}",
-                                     folder / "variants" / f"tornado_{cfg.optimize_cycle}.png"))
-    power = V.power_figures(cfg, setups, POWER_SPEEDS_KPH)
-    for n, t in power.items():
-        figures.append(plots.road_load_power(t, f"{setups[n].variant.label}: road load and top-gear wheel power",
-                                             folder / "variants" / f"road_load_power_{n}.png"))
-    written = [
-        artifacts.write_table(table, folder / "variants.parquet", schema="variants/1", sources=src, config=config,
-                              meta={"notes": notes, "band_pct": list(V.BAND_PCT),
-                                    "model": V.model_words(fitted, effects, converter)}),
-        artifacts.write_table(V.schedules_table(setups), folder / "variants_schedules.parquet",
-                              schema="variant_schedules/1", sources=src, config=config),
-        artifacts.write_table(points, folder / "variants_optimizer.parquet", schema="optimizer_points/1",
-                              sources=src, config=config, meta={"iterations": iterations.to_dict(orient="records")}),
-        artifacts.write_table(curves, folder / "variants_optimizer_curves.parquet", schema="optimizer_curves/1",
-                              sources=src, config=config),
-        artifacts.write_table(readings, folder / "variants_readings.parquet", schema="variant_readings/1",
-                              sources=src, config=config),
-        artifacts.write_table(draw_table, folder / "variants_draws.parquet", schema="variant_draws/1",
-                              sources=src, config=config),
-        artifacts.write_table(sensitivity, folder / "variants_sensitivity.parquet", schema="variant_sensitivity/1",
-                              sources=src, config=config, meta={"z": V.SENSITIVITY_Z}),
-    ]
-    for note in notes:
-        warn(note)
-    summary = {"study": cfg.name, "baseline": cfg.baseline, "correlated": effects,
-               "table": table.to_dict(orient="records"),
-               "readings": readings.to_dict(orient="records"), "notes": notes,
-               "sensitivity": sensitivity.to_dict(orient="records"),
-               "optimizations": {n: s.optimization.summary() for n, s in setups.items() if s.optimization},
-               "artifacts": [str(w) for w in written], "figures": [str(f) for f in figures]}
-    lines = [f"model: {V.model_words(fitted, effects, converter)}"]
+    summary = run_variants(folder=folder, params_dir=params or paths.stage_dir("params"), gap_dir=gap_dir,
+                           study=study, cycles=cycles, draws=draws, fitted=fitted, correlated=correlated,
+                           workers=workers, warn=warn, progress=progress)
+    emit(summary, _lines(summary))
+
+
+def _lines(summary: dict) -> list[str]:
+    """What ``fmtvproc variants`` prints of the stage's summary."""
+    import pandas as pd
+
+    table, sensitivity = pd.DataFrame(summary["table"]), pd.DataFrame(summary["sensitivity"])
+    readings, baseline, folder = pd.DataFrame(summary["readings"]), summary["baseline"], summary["folder"]
+    lines = [f"model: {summary['model']}"]
     for cname, t in table.groupby("cycle", sort=False):
-        lines.append(f"{cname}: against {cfg.baseline} ({t[t.variant == cfg.baseline].fuel_g.iloc[0]:.1f} g)")
+        lines.append(f"{cname}: against {baseline} ({t[t.variant == baseline].fuel_g.iloc[0]:.1f} g)")
         lines.append(f"  {'variant':12s} {'fuel g':>8s} {'Δ g':>8s} {'reduction %':>12s} {'band %':>15s} "
                      f"{'mi/gal':>7s} {'gain %':>7s} {'study %':>8s}")
         for r in t.itertuples():
@@ -161,8 +75,8 @@ def variants(
             study_pct = f"{r.study_reduction_pct:8.2f}" if r.study_reduction_pct == r.study_reduction_pct else ""
             lines.append(f"  {r.variant:12s} {r.fuel_g:8.1f} {r.delta_g:8.1f} {r.reduction_pct:12.2f} {band:>15s} "
                          f"{r.fuel_economy_mpg:7.2f} {r.mpg_gain_pct:7.2f} {study_pct}")
-    for vname, t in sensitivity.groupby("variant", sort=False):
-        lines.append(f"assumptions alone, {vname} on {cfg.optimize_cycle} (reduction at the 2.5 / 97.5 % value; "
+    for vname, t in sensitivity.groupby("variant", sort=False) if len(sensitivity) else ():
+        lines.append(f"assumptions alone, {vname} on {summary['optimize_cycle']} (reduction at the 2.5 / 97.5 % value; "
                      "σ of it alone to reach the study's figure):")
         for r in t.itertuples():
             lines.append(f"  {r.label:62s} {r.reduction_at_low_pct:6.2f} / {r.reduction_at_high_pct:6.2f} %  "
@@ -172,4 +86,4 @@ def variants(
                      f"{r.printed_rpm_max_error_pct:.3f} %, fuel {r.fuel_g:.1f} g ({r.reduction_pct:.2f} %, study "
                      f"{r.study_reduction_pct:.2f} %), distance {r.distance_vs_baseline_pct:+.1f} % of the baseline's")
     lines.append(f"artifacts: {folder}")
-    emit(summary, lines)
+    return lines
