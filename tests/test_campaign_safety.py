@@ -270,7 +270,7 @@ def test_shifts_needs_a_gearbox_when_the_table_names_no_vehicle(tmp_path):
 
 def test_coastdown_csv_runs_carry_their_vehicle_and_track(tmp_path):
     """``fmtvproc coastdown runs/*.csv`` once needed --vehicle and --track although the campaign named both."""
-    from fmtvproc.cli.coastdown_cmd import read_run
+    from fmtvproc.stages.coastdown import read_run
 
     folder = _campaign(tmp_path / "raw", "cd", ["021709_0020"])
     build = tmp_path / "build"
@@ -590,7 +590,7 @@ def test_trc_start_time_with_a_trailing_semicolon_reads_and_a_bad_one_is_noted(t
 def clockwise_campaign(tmp_path_factory):
     """The emulator's two coast-down days on an oval driven clockwise (a copy of the configs whose apg_oval says
     so), decoded: (the sessions, the runs)."""
-    from fmtvproc.cli.coastdown_cmd import read_run
+    from fmtvproc.stages.coastdown import read_run
 
     root = tmp_path_factory.mktemp("cw")
     configs = root / "configs"

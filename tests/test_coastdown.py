@@ -50,7 +50,7 @@ def runs_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def runs(runs_dir):
-    from fmtvproc.cli.coastdown_cmd import read_run
+    from fmtvproc.stages.coastdown import read_run
 
     return [read_run(f)[0] for f in sorted(runs_dir.glob("*.parquet"))]
 
@@ -58,7 +58,7 @@ def runs(runs_dir):
 @pytest.fixture(scope="module")
 def sessions(runs_dir):
     """The whole decoded coast-down tests: the anemometer calibration's data (coasts, return legs, curves)."""
-    from fmtvproc.cli.coastdown_cmd import read_run
+    from fmtvproc.stages.coastdown import read_run
 
     return [read_run(f)[0] for f in sorted((runs_dir.parent / "decoded").glob("*.parquet"))]
 
@@ -129,7 +129,7 @@ def test_anemometer_calibration(result, truth):
 def _calibration_on_seed(seed: int) -> dict:
     """Synthesise the two coast-down days of emulator seed ``seed``, decode them and calibrate on the whole
     tests: the factors' errors against that seed's truth, in % (offset in deg), with the reported SE."""
-    from fmtvproc.cli.coastdown_cmd import read_run
+    from fmtvproc.stages.coastdown import read_run
     from fmtvproc.cli.main import run
     from fmtvproc.coastdown.anemometer import calibrate
 
