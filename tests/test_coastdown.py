@@ -129,9 +129,9 @@ def test_anemometer_calibration(result, truth):
 def _calibration_on_seed(seed: int) -> dict:
     """Synthesise the two coast-down days of emulator seed ``seed``, decode them and calibrate on the whole
     tests: the factors' errors against that seed's truth, in % (offset in deg), with the reported SE."""
-    from fmtvproc.stages.coastdown import read_run
     from fmtvproc.cli.main import run
     from fmtvproc.coastdown.anemometer import calibrate
+    from fmtvproc.stages.coastdown import read_run
 
     with tempfile.TemporaryDirectory() as tmp:
         camp, out = Path(tmp) / "camp", Path(tmp) / "build"
