@@ -189,7 +189,7 @@ def test_optimize_shifts_writes_a_schedule_config_that_loads(params_dir, tmp_pat
 def test_optimizer_files_name_the_axle_that_replaced_the_models():
     """`optimize-shifts --model fmtv_zf_base_fd --axle 4.5` (the README's) used to write `…_base_fd_…` files for
     a 4.5 axle: the axle is in the name when --axle is given, and only then."""
-    from fmtvproc.cli.optimize_cmd import output_stem
+    from fmtvproc.stages.optimize import output_stem
 
     assert output_stem("fmtv_zf_base_fd", "ftp72", None) == "fmtv_zf_base_fd_ftp72"
     assert output_stem("fmtv_zf_base_fd", "ftp72", 4.5) == "fmtv_zf_base_fd_axle_4p5_ftp72"
