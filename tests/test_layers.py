@@ -1,0 +1,81 @@
+"""The house's layers (issue 20, docs/contract.md §7): a module imports only from its own layer or the ones below,
+at module level or inside a function. The few upward imports that remain are listed with their reason; any other
+fails this test, so the graph can only get simpler."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "fmtvproc"
+
+#: bottom up; a module's layer is that of its top-level name under fmtvproc
+LAYERS = (
+    ("base", ("__init__", "errors", "constants", "units", "progress", "lag", "atomic")),
+    ("config", ("config",)),
+    ("io", ("artifacts", "paths", "canlog", "j1939")),
+    ("decode", ("decode",)),
+    ("sim", ("sim", "fdr", "cycle_alignment")),
+    ("estimators and studies", ("fitted_io", "coastdown", "bsfc", "shifts", "economy", "converter", "optimize",
+                                "variants", "gap", "gap_joint")),
+    ("emulator", ("synth",)),
+    ("presentation", ("plots", "report", "report_render")),
+    ("stages", ("stages",)),
+    ("pipeline", ("pipeline", "batch")),
+    ("cli", ("cli",)),
+)
+RANK = {name: i for i, (_, names) in enumerate(LAYERS) for name in names}
+
+#: (importing module, imported module): why it is still there
+ALLOWED_UP = {
+    ("fmtvproc.config", "fmtvproc.sim.model"):
+        "config.load('models', ...) hands a model config to the simulator's loader, imported when called",
+    ("fmtvproc.config.fuel_map", "fmtvproc.artifacts"):
+        "a model config may name the bsfc stage's fuel-map artifact instead of a TOML map",
+    ("fmtvproc.batch", "fmtvproc.cli.main"):
+        "batch runs each step's command in-process until every stage is a function of fmtvproc.stages",
+}
+
+
+def _module(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _rank(module: str) -> int | None:
+    parts = module.split(".")
+    if parts[0] != "fmtvproc":
+        return None
+    return RANK.get(parts[1] if len(parts) > 1 else "__init__")
+
+
+def _imports(path: Path):
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.module, node.lineno
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, node.lineno
+
+
+def test_every_module_has_a_layer():
+    missing = [_module(p) for p in PACKAGE.rglob("*.py") if _rank(_module(p)) is None]
+    assert not missing, f"give these modules a layer in tests/test_layers.py: {missing}"
+
+
+def test_no_import_runs_up_a_layer():
+    upward = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        me = _module(path)
+        for target, line in _imports(path):
+            rank = _rank(target)
+            if rank is not None and rank > _rank(me) and (me, target) not in ALLOWED_UP:
+                upward.append(f"{path.relative_to(PACKAGE.parent)}:{line}: {me} ({LAYERS[_rank(me)][0]}) imports "
+                              f"{target} ({LAYERS[rank][0]})")
+    assert not upward, "imports up a layer:\n" + "\n".join(upward)
+
+
+def test_the_allowed_upward_imports_are_still_there():
+    """An entry of ALLOWED_UP that no module needs any more is removed, so the list says what is left."""
+    found = {(_module(p), target) for p in PACKAGE.rglob("*.py") for target, _ in _imports(p)}
+    assert set(ALLOWED_UP) <= found, sorted(set(ALLOWED_UP) - found)
