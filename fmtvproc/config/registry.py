@@ -12,7 +12,7 @@ from pathlib import Path
 from fmtvproc.errors import ConfigError
 
 KINDS = ("vehicles", "engines", "transmissions", "shift_schedules", "tracks", "fuels", "fuel_maps", "coastdown",
-         "models", "variants", "report", "cycles", "channels")
+         "models", "variants", "report", "channels", "cycles")
 
 
 def configs_root() -> Path:
