@@ -65,12 +65,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from itertools import product
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from fmtvproc.errors import InputDataError, NoResultError
-from fmtvproc.lag import first_order_lag
+
+if TYPE_CHECKING:  # pandas and the compiled lag are imported where they are used: the options' defaults below are
+    import pandas as pd  # read by the command's --help (docs/speed.md)
 
 #: derivative rounding, decimals (the study's "3rd order" rounding, read as ROUND(x, 3); module docstring)
 DERIVATIVE_DECIMALS = 3
@@ -217,6 +219,8 @@ def combine_tests(tables: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
     """Step 1: the decoded drive-cycle tables ``(test id, table)`` stacked, with ``test`` and ``order``
     (row number in the combined table, for the residual-vs-order plot). Raises InputDataError for a table
     without a required channel (docs/contract.md §4), NoResultError when there is no table."""
+    import pandas as pd
+
     if not tables:
         raise NoResultError("no drive-cycle table to fit the fuel map on", hint="decode the drive-cycle tests")
     parts = []
@@ -246,6 +250,8 @@ def add_derivatives(table: pd.DataFrame, decimals: int = DERIVATIVE_DECIMALS) ->
 def _lag_fit(time_s, meter, ecu) -> tuple[float, float, float] | None:
     """(time constant [s], gain, R²) of the meter on the lagged ECU fuel rate, or None with too few rows."""
     from scipy.optimize import minimize_scalar
+
+    from fmtvproc.lag import first_order_lag
 
     t, y, x = (np.asarray(v, float) for v in (time_s, meter, ecu))
     ok = np.isfinite(t) & np.isfinite(y) & np.isfinite(x)
@@ -314,6 +320,8 @@ def filter_steady(combined: pd.DataFrame, *, torque_rate_max_pct_per_s: float | 
                   min_torque_pct: float = MIN_TORQUE_PCT, max_speed_kph: float = MAX_SPEED_KPH) -> FilterResult:
     """Steps 3-5 with the row count after each. ``torque_rate_max_pct_per_s=None`` skips the transient filter
     (the study's "preliminary" model). Rows with a missing value in a used channel are dropped first."""
+    import pandas as pd
+
     total = len(combined)
     valid = combined.dropna(subset=[*REQUIRED, *([FIT_COLUMN] if FIT_COLUMN in combined else [])])
     rows = [("combined", total)]
@@ -346,6 +354,7 @@ def fit_fuel_rate(filtered: pd.DataFrame) -> FitResult:
     Coefficients are reported for the scaled regressors and, transformed exactly, for the raw N [rpm] and
     T [N·m]; S [kg/h] is the residual standard error. A warning is added when the scaled design's condition
     number exceeds ``CONDITION_WARN`` (collinear terms: coefficients individually unreliable)."""
+    import pandas as pd
     from statsmodels.regression.linear_model import OLS  # statsmodels and scipy.stats: for the fit only
 
     if len(filtered) <= 2 * len(TERMS):
@@ -409,6 +418,7 @@ def build_map(fit: FitResult, filtered: pd.DataFrame, idle_coef, *, speed_grid_r
               torque_grid_nm=TORQUE_GRID_NM) -> pd.DataFrame:
     """The map in long format: engine_speed_rpm, engine_torque_nm, fuel_kgph, bsfc_gpkwh, cell (one of
     ``CELL_FLAGS``), sorted by speed then torque (rules in the module docstring)."""
+    import pandas as pd
     from scipy.spatial import Delaunay
 
     s = np.asarray(speed_grid_rpm, float)

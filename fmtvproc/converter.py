@@ -47,7 +47,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy.signal import savgol_filter
 
 from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.errors import NoResultError
@@ -171,6 +170,8 @@ def _derivative(x: np.ndarray, dt_s: float) -> np.ndarray:
     n = int(round(DERIVATIVE_WINDOW_S / dt_s)) | 1
     if x.size < n or n < 3:
         return np.gradient(x, dt_s) if x.size > 1 else np.zeros_like(x)
+    from scipy.signal import savgol_filter  # 0.8-1 s to import: only where a converter is fitted (docs/speed.md)
+
     return savgol_filter(x, n, 2, deriv=1, delta=dt_s, mode="interp")
 
 

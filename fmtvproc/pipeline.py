@@ -27,9 +27,8 @@ from fmtvproc.decode.manifest import Manifest
 from fmtvproc.errors import UsageError
 from fmtvproc.j1939 import resolve_dbc
 from fmtvproc.paths import CampaignPaths
+from fmtvproc.stages.simulate import SIMULATE_CYCLE
 
-#: the cycle the study's models are simulated over by ``simulate`` (study §6.4, §7.2)
-SIMULATE_CYCLE = "ftp72"
 #: the tables each stage writes (docs/contract.md §1), in the stage's folder
 COASTDOWN_TABLES = ("roadload_runs", "roadload", "anemometer", "coastdown_check")
 BSFC_TABLES = ("bsfc_fit", "bsfc_map")

@@ -4,7 +4,7 @@ results, every figure of the build, and the provenance of all of it.
 Pure: :func:`build_report` takes tables and metadata already read (:class:`ReportInputs`) and the study's figures
 (:class:`fmtvproc.config.report.StudyTables`) and returns a :class:`Report` of sections and formatted tables;
 :mod:`fmtvproc.report_render` turns it into HTML and Markdown. Nothing here reads a file, prints or plots;
-``fmtvproc.cli.report_cmd`` does the reading and writing.
+``fmtvproc.stages.report`` does the reading and writing.
 
 Determinism: rows and files are iterated in sorted or artifact order, numbers are formatted with fixed decimals,
 and no timestamp or absolute path enters the output, so the same inputs give the same bytes.

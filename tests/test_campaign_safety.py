@@ -693,7 +693,7 @@ def test_a_step_stopped_after_its_figures_is_redone(two_campaigns, tmp_path, mon
     import os
     import time
 
-    from fmtvproc.cli import shifts_cmd
+    from fmtvproc.stages import shifts as shifts_stage
 
     build = tmp_path / "b"
     shutil.copytree(two_campaigns["truck_b"] / "decoded", build / "decoded")
@@ -705,7 +705,7 @@ def test_a_step_stopped_after_its_figures_is_redone(two_campaigns, tmp_path, mon
     def killed(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(shifts_cmd.artifacts, "write_table", killed)
+    monkeypatch.setattr(shifts_stage.artifacts, "write_table", killed)
     assert run(["shifts", str(build / "decoded" / "*.parquet")]) == 130  # interrupted, as the CLI reports it
     assert table.stat().st_mtime < (build / "decoded" / "021709_0003.parquet").stat().st_mtime
     assert not [p for p in (build / "params").rglob("*") if p.name.startswith(".")]  # no temporary left

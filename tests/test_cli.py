@@ -196,6 +196,22 @@ def test_help_and_config_check_import_none_of_the_stack():
     assert _imported_after("config", "check") == set()
 
 
+def test_every_commands_help_imports_none_of_the_stack():
+    """Issue 24: a command's ``--help`` is its options, read without the stage behind it (each command imports its
+    ``fmtvproc.stages`` module when it runs): 0.3-0.6 s on the 2-core machine, where it was 1.3-3.2 s."""
+    from fmtvproc.cli.main import COMMANDS
+
+    code = ("import sys\nfrom fmtvproc.cli.main import COMMANDS, run\nfor name in COMMANDS:\n"
+            "    before = {m for m in HEAVY if m in sys.modules}\n    try:\n        run([name, '--help'])\n"
+            "    except SystemExit:\n        pass\n"
+            "    print('imported:', name, *sorted({m for m in HEAVY if m in sys.modules} - before))\n")
+    proc = subprocess.run([sys.executable, "-c", f"HEAVY = {HEAVY!r}\n{code}"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    lines = [ln.split()[1:] for ln in proc.stdout.splitlines() if ln.startswith("imported:")]
+    assert [ln[0] for ln in lines] == list(COMMANDS)
+    assert {ln[0]: ln[1:] for ln in lines if ln[1:]} == {}
+
+
 def test_the_listing_is_each_commands_own_help():
     """The listing reads each command's help from its source (main.command_help); it must be the help the
     command itself shows once loaded, so the two cannot drift apart."""

@@ -12,7 +12,7 @@ import typer
 
 from fmtvproc.cli.inputs import changed_options, inputs_of
 from fmtvproc.cli.output import OPTIONS, emit, warn
-from fmtvproc.coastdown import stage as S
+from fmtvproc.coastdown import CAMPAIGN
 from fmtvproc.errors import UsageError
 from fmtvproc.paths import campaign_paths
 
@@ -24,7 +24,7 @@ def coastdown(
     track: Annotated[str | None, typer.Option("--track", help="track config (default: the runs' own)")] = None,
     settings: Annotated[str, typer.Option("--settings", help="coast-down settings config")] = "j2263",
     use: Annotated[str, typer.Option("--use", help="road load to report: campaign, calmest or a day (YYYY-MM-DD)")]
-    = S.CAMPAIGN,
+    = CAMPAIGN,
     out: Annotated[Path | None, typer.Option("--out", help="params folder (default build/<campaign>/params)")]
     = None,
     figures: Annotated[bool, typer.Option("--figures/--no-figures",
@@ -49,18 +49,18 @@ def coastdown(
     if not files:
         raise UsageError("no coast-down run file found", hint="run fmtvproc decode on the campaign, or give run files")
     given = inputs_of(files, "runs")
-    target_dir = given.output(out, "params", option=changed_options(
+    folder = given.output(out, "params", option=changed_options(
         ("--vehicle", vehicle is not None), ("--track", track is not None), ("--settings", settings != "j2263"),
-        ("--use", use != S.CAMPAIGN), ("--calibration-data", calibration_data is not None)))
+        ("--use", use != CAMPAIGN), ("--calibration-data", calibration_data is not None)))
     read = C.read_runs(files, warn)
-    campaign = given.campaign(read[3], read[1], target_dir)
-    res, written = C.run_coastdown(files, target_dir=target_dir, campaign=campaign, vehicle=vehicle, track=track,
+    campaign = given.campaign(read[3], read[1], folder)
+    res, written = C.run_coastdown(files, folder=folder, campaign=campaign, vehicle=vehicle, track=track,
                                    settings=settings, use=use, figures=figures, calibration_data=calibration_data,
                                    warn=warn, read=read)
     emit(C.summary(res, written), _lines(res, written))
 
 
-def _lines(res: S.CoastdownResult, written: dict) -> list[str]:
+def _lines(res, written: dict) -> list[str]:
     rl = res.road_load
     lines = []
     cal = res.calibration

@@ -9,8 +9,6 @@ import typer
 
 from fmtvproc.cli.output import emit
 from fmtvproc.errors import UsageError
-from fmtvproc.synth.campaign import build_campaign, campaign_summary
-from fmtvproc.synth.write import write_campaign
 
 
 def _effects(pairs: list[str] | None) -> dict:
@@ -35,6 +33,9 @@ def synth(
 ):
     """Emulate the proving ground (truth truck, sensors, CAN bus, logger) and write a raw campaign in the
     docs/contract.md §2 formats with its truth.toml (for tests only)."""
+    from fmtvproc.synth.campaign import build_campaign, campaign_summary
+    from fmtvproc.synth.write import write_campaign
+
     overrides = _effects(effect)
     if not summary_only and out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise UsageError("exists and is not an empty folder", path=out_dir,

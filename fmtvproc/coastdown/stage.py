@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 from scipy.special import stdtrit
 
+from fmtvproc.coastdown import CAMPAIGN
 from fmtvproc.coastdown import check as C
 from fmtvproc.coastdown.anemometer import CalibrationResult, calibrate
 from fmtvproc.coastdown.fit import DayConditions, Fit, VehicleMass, aero_density_kg_m3, day_conditions, fit
@@ -19,7 +20,6 @@ from fmtvproc.config.track import Track
 from fmtvproc.constants import KPH_PER_MPS
 from fmtvproc.errors import FmtvprocError, NoResultError
 
-CAMPAIGN = "campaign"
 #: speed of the per-run still-air standard road-load force whose spread across runs is the precision statistic
 #: (half-width of its 95 % confidence interval of the mean, in %)
 PRECISION_SPEED_KPH = 50.0

@@ -80,11 +80,11 @@ def read_runs(files: list[Path], warn: Warn = ignore) -> tuple[list[RunInput], l
     return runs, run_files, unreadable, configs
 
 
-def run_coastdown(files: list[Path], *, target_dir: Path, campaign: str | None, vehicle: str | None = None,
+def run_coastdown(files: list[Path], *, folder: Path, campaign: str | None, vehicle: str | None = None,
                   track: str | None = None, settings: str = "j2263", use: str = S.CAMPAIGN, figures: bool = True,
                   calibration_data: list[str] | None = None, warn: Warn = ignore,
                   read: tuple | None = None) -> tuple[S.CoastdownResult, dict]:
-    """Road load by SAE J2263 from the run files ``files`` into ``target_dir`` (the params folder), for the
+    """Road load by SAE J2263 from the run files ``files`` into ``folder`` (the params folder), for the
     campaign named ``campaign`` (the tables' key column); the vehicle and track the runs name unless given.
     ``read``: what :func:`read_runs` gave for ``files``, if the caller read them already. Returns the result
     and the artifacts written (name -> path)."""
@@ -122,7 +122,7 @@ def run_coastdown(files: list[Path], *, target_dir: Path, campaign: str | None, 
     if figures:
         from fmtvproc import plots
 
-        fig_dir = target_dir / "coastdown"
+        fig_dir = folder / "coastdown"
         drawn = set()
         for day in res.conditions:
             drawn.add(plots.coastdown_runs(res, day, fig_dir / f"runs_{day}.png").name)
@@ -135,7 +135,7 @@ def run_coastdown(files: list[Path], *, target_dir: Path, campaign: str | None, 
                 old.unlink()
     written = {}
     for name, (table, schema) in tables.items():
-        written[name] = artifacts.write_table(table, target_dir / f"{name}.parquet", schema=schema, sources=sources,
+        written[name] = artifacts.write_table(table, folder / f"{name}.parquet", schema=schema, sources=sources,
                                               config=config, meta={"notes": res.notes},
                                               keys={"campaign": campaign})
     for n in res.notes:
