@@ -1,26 +1,28 @@
 """Run campaigns' pipeline steps on dask.distributed (``fmtvproc batch``): the steps of :mod:`fmtvproc.pipeline`,
 each a task that runs after the tasks whose outputs it reads, on a LocalCluster or a running scheduler.
 
-A step runs the same ``fmtvproc`` command that ``make all`` runs, in the same working folder, so the artifacts
-are the same bytes. Like make, a step whose outputs are all newer than its inputs is not run again (``force``
-runs it anyway). Workers of a remote scheduler must have fmtvproc installed and see the campaign and build
-folders at the same paths as the submitting machine (a shared file system).
+A step calls, in-process, the stage (``fmtvproc.stages.<stage>.run``) that the ``fmtvproc`` command of ``make
+all`` calls, with the step's options, in the same working folder, so the artifacts are the same bytes; nothing is
+printed or redirected (the step's warnings are kept with its outcome). Like make, a step whose outputs are all
+newer than its inputs is not run again (``force`` runs it anyway). Workers of a remote scheduler must have
+fmtvproc installed and see the campaign and build folders at the same paths as the submitting machine (a shared
+file system).
 
 dask is an optional dependency (``pip install 'fmtvproc[dask]'``); nothing here imports it before it is needed.
 """
 
 from __future__ import annotations
 
-import io
+import importlib
+import inspect
 import os
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
 
-from fmtvproc.errors import EXIT_NO_RESULT, UsageError
+from fmtvproc.errors import EXIT_NO_RESULT, FmtvprocError, UsageError
 from fmtvproc.pipeline import Plan, Step
 
 #: environment variables a worker takes over from the submitting process (where configs and campaigns are)
@@ -39,10 +41,11 @@ class StepOutcome:
     exit_code: int
     message: str
     seconds: float
+    warnings: tuple[str, ...] = ()
 
     def as_dict(self) -> dict:
         return {"campaign": self.campaign, "step": self.name, "status": self.status, "exit_code": self.exit_code,
-                "message": self.message, "seconds": round(self.seconds, 3)}
+                "message": self.message, "seconds": round(self.seconds, 3), "warnings": list(self.warnings)}
 
 
 def up_to_date(step: Step, root: Path) -> bool:
@@ -55,8 +58,10 @@ def up_to_date(step: Step, root: Path) -> bool:
     return oldest_out >= newest_in
 
 
-def run_step(root: str, env: dict, campaign: str, step: Step, force: bool, *upstream: StepOutcome) -> StepOutcome:
-    """Run one step in this process (a dask task): its fmtvproc command, with its output captured."""
+def run_step(root: str, env: dict, campaign: str, ref: str, step: Step, force: bool,
+             *upstream: StepOutcome) -> StepOutcome:
+    """Run one step in this process (a dask task): its stage's ``run`` (``fmtvproc.stages.<stage>``) for the
+    campaign ``ref`` with the step's options, as its command would; its warnings are kept with the outcome."""
     failed = [u for u in upstream if u.status in (FAILED, SKIPPED)]
     if failed:
         return StepOutcome(campaign, step.name, SKIPPED, 0, f"{failed[0].name} did not finish", 0.0)
@@ -64,22 +69,20 @@ def run_step(root: str, env: dict, campaign: str, step: Step, force: bool, *upst
     os.environ.update(env)
     if not force and up_to_date(step, Path(root)):
         return StepOutcome(campaign, step.name, CURRENT, 0, "", 0.0)
-    from fmtvproc.cli.main import run
-
-    out, err = io.StringIO(), io.StringIO()
+    stage = importlib.import_module(f"fmtvproc.stages.{step.stage}")
+    warnings: list[str] = []
+    extra = {"warn": warnings.append} if "warn" in inspect.signature(stage.run).parameters else {}
     start = time.perf_counter()
     try:
-        with redirect_stdout(out), redirect_stderr(err):
-            code = run(list(step.args))
+        stage.run(ref, **{k: list(v) if isinstance(v, tuple) else v for k, v in step.options}, **extra)
+    except FmtvprocError as exc:  # bad input, or no result: the command's error line
+        return StepOutcome(campaign, step.name, FAILED, exc.exit_code, f"error: {exc.message()}",
+                           time.perf_counter() - start, tuple(warnings))
     except Exception as exc:  # a bug, not bad input: say which step and keep the traceback for the report
         return StepOutcome(campaign, step.name, FAILED, EXIT_NO_RESULT,
                            f"internal error {type(exc).__name__}: {exc}\n{traceback.format_exc()}",
-                           time.perf_counter() - start)
-    seconds = time.perf_counter() - start
-    if code != 0:
-        lines = [ln for ln in err.getvalue().splitlines() if ln.startswith("error:")] or err.getvalue().splitlines()
-        return StepOutcome(campaign, step.name, FAILED, code, "\n".join(lines[-5:]), seconds)
-    return StepOutcome(campaign, step.name, DONE, 0, "", seconds)
+                           time.perf_counter() - start, tuple(warnings))
+    return StepOutcome(campaign, step.name, DONE, 0, "", time.perf_counter() - start, tuple(warnings))
 
 
 def client_for(scheduler: str, workers: int):
@@ -118,7 +121,7 @@ def execute(plans: Sequence[Plan], client, *, root: Path, force: bool = False,
         for step in p.steps:
             upstream = [futures[(p.campaign, a)] for a in step.after]
             futures[(p.campaign, step.name)] = client.submit(
-                run_step, str(root), env, p.campaign, step, force, *upstream, key=f"{p.campaign}/{step.name}",
+                run_step, str(root), env, p.campaign, p.ref, step, force, *upstream, key=f"{p.campaign}/{step.name}",
                 pure=False)
     for fut in as_completed(list(futures.values())):
         if on_outcome is not None:

@@ -2,8 +2,9 @@
 ``fmtvproc`` command that makes it.
 
 One graph drives both ways of running a campaign: ``make all`` includes it rendered as make rules
-(:func:`makefile`), and ``fmtvproc batch`` runs the same commands on dask (:mod:`fmtvproc.batch`). The same
-commands on the same inputs give the same bytes (docs/contract.md §1), so the two ways give the same artifacts.
+(:func:`makefile`), each step's command; ``fmtvproc batch`` calls on dask the stage function each command calls
+(:mod:`fmtvproc.batch`, ``fmtvproc.stages.<stage>.run`` with the step's options). The same stage on the same
+inputs gives the same bytes (docs/contract.md §1), so the two ways give the same artifacts.
 
 Every target is an artifact. A decode step per test: touching one recording re-decodes that test and then the
 stages that read it, nothing else. The parameter stages read the tests of their kind; ``converter`` (a gearbox
@@ -47,8 +48,10 @@ class Step:
     """One command of a campaign's pipeline.
 
     name : unique within the campaign, ``<stage>`` or ``<stage>/<test or model>``.
-    stage : the docs/contract.md §5 command (``decode``, ``coastdown``, ...).
-    args : the ``fmtvproc`` arguments, global options first.
+    stage : the docs/contract.md §5 command (``decode``, ``coastdown``, ...), and its ``fmtvproc.stages`` module.
+    options : the settings the step gives its stage other than its defaults, (name, value) pairs: the keywords of
+        the stage module's ``run`` (what ``fmtvproc batch`` calls) and, as ``--name value``, of its command.
+    args : the ``fmtvproc`` arguments, global options first (what ``make all`` runs): made from ``options``.
     inputs : files the command reads (raw data, configs, artifacts of earlier steps), as paths from the working
         folder.
     outputs : the artifacts it writes and is judged by.
@@ -57,6 +60,7 @@ class Step:
 
     name: str
     stage: str
+    options: tuple[tuple[str, object], ...]
     args: tuple[str, ...]
     inputs: tuple[str, ...]
     outputs: tuple[str, ...]
@@ -88,6 +92,22 @@ def _rel(path: str | os.PathLike, root: Path) -> str:
         return p.relative_to(root).as_posix()
     except ValueError:
         return p.as_posix()
+
+
+def command_args(stage: str, options: Iterable[tuple[str, object]]) -> tuple[str, ...]:
+    """The command of a stage with these options: a true flag as ``--name``, a list as ``--name v`` per item,
+    anything else as ``--name value`` (underscores as hyphens)."""
+    args = [stage]
+    for name, value in options:
+        flag = "--" + name.replace("_", "-")
+        if value is True:
+            args.append(flag)
+        elif isinstance(value, (list, tuple)):
+            for v in value:
+                args += [flag, str(v)]
+        else:
+            args += [flag, str(value)]
+    return tuple(args)
 
 
 def config_files(root: Path) -> tuple[str, ...]:
@@ -129,30 +149,31 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
         own = tuple(_rel(p, root) for p in (test.can_log, test.lapdaq, test.weather) if p is not None)
         raw_files += [f for f in own if f not in raw_files]
         target = out("decoded", [test.id])
-        steps.append(Step(name=f"decode/{test.id}", stage="decode",
-                          args=(*glob_args, "decode", "--csv", "--tests", test.id),
+        options = (("csv", True), ("tests", (test.id,)))
+        steps.append(Step(name=f"decode/{test.id}", stage="decode", options=options,
+                          args=(*glob_args, *command_args("decode", options)),
                           inputs=(*own, manifest_path, *decode_configs), outputs=target, after=()))
         made_by[target[0]] = steps[-1].name
         decoded.setdefault(test.kind, []).append(target[0])
 
-    def add(name: str, stage: str, args: tuple[str, ...], inputs: Sequence[str], outputs: tuple[str, ...]) -> None:
+    def add(name: str, stage: str, options: tuple, inputs: Sequence[str], outputs: tuple[str, ...]) -> None:
         inputs = tuple(dict.fromkeys(inputs))
         after = tuple(dict.fromkeys(made_by[f] for f in inputs if f in made_by))
-        steps.append(Step(name=name, stage=stage, args=(*glob_args, *args), inputs=inputs, outputs=outputs,
-                          after=after))
+        steps.append(Step(name=name, stage=stage, options=options, args=(*glob_args, *command_args(stage, options)),
+                          inputs=inputs, outputs=outputs, after=after))
         made_by.update(dict.fromkeys(outputs, name))
 
     runs, cycles = decoded["coastdown"], decoded["drive_cycle"]
     roadload = out("params", COASTDOWN_TABLES)
     fuel_map, schedule = out("params", BSFC_TABLES), out("params", SHIFTS_TABLES)
     if runs:
-        add("coastdown", "coastdown", ("coastdown",), [*runs, *configs], roadload)
+        add("coastdown", "coastdown", (), [*runs, *configs], roadload)
     if cycles:
-        add("bsfc", "bsfc", ("bsfc",), [*cycles, *configs], fuel_map)
-        add("shifts", "shifts", ("shifts",), [*cycles, *configs], schedule)
-        add("economy", "economy", ("economy",), [*cycles, *configs], out("params", ["fuel_economy"]))
+        add("bsfc", "bsfc", (), [*cycles, *configs], fuel_map)
+        add("shifts", "shifts", (), [*cycles, *configs], schedule)
+        add("economy", "economy", (), [*cycles, *configs], out("params", ["fuel_economy"]))
     for model in (models if models is not None else available("models")):
-        add(f"simulate/{model}", "simulate", ("simulate", "--model", model, "--cycle", SIMULATE_CYCLE), configs,
+        add(f"simulate/{model}", "simulate", (("model", model), ("cycle", SIMULATE_CYCLE)), configs,
             out("sim", [f"{model}_{SIMULATE_CYCLE}"]))
     if runs and cycles:
         fitted = [*roadload, *fuel_map, *schedule]
@@ -160,13 +181,13 @@ def plan(manifest: Manifest, ref: str, paths: CampaignPaths, *, root: Path | Non
         if load_transmission(vehicle.transmission).torque_converter is not None:
             # the converter from the drive cycles, through the road load; the coast-downs for the neutral idle
             converter = out("params", CONVERTER_TABLES)
-            add("converter", "converter", ("converter",), [*cycles, *runs, *roadload, *configs], converter)
+            add("converter", "converter", (), [*cycles, *runs, *roadload, *configs], converter)
         # the gap and the variants take the fitted converter curve where the converter stage runs
-        add("gap", "gap", ("gap",), [*cycles, *fitted, *converter, *configs], out("gap", GAP_TABLES))
+        add("gap", "gap", (), [*cycles, *fitted, *converter, *configs], out("gap", GAP_TABLES))
         # the variants run on the model the gap correlated (its accepted vehicle effects)
-        add("variants", "variants", ("variants",), [*fitted, *converter, *out("gap", ["accepted"]), *configs],
+        add("variants", "variants", (), [*fitted, *converter, *out("gap", ["accepted"]), *configs],
             out("sim", VARIANTS_TABLES))
-    add("report", "report", ("report",), [*raw_files, *made_by, *configs], out("report", REPORT_FILES, suffix=""))
+    add("report", "report", (), [*raw_files, *made_by, *configs], out("report", REPORT_FILES, suffix=""))
     return Plan(campaign=paths.name, ref=ref, manifest=manifest_path, configs=configs, steps=tuple(steps))
 
 

@@ -329,21 +329,33 @@ def _export_memory(tmp: Path, frames, target_bytes: int = 2 << 30) -> str:
 
 
 def bench_start_up(repeats: int = 5) -> str:
-    """Issue 24: what a process pays before it works. ``fmtvproc --help`` and ``config check``, and each stage's
-    own start-up (its ``--help``: the command's module and what it imports), against Python itself starting."""
+    """Issue 24: what a process pays before it works. ``fmtvproc --help`` and ``config check``; each command's
+    ``--help`` (its options: the command's module, without the stage behind it); and each stage's fixed overhead,
+    what a run of it imports before it reads a file (the CLI, the command and its ``fmtvproc.stages`` module,
+    with the libraries they import at module level), against Python itself starting."""
     exe = str(Path(sys.executable).parent / "fmtvproc")
 
     def run(*args):
         return median_s(lambda: subprocess.run([exe, *args], check=True, capture_output=True), repeats)
 
+    def imports(stage: str):
+        code = f"import fmtvproc.cli.main, fmtvproc.cli.{stage}_cmd, fmtvproc.stages.{stage}"
+        return median_s(lambda: subprocess.run([sys.executable, "-c", code], check=True), repeats)
+
     python = median_s(lambda: subprocess.run([sys.executable, "-c", "pass"], check=True), repeats)
-    stages = {c: run(c, "--help") for c in ("decode", "coastdown", "bsfc", "shifts", "economy", "simulate", "gap",
-                                             "variants", "report")}
-    slowest = max(stages, key=stages.get)
+    names = ("decode", "coastdown", "bsfc", "shifts", "economy", "converter", "simulate", "gap", "variants", "report")
+    helps = {c: run(c, "--help") for c in names}
+    fixed = {c: imports(c) for c in names}
+
+    def spread(times: dict) -> str:
+        slowest = max(times, key=times.get)
+        return (f"{min(times.values()):.2f}-{times[slowest]:.2f} s ({slowest} the slowest; "
+                + ", ".join(f"{c} {t:.2f}" for c, t in times.items()) + ")")
+
     return (f"start-up (medians of {repeats}): fmtvproc --help {run('--help'):.2f} s, config check "
-            f"{run('config', 'check'):.2f} s; a stage's own start-up {min(stages.values()):.2f}-"
-            f"{stages[slowest]:.2f} s ({slowest} the slowest; "
-            + ", ".join(f"{c} {t:.2f}" for c, t in stages.items()) + f"); python -c pass {python:.2f} s")
+            f"{run('config', 'check'):.2f} s; a command's --help {spread(helps)}; a stage's fixed overhead (its "
+            f"imports) {spread(fixed)}; python -c pass {python:.2f} s")
+
 
 def bench_coastdown(n_runs: int = 50) -> dict:
     """Issue 6: 50 coast-down runs (the sample's 20, repeated) through the whole stage — calibration on the

@@ -32,8 +32,6 @@ ALLOWED_UP = {
         "config.load('models', ...) hands a model config to the simulator's loader, imported when called",
     ("fmtvproc.config.fuel_map", "fmtvproc.artifacts"):
         "a model config may name the bsfc stage's fuel-map artifact instead of a TOML map",
-    ("fmtvproc.batch", "fmtvproc.cli.main"):
-        "batch runs each step's command in-process until every stage is a function of fmtvproc.stages",
 }
 
 

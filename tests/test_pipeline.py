@@ -259,3 +259,35 @@ def test_batch_reports_a_failed_step_and_skips_what_needs_it(tmp_path):
     failed = json.loads(proc.stderr.splitlines()[-1])  # under --json the error is JSON on stderr (issue 23)
     assert failed["exit_code"] == 2 and failed["error"].startswith("1 step(s) failed, first camp decode/021709_0009")
     assert not (tmp_path / "build" / "camp" / "params" / "fuel_economy.parquet").exists()
+
+
+def test_a_batch_step_calls_its_stage_in_process_printing_nothing(tmp_path, capfd):
+    """Issue 20: ``fmtvproc batch`` runs a step by calling its stage's ``run`` (no command, no redirected output):
+    nothing reaches stdout or stderr, the warnings are kept with the outcome, a bad input is the stage's error
+    line with its exit status, and the artifacts are those of the step's command (``make all``'s)."""
+    from fmtvproc import batch as B
+
+    folder = _copy_campaign(tmp_path, tests=["021709_0005", "021709_0009"])
+    root = tmp_path / "by_batch"
+    root.mkdir()
+    plan = _plan(folder, root)
+    outcomes = {}
+    for name in ("decode/021709_0005", "decode/021709_0009", "economy"):
+        step = plan.step(name)
+        outcomes[name] = B.run_step(str(root), {}, plan.campaign, plan.ref, step, False,
+                                    *(outcomes[a] for a in step.after))
+    assert capfd.readouterr() == ("", "")
+    assert all(o.status == B.DONE for o in outcomes.values()), outcomes
+    by_make = tmp_path / "by_make"
+    by_make.mkdir()
+    os.chdir(by_make)
+    for name in ("decode/021709_0005", "decode/021709_0009", "economy"):
+        assert run(list(plan.step(name).args)) == 0
+    for rel in plan.step("economy").outputs + plan.step("decode/021709_0005").outputs:
+        assert (root / rel).read_bytes() == (by_make / rel).read_bytes(), rel
+    capfd.readouterr()  # what the commands printed
+    (folder / "021709_0009.log.gz").write_bytes(b"not a gzip file at all")
+    bad = B.run_step(str(root), {}, plan.campaign, plan.ref, plan.step("decode/021709_0009"), True)
+    assert capfd.readouterr() == ("", "")
+    assert (bad.status, bad.exit_code) == (B.FAILED, 2) and bad.message.startswith("error: ") \
+        and "021709_0009.log.gz" in bad.message

@@ -9,9 +9,7 @@ from typing import Annotated
 import typer
 
 from fmtvproc import bsfc as B
-from fmtvproc.cli.inputs import changed_options, stage_inputs
 from fmtvproc.cli.output import OPTIONS, emit, warn
-from fmtvproc.paths import campaign_paths
 
 
 def bsfc(
@@ -34,16 +32,8 @@ def bsfc(
     figures (study §4.4, Appendix 1; docs/bsfc.md)."""
     from fmtvproc.stages import bsfc as S
 
-    paths = campaign_paths(OPTIONS.campaign)
-    given = stage_inputs(inputs, paths)
-    folder = given.output(out, "params", option=changed_options(
-        ("--torque-rate-max", torque_rate_max != B.TORQUE_RATE_MAX_PCT_PER_S),
-        ("--min-torque", min_torque != B.MIN_TORQUE_PCT), ("--max-speed", max_speed != B.MAX_SPEED_KPH),
-        ("--meter-lag", meter_lag is not None)))
-    read = S.read_tests(given.files, warn)
-    res = S.run_bsfc(given.files, folder=folder, campaign=given.campaign(read[2], read[1], folder),
-                     meter_lag_s=meter_lag, torque_rate_max_pct_per_s=torque_rate_max, min_torque_pct=min_torque,
-                     max_speed_kph=max_speed, warn=warn, read=read)
+    res = S.run(OPTIONS.campaign, inputs, out=out, meter_lag_s=meter_lag, torque_rate_max_pct_per_s=torque_rate_max,
+                min_torque_pct=min_torque, max_speed_kph=max_speed, warn=warn)
     emit(S.summary(res), _lines(res))
 
 

@@ -3,18 +3,14 @@
 
 from __future__ import annotations
 
-import glob
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 import typer
 
-from fmtvproc.cli.inputs import changed_options, inputs_of
 from fmtvproc.cli.output import OPTIONS, emit, warn
 from fmtvproc.coastdown import CAMPAIGN
-from fmtvproc.errors import UsageError
-from fmtvproc.paths import campaign_paths
 
 
 def coastdown(
@@ -38,25 +34,8 @@ def coastdown(
     run, per day and pooled, the still-air A, B, C at standard conditions, and the analytical coast-down check."""
     from fmtvproc.stages import coastdown as C
 
-    paths = campaign_paths(OPTIONS.campaign)
-    items = inputs or [str(paths.stage_dir("runs") / "*.parquet")]
-    files = []
-    for item in items:
-        found = sorted(glob.glob(item))
-        if not found and Path(item).is_file():
-            found = [item]
-        files.extend(Path(f) for f in found)
-    if not files:
-        raise UsageError("no coast-down run file found", hint="run fmtvproc decode on the campaign, or give run files")
-    given = inputs_of(files, "runs")
-    folder = given.output(out, "params", option=changed_options(
-        ("--vehicle", vehicle is not None), ("--track", track is not None), ("--settings", settings != "j2263"),
-        ("--use", use != CAMPAIGN), ("--calibration-data", calibration_data is not None)))
-    read = C.read_runs(files, warn)
-    campaign = given.campaign(read[3], read[1], folder)
-    res, written = C.run_coastdown(files, folder=folder, campaign=campaign, vehicle=vehicle, track=track,
-                                   settings=settings, use=use, figures=figures, calibration_data=calibration_data,
-                                   warn=warn, read=read)
+    res, written = C.run(OPTIONS.campaign, inputs, out=out, vehicle=vehicle, track=track, settings=settings,
+                         use=use, figures=figures, calibration_data=calibration_data, warn=warn)
     emit(C.summary(res, written), _lines(res, written))
 
 

@@ -9,9 +9,7 @@ from typing import Annotated
 
 import typer
 
-from fmtvproc.cli.inputs import stage_inputs
 from fmtvproc.cli.output import OPTIONS, emit, warn
-from fmtvproc.paths import campaign_paths
 
 
 def converter(
@@ -29,13 +27,7 @@ def converter(
     driveline efficiency steady driving implies."""
     from fmtvproc.stages import converter as S
 
-    paths = campaign_paths(OPTIONS.campaign)
-    given = stage_inputs(inputs, paths)
-    folder = given.output(out, "params", option="--test" if test else None)
-    rl_path = roadload or paths.stage_dir("params") / "roadload.parquet"
-    read = S.read_tests(given.files, tests=test, warn=warn)
-    stage = S.run_converter(given.files, roadload=rl_path, folder=folder,
-                            campaign=given.campaign(read.configs, read.used, folder), read=read)
+    stage = S.run(OPTIONS.campaign, inputs, out=out, tests=test, roadload=roadload, warn=warn)
     emit(S.summary(stage), _lines(stage.result, stage.written["converter"], stage.written["driveline"]))
 
 

@@ -3,25 +3,12 @@ the work is ``fmtvproc.stages.decode``."""
 
 from __future__ import annotations
 
-import glob
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
-from fmtvproc.errors import UsageError
-from fmtvproc.paths import campaign_paths
-
-
-def _expand(inputs: list[str]) -> list[Path]:
-    paths = []
-    for item in inputs:
-        matches = sorted(glob.glob(item))
-        if not matches:
-            raise UsageError(f"no file matches '{item}'", hint="check the path or the glob")
-        paths.extend(Path(m) for m in matches)
-    return paths
 
 
 def decode(
@@ -52,38 +39,14 @@ def decode(
     default, and split coast-down recordings into runs (build/<campaign>/decoded/, runs/)."""
     from fmtvproc.stages import decode as S
 
-    if not 0.001 <= period_s <= 10.0:
-        raise UsageError(f"--period-s {period_s} is out of range", hint="use a period between 0.001 and 10 s")
-    if untimed_period_s is not None and not 1e-6 <= untimed_period_s <= 10.0:
-        raise UsageError(f"--untimed-period-s {untimed_period_s} is out of range",
-                         hint="give the frames' period in seconds, between 1e-6 and 10")
-    paths = _expand(inputs) if inputs else [campaign_paths(OPTIONS.campaign).manifest]
-    manifest_paths = [p for p in paths if p.is_dir() or p.suffix == ".toml"]
-    if manifest_paths and len(paths) > 1:
-        raise UsageError("give one manifest, or CAN log files, not both")
-    if manifest_paths:
-        for option, value, hint in (
-                ("--engine", engine_name, "a campaign's engine is its vehicle config's"),
-                ("--channels", channels, "a campaign names its channel map in the manifest: channels = \"NAME\" in "
-                                         "[campaign]"),
-                ("--bus", bus, "a campaign names its tests' bus in the manifest: bus = \"LABEL\" in [campaign] or "
-                               "in a [[test]] table")):
-            if value is not None:
-                raise UsageError(f"{option} is for CAN log files", hint=hint)
-        results = S.decode_campaign(manifest_paths[0], out=out, dbc=dbc, tests=tests, period_s=period_s,
-                                    skip_bad=skip_bad, csv=csv, warn=warn, progress=progress)
-    elif dbc is None:
-        raise UsageError("CAN log files need --dbc", hint="e.g. --dbc fmtv_j1939, or give a manifest.toml")
-    elif all_signals:
-        results = S.export_logs(paths, dbc=dbc, out=out, skip_bad=skip_bad, untimed_period_s=untimed_period_s,
-                                bus=bus, warn=warn, progress=progress)
-        emit({"exported": results}, [f"{r['file']}: {r['frames']} frames, {len(r['messages'])} of "
-                                     f"{r['messages_in_dbc']} messages -> {r['folder']}" for r in results])
+    done = S.run(OPTIONS.campaign, inputs, dbc=dbc, out=out, csv=csv, skip_bad=skip_bad, tests=tests,
+                 period_s=period_s, untimed_period_s=untimed_period_s, all_signals=all_signals, channels=channels,
+                 bus=bus, engine_name=engine_name, warn=warn, progress=progress)
+    if "exported" in done:
+        emit(done, [f"{r['file']}: {r['frames']} frames, {len(r['messages'])} of {r['messages_in_dbc']} messages -> "
+                    f"{r['folder']}" for r in done["exported"]])
         return
-    else:
-        results = S.decode_logs(paths, dbc=dbc, out=out, period_s=period_s, skip_bad=skip_bad,
-                                untimed_period_s=untimed_period_s, bus=bus, channels=channels,
-                                engine_name=engine_name, warn=warn, progress=progress)
+    results = done["decoded"]
     lines = []
     for r in results:
         what = r.get("test", r.get("file"))

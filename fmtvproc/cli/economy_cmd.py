@@ -8,9 +8,7 @@ from typing import Annotated
 
 import typer
 
-from fmtvproc.cli.inputs import stage_inputs
 from fmtvproc.cli.output import OPTIONS, emit, warn
-from fmtvproc.paths import campaign_paths
 
 
 def economy(
@@ -24,12 +22,7 @@ def economy(
     Grubbs' outlier test and the statistics without the most extreme test (study §4.4)."""
     from fmtvproc.stages import economy as S
 
-    paths = campaign_paths(OPTIONS.campaign)
-    given = stage_inputs(inputs, paths)
-    folder = given.output(out, "params")
-    read = S.read_tests(given.files, fuel, warn)
-    res = S.run_economy(given.files, folder=folder, campaign=given.campaign(read.configs, read.used, folder),
-                        fuel=fuel, read=read)
+    res = S.run(OPTIONS.campaign, inputs, out=out, fuel=fuel, warn=warn)
     emit(S.summary(res), _lines(res))
 
 

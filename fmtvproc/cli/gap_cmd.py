@@ -8,18 +8,8 @@ from typing import Annotated
 
 import typer
 
-from fmtvproc.cli.inputs import (
-    FittedOption,
-    ParamsOption,
-    WorkersOption,
-    analysis_model,
-    changed_options,
-    one_campaign,
-    stage_inputs,
-)
+from fmtvproc.cli.inputs import FittedOption, ParamsOption, WorkersOption
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
-from fmtvproc.errors import UsageError
-from fmtvproc.paths import campaign_paths
 
 
 def gap(
@@ -41,25 +31,8 @@ def gap(
     autocorrelation, better on held-out blocks and winning a block bootstrap), add it, repeat."""
     from fmtvproc.stages import gap as S
 
-    if workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
-    paths = campaign_paths(OPTIONS.campaign)
-    given = stage_inputs(inputs, paths)
-    read = S.read_tests(given.files, cycle, warn)
-    identity = one_campaign(read[3], read[1])
-    model, other_model = analysis_model(model, identity)
-    folder = given.output(out, "gap", option=changed_options(
-        ("--no-fitted", not fitted), ("--model", other_model), ("--track", track is not None),
-        ("--params", params is not None)))
-    if track is None and "track" not in identity:
-        raise UsageError("the decoded tables name no track", hint="give --track (a config under configs/tracks)")
-    params_dir = params or (given.build / "params" if given.build else None)
-    if params_dir is None:
-        raise UsageError("the tables are not in a build folder's decoded/, so its params/ is unknown",
-                         hint="give --params DIR (the fitted parameters' folder)")
-    summary = S.run_gap(given.files, folder=folder, model=model, track=track or identity["track"],
-                        params_dir=params_dir, cycle=cycle, fitted=fitted, workers=workers, warn=warn,
-                        progress=progress, read=read)
+    summary = S.run(OPTIONS.campaign, inputs, out=out, model=model, cycle=cycle, fitted=fitted, params=params,
+                    track=track, workers=workers, warn=warn, progress=progress)
     emit(summary, _lines(summary, fitted))
 
 

@@ -6,8 +6,6 @@ import json
 import sys
 from dataclasses import dataclass
 
-from fmtvproc.stages.common import FileErrors as _FileErrors
-
 
 @dataclass
 class Options:
@@ -46,13 +44,6 @@ def warn(text: str) -> None:
         sys.stderr.write(json.dumps({"warning": text}) + "\n")
     else:
         sys.stderr.write(f"warning: {text}\n")
-
-
-class FileErrors(_FileErrors):
-    """``fmtvproc.stages.common.FileErrors`` with its warnings printed."""
-
-    def __init__(self) -> None:
-        super().__init__(warn)
 
 
 class Bars:

@@ -21,9 +21,9 @@ def report(
 ):
     """Write <build>/report/index.html (one self-contained page: every table beside the study's figures, every
     figure embedded, provenance) and summary.md (the same tables). Sections whose stage has not run say so."""
-    from fmtvproc.stages.report import run_report
+    from fmtvproc.stages import report as S
 
-    res = run_report(build, out=out, study_tables=study_tables, manifest=manifest, campaign=OPTIONS.campaign)
+    res = S.run(OPTIONS.campaign, build, out=out, study_tables=study_tables, manifest=manifest)
     lines = [f"report: {res.index} ({res.figures} figures, {res.artifacts} artifacts)", f"summary: {res.markdown}"]
     lines += [f"  {s.title}: {s.status}" for s in res.report.sections]
     lines += [f"  {m}" for m in res.summary["missing"]]

@@ -8,9 +8,7 @@ from typing import Annotated
 
 import typer
 
-from fmtvproc.cli.inputs import stage_inputs
 from fmtvproc.cli.output import OPTIONS, emit, warn
-from fmtvproc.paths import campaign_paths
 
 
 def shifts(
@@ -28,12 +26,7 @@ def shifts(
     request latency, skipped pairs, the order check, and whether the schedule depends on load."""
     from fmtvproc.stages import shifts as S
 
-    paths = campaign_paths(OPTIONS.campaign)
-    given = stage_inputs(inputs, paths)
-    folder = given.output(out, "params", option="--test" if test else None)
-    read = S.read_tests(given.files, tests=test, transmission=transmission, warn=warn)
-    stage = S.run_shifts(given.files, folder=folder, campaign=given.campaign(read.configs, read.used, folder),
-                         model=model, read=read)
+    stage = S.run(OPTIONS.campaign, inputs, out=out, tests=test, transmission=transmission, model=model, warn=warn)
     emit(S.summary(stage), _lines(stage))
 
 

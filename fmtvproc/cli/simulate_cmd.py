@@ -22,9 +22,9 @@ def simulate(
 ):
     """Simulate a model over a drive cycle (study §5): writes the 10 Hz trace and prints fuel, distance, mi/gal
     and how well the trace was followed (EPA ±2 mph within ±1 s, power-limited samples apart)."""
-    from fmtvproc.stages.simulate import run_simulate
+    from fmtvproc.stages import simulate as S
 
-    run = run_simulate(model, cycle, method, out=out, campaign=OPTIONS.campaign)
+    run = S.run(OPTIONS.campaign, model=model, cycle=cycle, method=method, out=out)
     summary, balance = run.summary, run.balance_j
     aside = " (not a step of make all, so beside the campaign's folder, not in it)" if run.aside else ""
     lines = [

@@ -8,17 +8,8 @@ from typing import Annotated
 
 import typer
 
-from fmtvproc.cli.inputs import (
-    CorrelatedOption,
-    FittedOption,
-    ParamsOption,
-    WorkersOption,
-    changed_options,
-    default_output,
-)
+from fmtvproc.cli.inputs import CorrelatedOption, FittedOption, ParamsOption, WorkersOption
 from fmtvproc.cli.output import OPTIONS, emit, progress, warn
-from fmtvproc.errors import UsageError
-from fmtvproc.paths import campaign_paths
 
 
 def variants(
@@ -39,22 +30,10 @@ def variants(
     """Run the study's transmission variants (study §7): optimize the schedules the study optimizes, then compare
     every variant on every cycle against the baseline (fuel, Δ, fuel-mass reduction, mi/gal gain) with a paired
     uncertainty band from the fitted parameters, and run the readings of the study's printed tables."""
-    from fmtvproc.stages.variants import run_variants
+    from fmtvproc.stages.variants import run
 
-    if workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
-    if draws is not None and draws < 0:
-        raise UsageError(f"--draws must be 0 or more, got {draws}", hint="give 0 to skip the band")
-    paths = campaign_paths(OPTIONS.campaign)
-    folder = default_output(out, paths.stage_dir("sim"), changed_options(
-        ("--study", study != "study_s7"), ("--cycle", bool(cycles)), ("--draws", draws is not None),
-        ("--no-fitted", not fitted), ("--params", params is not None), ("--no-correlated", not correlated),
-        ("--gap", gap is not None)))
-    # the gap folder of the same build as the parameters: never another campaign's
-    gap_dir = gap or (params.parent / "gap" if params else paths.stage_dir("gap"))
-    summary = run_variants(folder=folder, params_dir=params or paths.stage_dir("params"), gap_dir=gap_dir,
-                           study=study, cycles=cycles, draws=draws, fitted=fitted, correlated=correlated,
-                           workers=workers, warn=warn, progress=progress)
+    summary = run(OPTIONS.campaign, out=out, study=study, cycles=cycles, draws=draws, fitted=fitted, params=params,
+                  correlated=correlated, gap=gap, workers=workers, warn=warn, progress=progress)
     emit(summary, _lines(summary))
 
 

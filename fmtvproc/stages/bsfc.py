@@ -10,7 +10,8 @@ from pathlib import Path
 from fmtvproc import artifacts
 from fmtvproc import bsfc as B
 from fmtvproc.errors import FmtvprocError
-from fmtvproc.stages.common import FileErrors, Warn, ignore
+from fmtvproc.paths import campaign_paths
+from fmtvproc.stages.common import FileErrors, Warn, changed_options, ignore, stage_inputs
 
 
 @dataclass(frozen=True)
@@ -94,3 +95,21 @@ def summary(res: BsfcResult) -> dict:
             "meter_lag": res.filtered.meter_lag.summary(), "idle": idle.as_dict() if idle else None,
             "coefficients": res.fit.coefficients.to_dict(orient="records"),
             "artifacts": [str(res.written["bsfc_map"]), str(res.written["bsfc_fit"])]}
+
+
+def run(campaign: str | None = None, inputs: list[str] | None = None, *, out: Path | None = None,
+        meter_lag_s: float | None = None, torque_rate_max_pct_per_s: float = B.TORQUE_RATE_MAX_PCT_PER_S,
+        min_torque_pct: float = B.MIN_TORQUE_PCT, max_speed_kph: float = B.MAX_SPEED_KPH,
+        warn: Warn = ignore) -> BsfcResult:
+    """``fmtvproc bsfc``: the tables the ``inputs`` patterns name (default: the ``campaign``'s decoded tables)
+    into ``out`` (default: their build folder's params/, refused for some of its tables or other settings than
+    the pipeline's)."""
+    given = stage_inputs(inputs, campaign_paths(campaign))
+    folder = given.output(out, "params", option=changed_options(
+        ("--torque-rate-max", torque_rate_max_pct_per_s != B.TORQUE_RATE_MAX_PCT_PER_S),
+        ("--min-torque", min_torque_pct != B.MIN_TORQUE_PCT), ("--max-speed", max_speed_kph != B.MAX_SPEED_KPH),
+        ("--meter-lag", meter_lag_s is not None)))
+    read = read_tests(given.files, warn)
+    return run_bsfc(given.files, folder=folder, campaign=given.campaign(read[2], read[1], folder),
+                    meter_lag_s=meter_lag_s, torque_rate_max_pct_per_s=torque_rate_max_pct_per_s,
+                    min_torque_pct=min_torque_pct, max_speed_kph=max_speed_kph, warn=warn, read=read)

@@ -16,7 +16,8 @@ from fmtvproc.coastdown.fit import VehicleMass
 from fmtvproc.coastdown.run import RunInput
 from fmtvproc.config import load_coastdown_settings, load_track, load_vehicle
 from fmtvproc.errors import FmtvprocError, UsageError
-from fmtvproc.stages.common import Warn, ignore
+from fmtvproc.paths import campaign_paths
+from fmtvproc.stages.common import Warn, changed_options, ignore, inputs_of
 
 RUN_NAME = re.compile(r"^(?P<test>.+)_run(?P<run>\d+)$")
 TEST_DATE = re.compile(r"^(?P<m>\d\d)(?P<d>\d\d)(?P<y>\d\d)_")  # MMDDYY_NNNN, as in the study
@@ -161,3 +162,29 @@ def summary(res: S.CoastdownResult, written: dict) -> dict:
             "rejected": res.rejected,
             "check_mean_abs_delta_pct": float(np.nanmean(np.abs(chk["delta_pct"]))) if len(chk) else None,
             "artifacts": {k: str(v) for k, v in written.items()}}
+
+
+def run(campaign: str | None = None, inputs: list[str] | None = None, *, out: Path | None = None,
+        vehicle: str | None = None, track: str | None = None, settings: str = "j2263", use: str = S.CAMPAIGN,
+        figures: bool = True, calibration_data: list[str] | None = None,
+        warn: Warn = ignore) -> tuple[S.CoastdownResult, dict]:
+    """``fmtvproc coastdown``: the run files the ``inputs`` patterns name (default: the ``campaign``'s runs/) into
+    ``out`` (default: their build folder's params/, refused for some of its runs or other settings than the
+    pipeline's). Returns the result and the artifacts written (name -> path)."""
+    items = inputs or [str(campaign_paths(campaign).stage_dir("runs") / "*.parquet")]
+    files = []
+    for item in items:
+        found = sorted(glob.glob(item))
+        if not found and Path(item).is_file():
+            found = [item]
+        files.extend(Path(f) for f in found)
+    if not files:
+        raise UsageError("no coast-down run file found", hint="run fmtvproc decode on the campaign, or give run files")
+    given = inputs_of(files, "runs")
+    folder = given.output(out, "params", option=changed_options(
+        ("--vehicle", vehicle is not None), ("--track", track is not None), ("--settings", settings != "j2263"),
+        ("--use", use != S.CAMPAIGN), ("--calibration-data", calibration_data is not None)))
+    read = read_runs(files, warn)
+    return run_coastdown(files, folder=folder, campaign=given.campaign(read[3], read[1], folder), vehicle=vehicle,
+                         track=track, settings=settings, use=use, figures=figures, calibration_data=calibration_data,
+                         warn=warn, read=read)

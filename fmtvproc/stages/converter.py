@@ -15,7 +15,8 @@ from fmtvproc import converter as C
 from fmtvproc.config import load_engine, load_transmission, load_vehicle
 from fmtvproc.errors import FmtvprocError, InputDataError, NoResultError, UsageError
 from fmtvproc.fitted_io import read_road_load
-from fmtvproc.stages.common import FileErrors, Warn, ignore
+from fmtvproc.paths import campaign_paths
+from fmtvproc.stages.common import FileErrors, Warn, ignore, stage_inputs
 
 CURVE_UNITS = {"sr": "1", "tr": "1", "tr_se": "1", "config_tr": "1", "k_factor_rpm_per_sqrt_nm": "rpm/sqrt(N*m)",
                "k_factor_se_rpm_per_sqrt_nm": "rpm/sqrt(N*m)", "config_k_factor_rpm_per_sqrt_nm": "rpm/sqrt(N*m)"}
@@ -127,3 +128,16 @@ def summary(stage: ConverterStage) -> dict:
     r = stage.result
     return {"curve": r.curve.to_dict(orient="records"), "driveline": r.driveline.to_dict(orient="records"),
             **stage.meta, "artifacts": [str(stage.written["converter"]), str(stage.written["driveline"])]}
+
+
+def run(campaign: str | None = None, inputs: list[str] | None = None, *, out: Path | None = None,
+        tests: list[str] | None = None, roadload: Path | None = None, warn: Warn = ignore) -> ConverterStage:
+    """``fmtvproc converter``: the tables the ``inputs`` patterns name (default: the ``campaign``'s decoded
+    tables), through the road load ``roadload`` (default: the campaign's params/roadload.parquet), into ``out``
+    (default: their build folder's params/, refused for some of its tables or ``tests``)."""
+    paths = campaign_paths(campaign)
+    given = stage_inputs(inputs, paths)
+    folder = given.output(out, "params", option="--test" if tests else None)
+    read = read_tests(given.files, tests=tests, warn=warn)
+    return run_converter(given.files, roadload=roadload or paths.stage_dir("params") / "roadload.parquet",
+                         folder=folder, campaign=given.campaign(read.configs, read.used, folder), read=read)

@@ -4,8 +4,9 @@ the command parses its options and prints what these return."""
 
 from __future__ import annotations
 
+import glob
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -22,12 +23,7 @@ from fmtvproc.decode.weather import read_weather, test_window
 from fmtvproc.errors import InputDataError, UsageError
 from fmtvproc.paths import campaign_paths
 from fmtvproc.progress import Progress, counted
-
-Warn = Callable[[str], None]
-
-
-def _ignore(_message: str) -> None:
-    """The default ``warn``: a caller that wants the warnings passes its own (the CLI prints them)."""
+from fmtvproc.stages.common import Warn, ignore
 
 
 def runs_of(folder: Path, test_id: str) -> list[Path]:
@@ -65,7 +61,7 @@ def _report_reading(path: Path, report, warn: Warn, standard_frames: int = 0) ->
 
 
 def export_log(path: Path, db, build: Path, *, skip_bad: bool = False, untimed_period_s: float | None = None,
-               chunk_frames: int | None = None, bus: str | None = None, warn: Warn = _ignore) -> dict:
+               chunk_frames: int | None = None, bus: str | None = None, warn: Warn = ignore) -> dict:
     """Every message of the DBC found in one log to its own table (``fmtvproc.decode.export``), in memory bounded
     by the reader's chunk: each chunk's rows go to a spool file per message, then each table is written from its
     spool a row group at a time. The folder's tables of messages this log no longer has are removed, so none is
@@ -169,7 +165,7 @@ def _assumed_engine(meta: dict, engine: str) -> list[str]:
 
 def decode_campaign(manifest: str | Path | Manifest, *, out: str | Path | None = None, dbc: str | None = None,
                     tests: Iterable[str] | None = None, period_s: float = 0.1, skip_bad: bool = False,
-                    csv: bool = False, warn: Warn = _ignore, progress: Progress | None = None) -> list[dict]:
+                    csv: bool = False, warn: Warn = ignore, progress: Progress | None = None) -> list[dict]:
     """Decode a campaign's tests (all, or the ids in ``tests``) into ``out`` (default build/<campaign>):
     decoded/<id>.parquet and, for coast-downs, runs/<id>_runNN.parquet. Returns a summary row per test."""
     from fmtvproc.canlog.read import ReadReport
@@ -257,7 +253,7 @@ def _write_runs(res, build: Path, test, vehicle: str, track: str, sources, confi
 
 def decode_logs(paths: Iterable[str | Path], *, dbc: str, out: str | Path | None = None, period_s: float = 0.1,
                 skip_bad: bool = False, untimed_period_s: float | None = None, bus: str | None = None,
-                channels: str | None = None, engine_name: str | None = None, warn: Warn = _ignore,
+                channels: str | None = None, engine_name: str | None = None, warn: Warn = ignore,
                 progress: Progress | None = None) -> list[dict]:
     """Decode bare CAN logs into ``out`` (default build/files)/decoded/<log>.parquet, with the channel map
     ``channels`` (default the study truck's) and the engine ``engine_name`` for N·m where the log has no EC1 or
@@ -294,7 +290,7 @@ def decode_logs(paths: Iterable[str | Path], *, dbc: str, out: str | Path | None
 
 
 def export_logs(paths: Iterable[str | Path], *, dbc: str, out: str | Path | None = None, skip_bad: bool = False,
-                untimed_period_s: float | None = None, bus: str | None = None, warn: Warn = _ignore,
+                untimed_period_s: float | None = None, bus: str | None = None, warn: Warn = ignore,
                 progress: Progress | None = None) -> list[dict]:
     """Every message of the DBC in each log to its own table, ``out`` (default build/files)/signals/<log>/
     <message>.parquet (``export_log``). Returns a summary row per log."""
@@ -303,3 +299,51 @@ def export_logs(paths: Iterable[str | Path], *, dbc: str, out: str | Path | None
     build = Path(out) if out is not None else Path("build") / "files"
     return [export_log(path, db, build, skip_bad=skip_bad, untimed_period_s=untimed_period_s, bus=bus, warn=warn)
             for path in counted(paths, len(paths), "decode: files", progress)]
+
+
+def _expand(inputs: list[str]) -> list[Path]:
+    paths = []
+    for item in inputs:
+        matches = sorted(glob.glob(item))
+        if not matches:
+            raise UsageError(f"no file matches '{item}'", hint="check the path or the glob")
+        paths.extend(Path(m) for m in matches)
+    return paths
+
+
+def run(campaign: str | None = None, inputs: list[str] | None = None, *, dbc: str | None = None,
+        out: str | Path | None = None, csv: bool = False, skip_bad: bool = False, tests: list[str] | None = None,
+        period_s: float = 0.1, untimed_period_s: float | None = None, all_signals: bool = False,
+        channels: str | None = None, bus: str | None = None, engine_name: str | None = None, warn: Warn = ignore,
+        progress: Progress | None = None) -> dict:
+    """``fmtvproc decode``: a campaign (``inputs`` a manifest or its folder, default the ``campaign``'s manifest,
+    :func:`decode_campaign`) or CAN log files with ``dbc`` (:func:`decode_logs`; every message to its own table
+    with ``all_signals``, :func:`export_logs`). Returns ``{"decoded": [...]}`` or ``{"exported": [...]}``."""
+    if not 0.001 <= period_s <= 10.0:
+        raise UsageError(f"--period-s {period_s} is out of range", hint="use a period between 0.001 and 10 s")
+    if untimed_period_s is not None and not 1e-6 <= untimed_period_s <= 10.0:
+        raise UsageError(f"--untimed-period-s {untimed_period_s} is out of range",
+                         hint="give the frames' period in seconds, between 1e-6 and 10")
+    paths = _expand(inputs) if inputs else [campaign_paths(campaign).manifest]
+    manifest_paths = [p for p in paths if p.is_dir() or p.suffix == ".toml"]
+    if manifest_paths and len(paths) > 1:
+        raise UsageError("give one manifest, or CAN log files, not both")
+    if manifest_paths:
+        for option, value, hint in (
+                ("--engine", engine_name, "a campaign's engine is its vehicle config's"),
+                ("--channels", channels, "a campaign names its channel map in the manifest: channels = \"NAME\" in "
+                                         "[campaign]"),
+                ("--bus", bus, "a campaign names its tests' bus in the manifest: bus = \"LABEL\" in [campaign] or "
+                               "in a [[test]] table")):
+            if value is not None:
+                raise UsageError(f"{option} is for CAN log files", hint=hint)
+        return {"decoded": decode_campaign(manifest_paths[0], out=out, dbc=dbc, tests=tests, period_s=period_s,
+                                           skip_bad=skip_bad, csv=csv, warn=warn, progress=progress)}
+    if dbc is None:
+        raise UsageError("CAN log files need --dbc", hint="e.g. --dbc fmtv_j1939, or give a manifest.toml")
+    if all_signals:
+        return {"exported": export_logs(paths, dbc=dbc, out=out, skip_bad=skip_bad, untimed_period_s=untimed_period_s,
+                                        bus=bus, warn=warn, progress=progress)}
+    return {"decoded": decode_logs(paths, dbc=dbc, out=out, period_s=period_s, skip_bad=skip_bad,
+                                   untimed_period_s=untimed_period_s, bus=bus, channels=channels,
+                                   engine_name=engine_name, warn=warn, progress=progress)}

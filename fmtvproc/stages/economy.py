@@ -11,7 +11,8 @@ from fmtvproc import artifacts
 from fmtvproc.config import load_fuel
 from fmtvproc.economy import campaign_economy, economy_of_test
 from fmtvproc.errors import FmtvprocError
-from fmtvproc.stages.common import FileErrors, Warn, ignore
+from fmtvproc.paths import campaign_paths
+from fmtvproc.stages.common import FileErrors, Warn, ignore, stage_inputs
 
 
 @dataclass(frozen=True)
@@ -71,3 +72,14 @@ def summary(res: EconomyResult) -> dict:
     """What ``fmtvproc --json economy`` prints."""
     return {"tests": res.table.to_dict(orient="records"), **res.summary,
             "artifact": str(res.written["fuel_economy"]), "figure": str(res.written["figure"])}
+
+
+def run(campaign: str | None = None, inputs: list[str] | None = None, *, out: Path | None = None, fuel: str = "df2",
+        warn: Warn = ignore) -> EconomyResult:
+    """``fmtvproc economy``: the tables the ``inputs`` patterns name (default: the ``campaign``'s decoded tables)
+    into ``out`` (default: their build folder's params/, refused for some of its tables)."""
+    given = stage_inputs(inputs, campaign_paths(campaign))
+    folder = given.output(out, "params")
+    read = read_tests(given.files, fuel, warn)
+    return run_economy(given.files, folder=folder, campaign=given.campaign(read.configs, read.used, folder),
+                       fuel=fuel, read=read)

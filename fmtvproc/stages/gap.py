@@ -14,11 +14,21 @@ from fmtvproc import artifacts, plots
 from fmtvproc import gap as G
 from fmtvproc.atomic import atomic_write
 from fmtvproc.config import load_cycle, load_track
-from fmtvproc.errors import FmtvprocError, InputDataError, NoResultError
+from fmtvproc.errors import FmtvprocError, InputDataError, NoResultError, UsageError
+from fmtvproc.paths import campaign_paths
 from fmtvproc.progress import Progress
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.model import load_sim_model
-from fmtvproc.stages.common import FileErrors, Warn, fitted_inputs, ignore
+from fmtvproc.stages.common import (
+    FileErrors,
+    Warn,
+    analysis_model,
+    changed_options,
+    fitted_inputs,
+    ignore,
+    one_campaign,
+    stage_inputs,
+)
 
 
 def _effect_toml(a: G.Accepted, track_path: Path | None, model_p) -> list[str]:
@@ -195,3 +205,29 @@ def run_gap(files: list[Path], *, folder: Path, model: str, track: str, params_d
     if any(math.isnan(v) for c in before.values() for v in c.values() if isinstance(v, float)):
         warn("some gap figures are missing (a channel the measure needs is absent)")
     return summary
+
+
+def run(campaign: str | None = None, inputs: list[str] | None = None, *, out: Path | None = None,
+        model: str | None = None, cycle: str | None = None, fitted: bool = True, params: Path | None = None,
+        track: str | None = None, workers: int = 2, warn: Warn = ignore, progress: Progress | None = None) -> dict:
+    """``fmtvproc gap``: the tables the ``inputs`` patterns name (default: the ``campaign``'s decoded tables)
+    against ``model`` (default: the campaign's analysis model), on the fitted parameters in ``params`` (default:
+    the tables' build folder's params/), into ``out`` (default: their build folder's gap/, refused for some of its
+    tables or other settings than the pipeline's). Returns the summary the command prints."""
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
+    given = stage_inputs(inputs, campaign_paths(campaign))
+    read = read_tests(given.files, cycle, warn)
+    identity = one_campaign(read[3], read[1])
+    model, other_model = analysis_model(model, identity)
+    folder = given.output(out, "gap", option=changed_options(
+        ("--no-fitted", not fitted), ("--model", other_model), ("--track", track is not None),
+        ("--params", params is not None)))
+    if track is None and "track" not in identity:
+        raise UsageError("the decoded tables name no track", hint="give --track (a config under configs/tracks)")
+    params_dir = params or (given.build / "params" if given.build else None)
+    if params_dir is None:
+        raise UsageError("the tables are not in a build folder's decoded/, so its params/ is unknown",
+                         hint="give --params DIR (the fitted parameters' folder)")
+    return run_gap(given.files, folder=folder, model=model, track=track or identity["track"], params_dir=params_dir,
+                   cycle=cycle, fitted=fitted, workers=workers, warn=warn, progress=progress, read=read)

@@ -239,3 +239,9 @@ def run_report(build: Path | None = None, *, out: Path | None = None, study_tabl
                "artifacts": len(infos), **info}
     return ReportResult(report=rep, summary=summary, index=index, markdown=md, figures=len(figures),
                         artifacts=len(infos))
+
+
+def run(campaign: str | None = None, build: Path | None = None, *, out: Path | None = None,
+        study_tables: str = "study_tables", manifest: Path | None = None) -> ReportResult:
+    """``fmtvproc report``: :func:`run_report` of the ``campaign``'s build folder, or of ``build``."""
+    return run_report(build, out=out, study_tables=study_tables, manifest=manifest, campaign=campaign)

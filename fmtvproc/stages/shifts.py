@@ -13,8 +13,9 @@ import pandas as pd
 from fmtvproc import artifacts
 from fmtvproc.config import load_transmission, load_vehicle
 from fmtvproc.errors import FmtvprocError, NoResultError, UsageError
+from fmtvproc.paths import campaign_paths
 from fmtvproc.shifts import ShiftAnalysis, analyse, gear_agreement, request_events, schedule_arrays
-from fmtvproc.stages.common import FileErrors, Warn, analysis_model, ignore, one_campaign
+from fmtvproc.stages.common import FileErrors, Warn, analysis_model, ignore, one_campaign, stage_inputs
 
 UNITS = {"slope_tq_kph_per_pct": "km/h/%", "slope_app_kph_per_pct": "km/h/%"}
 #: the test the measured and simulated gears are compared on (study Figure 29), else the first test
@@ -138,3 +139,15 @@ def summary(stage: ShiftsStage) -> dict:
             "skipped": list(result.skipped), "order_problems": list(result.order_problems),
             "speed_based": result.speed_based, "timing": tm.as_dict() if tm else None,
             "gear_agreement": stage.gear_agreement, "artifact": str(stage.written["shift_schedule"])}
+
+
+def run(campaign: str | None = None, inputs: list[str] | None = None, *, out: Path | None = None,
+        tests: list[str] | None = None, transmission: str | None = None, model: str | None = None,
+        warn: Warn = ignore) -> ShiftsStage:
+    """``fmtvproc shifts``: the tables the ``inputs`` patterns name (default: the ``campaign``'s decoded tables)
+    into ``out`` (default: their build folder's params/, refused for some of its tables or ``tests``)."""
+    given = stage_inputs(inputs, campaign_paths(campaign))
+    folder = given.output(out, "params", option="--test" if tests else None)
+    read = read_tests(given.files, tests=tests, transmission=transmission, warn=warn)
+    return run_shifts(given.files, folder=folder, campaign=given.campaign(read.configs, read.used, folder),
+                      model=model, read=read)

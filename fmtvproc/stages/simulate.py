@@ -75,3 +75,9 @@ def run_simulate(model: str = "fmtv_allison_baseline", cycle: str = "ftp72", met
                           meta={"summary": summary})
     summary.update({"model": sim_model.name, "cycle": drive_cycle.name, "method": method, "trace": str(out)})
     return SimulateRun(summary=summary, balance_j=balance, trace=out, aside=aside)
+
+
+def run(campaign: str | None = None, *, model: str = "fmtv_allison_baseline", cycle: str = "ftp72",
+        method: str = "dynamic", out: Path | None = None) -> SimulateRun:
+    """``fmtvproc simulate``: :func:`run_simulate` for the ``campaign`` (where make all writes its traces)."""
+    return run_simulate(model, cycle, method, out=out, campaign=campaign)

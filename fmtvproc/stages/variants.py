@@ -12,11 +12,13 @@ import numpy as np
 from fmtvproc import artifacts, plots
 from fmtvproc import variants as V
 from fmtvproc.config import load_cycle, load_shift_schedule, load_transmission, load_variant_study
+from fmtvproc.errors import UsageError
 from fmtvproc.optimize import OptimizerSettings
+from fmtvproc.paths import campaign_paths
 from fmtvproc.progress import Progress
 from fmtvproc.sim import assumptions as A
 from fmtvproc.sim.model import load_sim_model
-from fmtvproc.stages.common import Warn, correlated_inputs, fitted_inputs, ignore
+from fmtvproc.stages.common import Warn, changed_options, correlated_inputs, default_output, fitted_inputs, ignore
 
 #: [km/h] speeds of the road-load / wheel-power figure (study Figures 45/46 run to about 100 km/h)
 POWER_SPEEDS_KPH = np.arange(0.0, 100.5, 1.0)
@@ -122,3 +124,27 @@ def run_variants(*, folder: Path, params_dir: Path, gap_dir: Path, study: str = 
                "optimize_cycle": cfg.optimize_cycle, "model": V.model_words(fitted, effects, converter),
                "folder": str(folder)}
     return summary
+
+
+def run(campaign: str | None = None, *, out: Path | None = None, study: str = "study_s7",
+        cycles: Iterable[str] | None = None, draws: int | None = None, fitted: bool = True,
+        params: Path | None = None, correlated: bool = True, gap: Path | None = None, workers: int = 2,
+        warn: Warn = ignore, progress: Progress | None = None) -> dict:
+    """``fmtvproc variants``: the ``campaign``'s variant study on its fitted parameters (``params``, default its
+    params/) and the gap's accepted effects (``gap``, default the gap/ beside the parameters), into ``out``
+    (default: the campaign's sim/, refused for other settings than the pipeline's). Returns the summary the
+    command prints."""
+    if workers < 1:
+        raise UsageError(f"--workers must be at least 1, got {workers}", hint="give 1 or 2")
+    if draws is not None and draws < 0:
+        raise UsageError(f"--draws must be 0 or more, got {draws}", hint="give 0 to skip the band")
+    paths = campaign_paths(campaign)
+    folder = default_output(out, paths.stage_dir("sim"), changed_options(
+        ("--study", study != "study_s7"), ("--cycle", bool(cycles)), ("--draws", draws is not None),
+        ("--no-fitted", not fitted), ("--params", params is not None), ("--no-correlated", not correlated),
+        ("--gap", gap is not None)))
+    # the gap folder of the same build as the parameters: never another campaign's
+    gap_dir = gap or (params.parent / "gap" if params else paths.stage_dir("gap"))
+    return run_variants(folder=folder, params_dir=params or paths.stage_dir("params"), gap_dir=gap_dir, study=study,
+                        cycles=cycles, draws=draws, fitted=fitted, correlated=correlated, workers=workers, warn=warn,
+                        progress=progress)
