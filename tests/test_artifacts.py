@@ -117,3 +117,25 @@ def test_csv_with_the_same_header_is_accepted(tmp_path):
     art = artifacts.read_table(path, required=["time_s", "vehicle_speed_kph"])
     assert art.units["engine_speed_rpm"] == "rpm" and len(art.table) == 50
     assert json.loads(json.dumps(art.sources))[0]["file"] == "run.csv"
+
+
+def test_the_toml_writer_round_trips_a_config_with_sourced_values():
+    """``fmtvproc.toml_out`` (the gap's model configs, the emulator's manifests): what tomllib reads back is what
+    was written; a sourced value ``{value, source}`` stays an inline table on its key's line; without
+    ``inline_key`` the emulator's files come out as before (nested tables)."""
+    import tomllib
+
+    from fmtvproc.toml_out import dumps
+
+    data = {"name": "m", "n": 3, "x": 0.1, "flags": [1.5, -1.0], "ok": True,
+            "driver": {"kp": {"value": 40.0, "source": 'study §6.3 "PID"'}, "lookahead_s": 0.5},
+            "effects": {"cutoff": {"enabled": {"value": True, "source": "§5.1"}},
+                        "accessory": {"source": "gap", "power_kw": 3.518}},
+            "test": [{"id": "a", "kind": "coastdown"}, {"id": "b", "kind": "drive_cycle"}]}
+    text = dumps(data, "a header\nof two lines", inline_key="value")
+    assert tomllib.loads(text) == data
+    assert text.startswith("# a header\n# of two lines\n")
+    assert 'kp = { value = 40.0, source = "study §6.3 \\"PID\\"" }' in text
+    assert "[driver.kp]" not in text and "[effects.cutoff]" in text
+    plain = dumps(data)
+    assert tomllib.loads(plain) == data and "[driver.kp]" in plain

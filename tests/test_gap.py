@@ -128,6 +128,33 @@ def test_gap_artifacts_and_the_new_model_config(sample_gap, check_artifact):
     assert (out / "cumulative_fuel.png").is_file()
 
 
+def test_the_new_model_config_is_the_original_with_the_accepted_effects(sample_gap):
+    """The gap's model config is written as TOML from the analysis model's own (issue 20: it was edited as text
+    with regular expressions): parsed, it is the original, every value with its source, renamed, with an
+    ``[effects.<name>]`` table per accepted effect at the accepted value (to the 4 digits written); the climb
+    goes to a track config beside it, the original track's but for its curves' slope."""
+    from fmtvproc.config.registry import resolve
+
+    out, summary = sample_gap
+    written = tomllib.loads(Path(summary["model_config"]).read_text(encoding="utf-8"))
+    original = tomllib.loads(resolve("models", "fmtv_allison_baseline").read_text(encoding="utf-8"))
+    accepted = {a["effect"]: a["params"] for a in summary["accepted"]}
+    assert written["name"] == "fmtv_allison_baseline_gap"
+    assert {k: v for k, v in written.items() if k not in ("name", "effects")} == \
+        {k: v for k, v in original.items() if k not in ("name", "effects")}
+    assert {k: v for k, v in written["effects"].items() if k not in accepted} == \
+        {k: v for k, v in original.get("effects", {}).items() if k not in accepted}
+    assert set(accepted) <= set(written["effects"]) and "accessory" in accepted
+    assert written["effects"]["accessory"]["power_kw"] == pytest.approx(accepted["accessory"]["power_kw"], rel=1e-3)
+    assert written["effects"]["accessory"]["source"].startswith("fmtvproc gap: accepted in round")
+    track = tomllib.loads((out / written["effects"]["grade"]["track"]).read_text(encoding="utf-8"))
+    apg = tomllib.loads(resolve("tracks", "apg_oval").read_text(encoding="utf-8"))
+    assert track["layout"]["curve_slope_run_per_rise"] == pytest.approx(1.0 / accepted["grade"]["curve_grade"],
+                                                                       abs=0.05)
+    track["layout"]["curve_slope_run_per_rise"] = apg["layout"]["curve_slope_run_per_rise"]
+    assert {**track, "name": "apg_oval"} == apg
+
+
 def test_gap_refuses_what_it_cannot_use(tmp_path, capsys):
     assert run(["gap", str(tmp_path / "none*.parquet"), "--no-fitted", "--out", str(tmp_path)]) == 2
     assert "no decoded table found" in capsys.readouterr().err

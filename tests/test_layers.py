@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "fmtvproc"
 LAYERS = (
     ("base", ("__init__", "errors", "constants", "units", "progress", "lag", "atomic")),
     ("config", ("config",)),
-    ("io", ("artifacts", "paths", "canlog", "j1939")),
+    ("io", ("artifacts", "paths", "canlog", "j1939", "toml_out")),
     ("decode", ("decode",)),
     ("sim", ("sim", "fdr", "cycle_alignment")),
     ("estimators and studies", ("fitted_io", "coastdown", "bsfc", "shifts", "economy", "converter", "optimize",

@@ -5,12 +5,12 @@ and the truck disagree, the missing effects that explain it, the model with them
 from __future__ import annotations
 
 import math
-import re
+import tomllib
 from pathlib import Path
 
 import pandas as pd
 
-from fmtvproc import artifacts, plots
+from fmtvproc import artifacts, plots, toml_out
 from fmtvproc import gap as G
 from fmtvproc.atomic import atomic_write
 from fmtvproc.config import load_cycle, load_track
@@ -31,61 +31,69 @@ from fmtvproc.stages.common import (
 )
 
 
-def _effect_toml(a: G.Accepted, track_path: Path | None, model_p) -> list[str]:
+def _sig(x: float, digits: int) -> float:
+    return float(f"{x:.{digits}g}")
+
+
+def _effect_table(a: G.Accepted, track_path: Path | None, model_p) -> dict:
+    """The ``[effects.<name>]`` table of an accepted effect, with where it comes from."""
     p = a.params
-    lines = ["", f"[effects.{a.name}]", f'source = "fmtvproc gap: accepted in round {a.round}, win rate '
-             f'{a.win_rate:.2f}, its measure shrinks {a.shrink_pct:.0f} %"']
-    if a.name == "grade":
-        lines += [f'track = "{track_path.name}"  # beside this file',
-                  "start_lap_distance_m = 0.0  # gap sets each test's own"]
+    out: dict = {"source": f"fmtvproc gap: accepted in round {a.round}, win rate {a.win_rate:.2f}, its measure "
+                           f"shrinks {a.shrink_pct:.0f} %"}
+    if a.name == "grade":  # the track beside this file; the gap sets each test's own start on the lap
+        out |= {"track": track_path.name, "start_lap_distance_m": 0.0}
     elif a.name == "head_wind":
-        lines.append(f"speed_kph = {p['speed_kph']:.4g}")
+        out["speed_kph"] = _sig(p["speed_kph"], 4)
     elif a.name == "accessory":
-        lines.append(f"power_kw = {p['power_kw']:.4g}")
+        out["power_kw"] = _sig(p["power_kw"], 4)
     elif a.name == "payload":
-        lines.append(f"mass_kg = {p['mass_kg']:.5g}")
+        out["mass_kg"] = _sig(p["mass_kg"], 5)
     elif a.name == "rr_warmup":
-        lines += [f"amplitude = {p['amplitude']:.4g}", f"distance_constant_m = {p['distance_constant_m']:.5g}"]
+        out |= {"amplitude": _sig(p["amplitude"], 4), "distance_constant_m": _sig(p["distance_constant_m"], 5)}
     elif a.name == "speed_limiter":
-        lines.append(f"limit_kph = {p['limit_kph']:.4g}")
+        out["limit_kph"] = _sig(p["limit_kph"], 4)
     elif a.name == "fuel_meter_lag":
-        lines.append(f"time_constant_s = {p['time_constant_s']:.4g}")
+        out["time_constant_s"] = _sig(p["time_constant_s"], 4)
     elif a.name == "overrun_fuel_cutoff":
         if math.isfinite(p["min_rpm"]):
-            lines += ["enabled = true", f"min_rpm = {p['min_rpm']:.5g}", f"delay_s = {p['delay_s']:.3g}"]
+            out |= {"enabled": True, "min_rpm": _sig(p["min_rpm"], 5), "delay_s": _sig(p["delay_s"], 3)}
         else:
-            lines.append("enabled = false")
-        lines.append(f"overrun_kgph = {p['overrun_kgph']:.4g}")
-    elif a.name == "tc_lockup":
-        speeds = E.lockup_at(model_p, p["lockup_kph"]).lockup_kph  # 0: always locked, negative: never
-        lines.append("lockup_kph = [" + ", ".join(f"{v:.4g}" if math.isfinite(v) else "-1" for v in speeds) + "]")
-    elif a.name == "shift_inertia":
-        lines.append(f"share = {1.0 - p['dissipated']:.4g}  # the kinematic solver's; the dynamic solver keeps 1")
-    return lines
+            out["enabled"] = False
+        out["overrun_kgph"] = _sig(p["overrun_kgph"], 4)
+    elif a.name == "tc_lockup":  # 0: always locked, -1: never
+        speeds = E.lockup_at(model_p, p["lockup_kph"]).lockup_kph
+        out["lockup_kph"] = [_sig(v, 4) if math.isfinite(v) else -1.0 for v in speeds]
+    elif a.name == "shift_inertia":  # the kinematic solver's share; the dynamic solver keeps 1
+        out["share"] = _sig(1.0 - p["dissipated"], 4)
+    return out
 
 
 def _write_model(model, accepted: list, track, folder: Path, model_p) -> Path:
-    """A new model config: the analysis model's text with the accepted effects added (never an edit of it)."""
-    text = model.path.read_text()
+    """A new model config: the analysis model's with the accepted effects added, an effect it already sets
+    replaced by what the gap found (never an edit of it); with an accepted grade, a track config beside it with
+    the climb the gap found. Both are the originals' TOML, parsed and written again (their values keep their
+    sources; the comments of the original files are not carried)."""
     name = f"{model.name}_gap"
-    text = text.replace(f'name = "{model.name}"', f'name = "{name}"', 1)
+    data = tomllib.loads(model.path.read_text(encoding="utf-8"))
+    data["name"] = name
     track_path = None
     grade = next((a for a in accepted if a.name == "grade"), None)
     if grade is not None:
         track_path = folder / f"{track.name}_gap.toml"
-        ttext = track.path.read_text()
-        run = 1.0 / grade.params["curve_grade"]
-        ttext = re.sub(r"^curve_slope_run_per_rise\s*=.*$", f"curve_slope_run_per_rise = {run:.1f}", ttext,
-                       count=1, flags=re.M)
-        ttext = ttext.replace(f'name = "{track.name}"', f'name = "{track.name}_gap"', 1)
+        tdata = tomllib.loads(track.path.read_text(encoding="utf-8"))
+        tdata["name"] = f"{track.name}_gap"
+        tdata.setdefault("layout", {})["curve_slope_run_per_rise"] = round(1.0 / grade.params["curve_grade"], 1)
+        ttext = toml_out.dumps(tdata, f"{track.path.name} with the climb of its curves that fmtvproc gap found "
+                                      f"(accepted in round {grade.round})", inline_key="value")
         atomic_write(track_path, lambda fh: fh.write(ttext.encode()), make_parents=True)
-    for a in accepted:  # an effect the model already sets is replaced by what the gap found
-        text = re.sub(rf"^\[effects\.{a.name}\]\n(?:(?!\[).*\n?)*", "", text, flags=re.M)
-    lines = [text.rstrip("\n"), "", "# --- effects accepted by fmtvproc gap (on the campaign's fitted parameters) ---"]
+    effects = data.setdefault("effects", {})
     for a in accepted:
-        lines += _effect_toml(a, track_path, model_p)
+        effects.pop(a.name, None)
+        effects[a.name] = _effect_table(a, track_path, model_p)
+    text = toml_out.dumps(data, f"{model.path.name} with the effects fmtvproc gap accepted (on the campaign's "
+                                f"fitted parameters)", inline_key="value")
     path = folder / f"{name}.toml"
-    atomic_write(path, lambda fh: fh.write(("\n".join(lines) + "\n").encode()), make_parents=True)
+    atomic_write(path, lambda fh: fh.write(text.encode()), make_parents=True)
     return path
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from fmtvproc.atomic import atomic_write
 from fmtvproc.synth import campaign as C
 from fmtvproc.synth.campaign import campaign_summary
-from fmtvproc.synth.toml_out import dumps
+from fmtvproc.toml_out import dumps
 
 SUFFIX = {"blf": ".blf", "asc": ".asc", "asc.gz": ".asc.gz", "log": ".log", "log.gz": ".log.gz", "txt": ".txt",
           "txt.gz": ".txt.gz", "trc": ".trc", "trc.gz": ".trc.gz"}

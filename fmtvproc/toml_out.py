@@ -1,4 +1,6 @@
-"""A small deterministic TOML writer for the manifest and truth files (tables, arrays, scalars, dates)."""
+"""A small deterministic TOML writer (tables, arrays, scalars, dates): the emulator's manifest and truth files, and
+the configs the gap stage writes (a config's sourced value, ``{ value = ..., source = "..." }``, as an inline
+table)."""
 
 from __future__ import annotations
 
@@ -28,21 +30,34 @@ def _value(v) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
+def _inline(d: dict) -> str:
+    return "{ " + ", ".join(f"{_quoted(k)} = {_value(v)}" for k, v in d.items()) + " }"
+
+
+def _is_inline(v, inline_key: str | None) -> bool:
+    return isinstance(v, dict) and inline_key is not None and inline_key in v \
+        and not any(isinstance(x, dict) for x in v.values())
+
+
 def _quoted(key: str) -> str:
     return key if key.replace("_", "").replace("-", "").isalnum() else f'"{key}"'
 
 
-def dumps(data: dict, comment: str = "") -> str:
-    """TOML text of a nested dict; lists of dicts become arrays of tables."""
+def dumps(data: dict, comment: str = "", inline_key: str | None = None) -> str:
+    """TOML text of a nested dict; lists of dicts become arrays of tables, and with ``inline_key`` a dict holding
+    that key (and no table) an inline table."""
     lines = [f"# {line}" for line in comment.splitlines()]
 
     def table(prefix: str, d: dict):
-        scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and not _is_table_list(v)}
+        scalars = {k: v for k, v in d.items()
+                   if _is_inline(v, inline_key) or not isinstance(v, dict) and not _is_table_list(v)}
         if prefix and scalars:
             lines.append(f"\n[{prefix}]")
         for k, v in scalars.items():
-            lines.append(f"{_quoted(k)} = {_value(v)}")
+            lines.append(f"{_quoted(k)} = {_inline(v) if isinstance(v, dict) else _value(v)}")
         for k, v in d.items():
+            if k in scalars:
+                continue
             if isinstance(v, dict):
                 table(f"{prefix}.{_quoted(k)}" if prefix else _quoted(k), v)
             elif _is_table_list(v):
