@@ -841,6 +841,23 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
     return intervals
 
 
+def _widen(mine: dict, got: dict) -> None:
+    """``mine``'s stated intervals (parameter -> [lo, hi]) widened to the union with ``got``'s."""
+    for key, (lo, hi) in got.items():
+        if key in mine:
+            mine[key] = [min(mine[key][0], lo), max(mine[key][1], hi)]
+
+
+def _outside_row(rnd: int, group: list, ch: J.JointChoice, k: int | None, outside: int) -> dict:
+    """The candidates row of the shape outside the library (a torque growing with the engine speed squared):
+    its size at 2000 rpm where the joint choice took it (member ``k``), never accepted."""
+    return _blank_row(rnd, "engine_speed_loss", group[0].candidate.measure,
+                      params={"nm_at_2000_rpm": math.nan if k is None else float(ch.slopes[k] * ENGINE_SPEED_LOSS_NM)},
+                      slope=math.nan if k is None else float(ch.slopes[k]),
+                      z=math.nan if k is None else float(ch.z[k]), win_rate=float(ch.inclusion[outside]),
+                      joint_holdout_gain=ch.holdout_gain)
+
+
 def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSettings, rpm_by_key: np.ndarray,
                  nuisance_by_key: np.ndarray | None = None, torque_by_key: np.ndarray | None = None,
                  mass_kg: float = 0.0):
@@ -902,25 +919,14 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
     # stated: the union with its own fit's (with the model-form term), where its members hold as the chosen do
     for i, t in J.rivals(ch, groups, settings.joint_penalty):
         alt = J.fitted(sens, r, block, t, settings.hac_lags)
-        if not all(abs(z) >= settings.z_min and allowed(c, b) for c, b, z in zip(t, alt.slopes, alt.z, strict=True)):
-            continue
-        alt_iv = _model_form_intervals(alt, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
-                                       groups=groups)
-        new = next(c for c in t if c not in ch.members)
-        got = _stated_slopes(col_sc[new], alt_iv[t.index(new)])
-        mine = stated[ch.members[i]]
-        for key, (lo, hi) in got.items():
-            if key in mine:
-                mine[key] = [min(mine[key][0], lo), max(mine[key][1], hi)]
+        if all(abs(z) >= settings.z_min and allowed(c, b) for c, b, z in zip(t, alt.slopes, alt.z, strict=True)):
+            alt_iv = _model_form_intervals(alt, sens, r, block, nuis, group, keys, torque_by_key, mass_kg, settings,
+                                           groups=groups)
+            new = next(c for c in t if c not in ch.members)
+            _widen(stated[ch.members[i]], _stated_slopes(col_sc[new], alt_iv[t.index(new)]))
     members = {c: i for i, c in enumerate(ch.members)}
     if outside is not None:
-        k = members.get(outside)
-        rows.append(_blank_row(rnd, "engine_speed_loss", group[0].candidate.measure,
-                               params={"nm_at_2000_rpm": math.nan if k is None
-                                       else float(ch.slopes[k] * ENGINE_SPEED_LOSS_NM)},
-                               slope=math.nan if k is None else float(ch.slopes[k]),
-                               z=math.nan if k is None else float(ch.z[k]), win_rate=float(ch.inclusion[outside]),
-                               joint_holdout_gain=ch.holdout_gain))
+        rows.append(_outside_row(rnd, group, ch, members.get(outside), outside))
         members.pop(outside, None)
     order = sorted(members, key=lambda c: -abs(ch.z[members[c]]))  # the strongest member first
     ok = bool(members) and ch.holdout_gain >= settings.holdout_floor and \

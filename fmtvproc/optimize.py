@@ -231,6 +231,63 @@ def _choose(point: ShiftPoint, speeds: np.ndarray, fuels: np.ndarray, current: f
     return int(near[np.argmin(np.abs(speeds[near] - current))])
 
 
+def _sweep(current: Schedule, points: list, fuels_of: Callable, p, settings: OptimizerSettings
+           ) -> tuple[dict, dict]:
+    """One pass's sweep: every point over the speeds its bounds allow on a coarse grid, then refined to the
+    finest step around its best; (bounds per point, fuel per point and speed) with the others at ``current``."""
+    cands: dict[ShiftPoint, np.ndarray] = {}
+    bounds = {}
+    for pt in points:
+        lo, hi = point_bounds(pt, current, p, settings)
+        bounds[pt] = (lo, hi)
+        cands[pt] = _grid(lo, hi, current.speed(pt), settings) if hi >= lo else np.array([current.speed(pt)])
+    evaluated: dict[ShiftPoint, dict[float, float]] = {pt: {} for pt in points}
+    _run_batch(fuels_of, current, cands, evaluated)
+    refine = {}
+    for pt in points:
+        speeds = np.array(sorted(evaluated[pt]))
+        fuels = np.array([evaluated[pt][v] for v in speeds])
+        if speeds.size < 2 or not np.isfinite(fuels).any():
+            continue
+        step = float(np.min(np.diff(speeds)))
+        if step > settings.step_kph * 1.5:
+            b = speeds[_choose(pt, speeds, fuels, current.speed(pt), settings)]
+            lo, hi = bounds[pt]
+            fine = np.arange(b - step, b + step + 1e-9, settings.step_kph)
+            refine[pt] = np.unique(np.clip(np.round(fine[(fine >= lo) & (fine <= hi)], 4), lo, hi))
+    _run_batch(fuels_of, current, refine, evaluated)
+    return bounds, evaluated
+
+
+def _replace(current: Schedule, fuel_cur: float, new: dict, gains: dict, fuels_of: Callable, p,
+             settings: OptimizerSettings) -> tuple[Schedule, float, str]:
+    """The pass's new schedule and its fuel, and how it was made: the study replaces every point at once (where
+    that breaks the order, the largest gains first); where that saves no fuel, the moves are added one at a
+    time."""
+    candidate = current.with_speeds(new)
+    if not _ordered(candidate, p, settings):
+        candidate = current
+        for pt in sorted(gains, key=gains.get, reverse=True):
+            lo, hi = point_bounds(pt, candidate, p, settings)
+            if lo <= new[pt] <= hi:
+                candidate = candidate.with_speeds({pt: new[pt]})
+    fuel_new = fuels_of([candidate])[0]
+    if fuel_new < fuel_cur:
+        return candidate, fuel_new, "all"
+    # the moves interact (the study's gear independence fails): add them one at a time, largest gain first, each
+    # kept only if the schedule it makes saves fuel and stays drivable (one run per move)
+    candidate, fuel_new, kept = current, fuel_cur, []
+    for pt in sorted((q for q in gains if gains[q] > 0), key=gains.get, reverse=True):
+        trial = candidate.with_speeds({pt: new[pt]})
+        if not _ordered(trial, p, settings):
+            continue
+        f = fuels_of([trial])[0]
+        if f < fuel_new:
+            candidate, fuel_new = trial, f
+            kept.append(pt.label)
+    return candidate, fuel_new, f"one by one ({len(kept)} kept)"
+
+
 def optimize(evaluator: CycleFuel, start: Schedule, settings: OptimizerSettings = OptimizerSettings(),
              progress: Callable[[str], None] | None = None) -> OptimizationResult:
     """Study §7.1's optimizer from ``start`` (module docstring)."""
@@ -250,27 +307,7 @@ def optimize(evaluator: CycleFuel, start: Schedule, settings: OptimizerSettings 
     converged = False
     for iteration in range(1, settings.max_iterations + 1):
         points = current.points()
-        cands: dict[ShiftPoint, np.ndarray] = {}
-        bounds = {}
-        for pt in points:
-            lo, hi = point_bounds(pt, current, p, settings)
-            bounds[pt] = (lo, hi)
-            cands[pt] = _grid(lo, hi, current.speed(pt), settings) if hi >= lo else np.array([current.speed(pt)])
-        evaluated: dict[ShiftPoint, dict[float, float]] = {pt: {} for pt in points}
-        _run_batch(fuels_of, current, cands, evaluated)
-        refine = {}
-        for pt in points:
-            speeds = np.array(sorted(evaluated[pt]))
-            fuels = np.array([evaluated[pt][v] for v in speeds])
-            if speeds.size < 2 or not np.isfinite(fuels).any():
-                continue
-            step = float(np.min(np.diff(speeds)))
-            if step > settings.step_kph * 1.5:
-                b = speeds[_choose(pt, speeds, fuels, current.speed(pt), settings)]
-                lo, hi = bounds[pt]
-                fine = np.arange(b - step, b + step + 1e-9, settings.step_kph)
-                refine[pt] = np.unique(np.clip(np.round(fine[(fine >= lo) & (fine <= hi)], 4), lo, hi))
-        _run_batch(fuels_of, current, refine, evaluated)
+        bounds, evaluated = _sweep(current, points, fuels_of, p, settings)
         new, gains = {}, {}
         max_gain = 0.0
         for pt in points:
@@ -307,29 +344,7 @@ def optimize(evaluator: CycleFuel, start: Schedule, settings: OptimizerSettings 
             if progress:
                 progress(f"iteration {iteration}: converged, no point saves {settings.converge_fuel_g} g")
             break
-        # the study: replace every point at once; where that breaks the order, apply the largest gains first
-        candidate = current.with_speeds(new)
-        if not _ordered(candidate, p, settings):
-            candidate = current
-            for pt in sorted(gains, key=gains.get, reverse=True):
-                lo, hi = point_bounds(pt, candidate, p, settings)
-                if lo <= new[pt] <= hi:
-                    candidate = candidate.with_speeds({pt: new[pt]})
-        fuel_new = fuels_of([candidate])[0]
-        step = "all"
-        if not fuel_new < fuel_cur:
-            # the moves interact (the study's gear independence fails): add them one at a time, largest gain
-            # first, each kept only if the schedule it makes saves fuel and stays drivable (one run per move)
-            candidate, fuel_new, kept = current, fuel_cur, []
-            for pt in sorted((q for q in gains if gains[q] > 0), key=gains.get, reverse=True):
-                trial = candidate.with_speeds({pt: new[pt]})
-                if not _ordered(trial, p, settings):
-                    continue
-                f = fuels_of([trial])[0]
-                if f < fuel_new:
-                    candidate, fuel_new = trial, f
-                    kept.append(pt.label)
-            step = f"one by one ({len(kept)} kept)"
+        candidate, fuel_new, step = _replace(current, fuel_cur, new, gains, fuels_of, p, settings)
         change = max(abs(candidate.speed(pt) - current.speed(pt)) for pt in points)
         it_rows.append({"iteration": iteration, "fuel_g": fuel_new, "max_gain_g": max_gain, "max_change_kph": change,
                         "runs": evaluator.runs - runs0, "replaced": step})

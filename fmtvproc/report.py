@@ -772,110 +772,120 @@ def _models(inp: ReportInputs, study: StudyTables) -> Section:
         (comparison(f"The study's baseline over {cycle} in each section", rows),))
 
 
+def _gap_cycle(cycle: str, c, got: dict, study: StudyTables) -> Table:
+    """The gap section's comparison over one cycle: the tests' means before and after the accepted effects, beside
+    the study's figures where the cycle is the study's."""
+    sv = study.values
+    b, a = c[c["model"].astype(str) == "before"], c[c["model"].astype(str) == "after"]
+    is_study = cycle == study.correlation_cycle
+
+    def mean(frame, col):
+        return float(frame[col].mean()) if col in frame.columns and len(frame) else None
+
+    def gap_pct(frame, col):
+        m, x = mean(frame, col), mean(frame, "fuel_measured_g")
+        return None if m is None or x is None else 100.0 * (m / x - 1.0)
+
+    model_g = sv.get(f"variants.{study.correlation_variant}.fuel_g")
+    exp_g = sv["correlation.experimental_fuel_g"]
+
+    def st(value, is_study=is_study):
+        return value if is_study else None
+
+    rows = [Row("tests", "", int(len(b)), None, 0),
+            Row("measured fuel, mean of the tests", "g", mean(b, "fuel_measured_g"), st(exp_g), 1),
+            Row("model fuel over the cycle (dynamic), before", "g", mean(b, "fuel_model_dynamic_g"),
+                st(model_g), 1, "the study's baseline model"),
+            Row("model fuel over the cycle (dynamic), after", "g", mean(a, "fuel_model_dynamic_g"), None, 1,
+                "with the accepted effects"),
+            Row("end-of-cycle difference, model − measured, before", "g",
+                None if mean(b, "fuel_model_dynamic_g") is None else
+                mean(b, "fuel_model_dynamic_g") - mean(b, "fuel_measured_g"),
+                st(sv["correlation.end_of_cycle_difference_g"]), 1),
+            Row("end-of-cycle difference, model − measured, after", "g",
+                None if mean(a, "fuel_model_dynamic_g") is None else
+                mean(a, "fuel_model_dynamic_g") - mean(a, "fuel_measured_g"), None, 1),
+            Row("fuel gap, model / mean measured − 1, before (dynamic)", "%",
+                gap_pct(b, "fuel_model_dynamic_g"),
+                st(_derived(100.0 * (model_g.value / exp_g.value - 1.0),
+                            f"computed from study §6.4: {fmt(model_g.value)} g / {fmt(exp_g.value)} g − 1"))
+                if model_g else None, 2),
+            Row("fuel gap, after (dynamic)", "%", gap_pct(a, "fuel_model_dynamic_g"), None, 2),
+            Row("fuel gap on the measured speed (kinematic), before", "%", gap_pct(b, "fuel_model_g"),
+                None, 2),
+            Row("fuel gap on the measured speed (kinematic), after", "%", gap_pct(a, "fuel_model_g"),
+                None, 2)]
+    for col, what, unit, dec in (("torque_rmse_nm", "torque RMSE", "N·m", 1),
+                                 ("torque_rmse_holdout_nm", "torque RMSE, held-out blocks", "N·m", 1),
+                                 ("fuel_rate_rmse_kgph", "fuel-rate RMSE", "kg/h", 3),
+                                 ("engine_speed_rmse_rpm", "engine-speed RMSE", "rpm", 1),
+                                 ("gear_agreement_pct", "gear agreement", "%", 2)):
+        if col in c.columns:
+            rows += [Row(f"{what}, before", unit, mean(b, col), None, dec),
+                     Row(f"{what}, after", unit, mean(a, col), None, dec)]
+    if "gap_accepted" in got:
+        acc = got["gap_accepted"].table
+        text = "; ".join(f"{x['effect']} ({x['params']})" for x in acc.to_dict(orient="records")) or "none"
+        rows.append(Row("effects accepted", "", text, st(sv["correlation.accepted_effects"]), 0,
+                        compare=False))
+    if "gap_windows" in got:
+        w = got["gap_windows"].table
+        w = w[w["cycle"].astype(str) == cycle]
+        sig = w[w["significant"].astype(bool)] if "significant" in w.columns else w.iloc[0:0]
+        text = "; ".join(f"{fmt(_f(x['start_s']), 0)}-{fmt(_f(x['end_s']), 0)} s, "
+                         f"{fmt(_f(x['fuel_gap_g']), 1)} g" for x in sig.to_dict(orient="records")) or "none"
+        win = sv["correlation.unresolved_window_s"]
+        rows.append(Row("significant disagreement windows", "s", text,
+                        st(StudyValue(f"{fmt(win.value[0], 0)}-{fmt(win.value[1], 0)}", win.source)), 0,
+                        compare=False))
+    return comparison(f"Model against truck over {cycle}, before and after the accepted effects", rows,
+                      note="Means over the tests; the study compared one model run with the mean of its seven "
+                           "tests." if is_study else "The study ran one cycle only.")
+
+
+def _gap_tests(t) -> Table:
+    """The gap section's table of every test's fuel before and after."""
+    body = []
+    for test in sorted(t["test"].astype(str).unique()):
+        for cycle in sorted(t[t["test"].astype(str) == test]["cycle"].astype(str).unique()):
+            sel = t[(t["test"].astype(str) == test) & (t["cycle"].astype(str) == cycle)]
+            b = sel[sel["model"].astype(str) == "before"]
+            a = sel[sel["model"].astype(str) == "after"]
+
+            def one(frame, col):
+                return _f(frame[col].iloc[0]) if len(frame) and col in frame.columns else None
+
+            body.append((test, cycle, one(b, "fuel_measured_g"), one(b, "fuel_model_g"),
+                         one(b, "fuel_gap_pct"), one(a, "fuel_model_g"), one(a, "fuel_gap_pct"),
+                         one(b, "fuel_gap_dynamic_pct"), one(a, "fuel_gap_dynamic_pct")))
+    return data_table("Per test (this campaign)", ("test", "cycle", "measured [g]", "model before [g]",
+                                                   "gap before [%]", "model after [g]", "gap after [%]",
+                                                   "dynamic gap before [%]", "dynamic gap after [%]"),
+                      body, (0, 0, 1, 1, 2, 1, 2, 2, 2), collapsed=True,
+                      note="Gap = model / measured − 1; model on the measured speed (kinematic) unless 'dynamic'.")
+
+
+def _gap_accepted(acc) -> Table:
+    """The gap section's table of the accepted effects."""
+    body = [(str(x["effect"]), str(x["measure"]), int(x["round"]), _f(x["win_rate"]), _f(x["shrink_pct"]),
+             str(x["params"]), str(x["interval"])) for x in acc.to_dict(orient="records")]
+    return data_table("Accepted effects (this campaign)", ("effect", "measure", "round", "win rate",
+                                                           "measure shrinks [%]", "parameters", "95 % interval"),
+                      body, (0, 0, 0, 3, 1, 0, 0))
+
+
 def _gap(inp: ReportInputs, study: StudyTables) -> Section:
     title = "Correlation gap, model against truck (study §6.4)"
     keys = ("gap_per_test", "gap_accepted", "gap_windows")
     got, missing = _present(inp, keys)
-    sv = study.values
     tables = []
-    study_cycle = study.correlation_cycle
     if "gap_per_test" in got:
         t = got["gap_per_test"].table
         for cycle in sorted(t["cycle"].astype(str).unique()):
-            c = t[t["cycle"].astype(str) == cycle]
-            b, a = c[c["model"].astype(str) == "before"], c[c["model"].astype(str) == "after"]
-            is_study = cycle == study_cycle
-
-            def mean(frame, col):
-                return float(frame[col].mean()) if col in frame.columns and len(frame) else None
-
-            def gap_pct(frame, col):
-                m, x = mean(frame, col), mean(frame, "fuel_measured_g")
-                return None if m is None or x is None else 100.0 * (m / x - 1.0)
-
-            model_g = sv.get(f"variants.{study.correlation_variant}.fuel_g")
-            exp_g = sv["correlation.experimental_fuel_g"]
-
-            def st(value, is_study=is_study):
-                return value if is_study else None
-
-            rows = [Row("tests", "", int(len(b)), None, 0),
-                    Row("measured fuel, mean of the tests", "g", mean(b, "fuel_measured_g"), st(exp_g), 1),
-                    Row("model fuel over the cycle (dynamic), before", "g", mean(b, "fuel_model_dynamic_g"),
-                        st(model_g), 1, "the study's baseline model"),
-                    Row("model fuel over the cycle (dynamic), after", "g", mean(a, "fuel_model_dynamic_g"), None, 1,
-                        "with the accepted effects"),
-                    Row("end-of-cycle difference, model − measured, before", "g",
-                        None if mean(b, "fuel_model_dynamic_g") is None else
-                        mean(b, "fuel_model_dynamic_g") - mean(b, "fuel_measured_g"),
-                        st(sv["correlation.end_of_cycle_difference_g"]), 1),
-                    Row("end-of-cycle difference, model − measured, after", "g",
-                        None if mean(a, "fuel_model_dynamic_g") is None else
-                        mean(a, "fuel_model_dynamic_g") - mean(a, "fuel_measured_g"), None, 1),
-                    Row("fuel gap, model / mean measured − 1, before (dynamic)", "%",
-                        gap_pct(b, "fuel_model_dynamic_g"),
-                        st(_derived(100.0 * (model_g.value / exp_g.value - 1.0),
-                                    f"computed from study §6.4: {fmt(model_g.value)} g / {fmt(exp_g.value)} g − 1"))
-                        if model_g else None, 2),
-                    Row("fuel gap, after (dynamic)", "%", gap_pct(a, "fuel_model_dynamic_g"), None, 2),
-                    Row("fuel gap on the measured speed (kinematic), before", "%", gap_pct(b, "fuel_model_g"),
-                        None, 2),
-                    Row("fuel gap on the measured speed (kinematic), after", "%", gap_pct(a, "fuel_model_g"),
-                        None, 2)]
-            for col, what, unit, dec in (("torque_rmse_nm", "torque RMSE", "N·m", 1),
-                                         ("torque_rmse_holdout_nm", "torque RMSE, held-out blocks", "N·m", 1),
-                                         ("fuel_rate_rmse_kgph", "fuel-rate RMSE", "kg/h", 3),
-                                         ("engine_speed_rmse_rpm", "engine-speed RMSE", "rpm", 1),
-                                         ("gear_agreement_pct", "gear agreement", "%", 2)):
-                if col in c.columns:
-                    rows += [Row(f"{what}, before", unit, mean(b, col), None, dec),
-                             Row(f"{what}, after", unit, mean(a, col), None, dec)]
-            if "gap_accepted" in got:
-                acc = got["gap_accepted"].table
-                text = "; ".join(f"{x['effect']} ({x['params']})" for x in acc.to_dict(orient="records")) or "none"
-                rows.append(Row("effects accepted", "", text, st(sv["correlation.accepted_effects"]), 0,
-                                compare=False))
-            if "gap_windows" in got:
-                w = got["gap_windows"].table
-                w = w[w["cycle"].astype(str) == cycle]
-                sig = w[w["significant"].astype(bool)] if "significant" in w.columns else w.iloc[0:0]
-                text = "; ".join(f"{fmt(_f(x['start_s']), 0)}-{fmt(_f(x['end_s']), 0)} s, "
-                                 f"{fmt(_f(x['fuel_gap_g']), 1)} g" for x in sig.to_dict(orient="records")) or "none"
-                win = sv["correlation.unresolved_window_s"]
-                rows.append(Row("significant disagreement windows", "s", text,
-                                st(StudyValue(f"{fmt(win.value[0], 0)}-{fmt(win.value[1], 0)}", win.source)), 0,
-                                compare=False))
-            tables.append(comparison(f"Model against truck over {cycle}, before and after the accepted effects", rows,
-                                     note="Means over the tests; the study compared one model run with the mean "
-                                          "of its seven tests." if is_study else "The study ran one cycle only."))
-        body = []
-        for test in sorted(t["test"].astype(str).unique()):
-            for cycle in sorted(t[t["test"].astype(str) == test]["cycle"].astype(str).unique()):
-                sel = t[(t["test"].astype(str) == test) & (t["cycle"].astype(str) == cycle)]
-                b = sel[sel["model"].astype(str) == "before"]
-                a = sel[sel["model"].astype(str) == "after"]
-
-                def one(frame, col):
-                    return _f(frame[col].iloc[0]) if len(frame) and col in frame.columns else None
-
-                body.append((test, cycle, one(b, "fuel_measured_g"), one(b, "fuel_model_g"),
-                             one(b, "fuel_gap_pct"), one(a, "fuel_model_g"), one(a, "fuel_gap_pct"),
-                             one(b, "fuel_gap_dynamic_pct"), one(a, "fuel_gap_dynamic_pct")))
-        tables.append(data_table("Per test (this campaign)", ("test", "cycle", "measured [g]",
-                                                              "model before [g]", "gap before [%]",
-                                                              "model after [g]", "gap after [%]",
-                                                              "dynamic gap before [%]", "dynamic gap after [%]"),
-                                 body, (0, 0, 1, 1, 2, 1, 2, 2, 2), collapsed=True,
-                                 note="Gap = model / measured − 1; model on the measured speed (kinematic) unless "
-                                      "'dynamic'."))
+            tables.append(_gap_cycle(cycle, t[t["cycle"].astype(str) == cycle], got, study))
+        tables.append(_gap_tests(t))
     if "gap_accepted" in got:
-        acc = got["gap_accepted"].table
-        body = [(str(x["effect"]), str(x["measure"]), int(x["round"]), _f(x["win_rate"]), _f(x["shrink_pct"]),
-                 str(x["params"]), str(x["interval"])) for x in acc.to_dict(orient="records")]
-        tables.append(data_table("Accepted effects (this campaign)", ("effect", "measure", "round", "win rate",
-                                                                      "measure shrinks [%]", "parameters",
-                                                                      "95 % interval"), body,
-                                 (0, 0, 0, 3, 1, 0, 0)))
+        tables.append(_gap_accepted(got["gap_accepted"].table))
     paragraphs = []
     if "gap_per_test" in got:
         cfg = got["gap_per_test"].config
@@ -887,11 +897,114 @@ def _gap(inp: ReportInputs, study: StudyTables) -> Section:
                    _figures_under(inp, "gap/"))
 
 
+def _amt_study_cycle(cycle: str, c, baseline: str, study: StudyTables) -> Table:
+    """The AMT section's comparison over the study's cycle: each variant's fuel, reduction and mi/gal gain against
+    the baseline beside Figures 44/52, and the AMTs' average reductions at each axle ratio."""
+    sv = study.values
+    base_study = sv.get(f"variants.{baseline}.fuel_g")
+    base = c[c["variant"].astype(str) == baseline]
+    base_mpg = _f(base["fuel_economy_mpg"].iloc[0]) if len(base) else None
+    base_axle = _f(base["axle_ratio_overall"].iloc[0]) if len(base) and "axle_ratio_overall" in c.columns else None
+    base_box = str(base["transmission"].iloc[0]) if len(base) and "transmission" in c.columns else ""
+    rows, groups = [], {"base": ([], []), "revised": ([], [])}
+    for x in c.to_dict(orient="records"):
+        v = str(x["variant"])
+        s_fuel = sv.get(f"variants.{v}.fuel_g")
+        band = (f"95 % band {fmt(_f(x.get('reduction_lo_pct')), 2)} … "
+                f"{fmt(_f(x.get('reduction_hi_pct')), 2)} %; distance "
+                f"{fmt(_f(x.get('distance_vs_baseline_pct')), 1)} % against the baseline's")
+        rows.append(Row(f"{v}: fuel", "g", _f(x["fuel_g"]), s_fuel, 1, str(x.get("label", ""))))
+        if v == baseline:
+            continue
+        s_red = None
+        if s_fuel is not None and base_study is not None:
+            s_red = _derived(100.0 * (base_study.value - s_fuel.value) / base_study.value,
+                             f"computed as (baseline − variant) / baseline from {s_fuel.source} and "
+                             f"{base_study.source}")
+        rows.append(Row(f"{v}: fuel-mass reduction against {baseline}", "%", _f(x["reduction_pct"]),
+                        s_red, 2, band))
+        gain_mpg = None if base_mpg is None else _f(x["fuel_economy_mpg"]) - base_mpg
+        rows.append(Row(f"{v}: fuel-economy gain against {baseline}", "mi/gal", gain_mpg,
+                        sv.get(f"amt.mpg_gain_mpg.{v}"), 2,
+                        f"{fmt(_f(x.get('mpg_gain_pct')), 2)} % gain in mi/gal"))
+        if str(x.get("transmission", "")) != base_box and v != baseline:
+            same_axle = base_axle is not None and abs(_f(x.get("axle_ratio_overall")) - base_axle) < 1e-9
+            groups["base" if same_axle else "revised"][0].append(_f(x["reduction_pct"]))
+            if s_red is not None:
+                groups["base" if same_axle else "revised"][1].append(s_red.value)
+    for g, key, what in (("base", "amt.average_reduction_base_axle_pct", "the base axle ratio"),
+                         ("revised", "amt.average_reduction_revised_fd_pct", "the revised final drive")):
+        camp_pct, study_pct = groups[g]
+        if camp_pct:
+            own = (f"; the mean of the study's own reductions of these variants is "
+                   f"{fmt(float(np.mean(study_pct)), 2)} %" if study_pct else "")
+            rows.append(Row(f"AMT average fuel-mass reduction at {what}", "%", float(np.mean(camp_pct)),
+                            sv[key], 2, f"mean of {len(camp_pct)} variants{own}"))
+    return comparison(f"Variants over {cycle} against study Figures 44/52", rows,
+                      note="Reduction = (baseline − variant) / baseline fuel mass, as in Figure 52; the band is the "
+                           "campaign's 95 % paired band of the fitted parameters and of what the model assumes (the "
+                           "converter, the AMTs' shift and launch, the gearbox efficiencies).")
+
+
+def _amt_all_variants(cycle: str, c, study_cycle: str) -> Table:
+    """The AMT section's table of every variant over one cycle."""
+    body = [(str(x["variant"]), str(x.get("label", "")), _f(x["fuel_g"]), _f(x.get("delta_g")),
+             _pm(_f(x["reduction_pct"]), None, 2),
+             f"{fmt(_f(x.get('reduction_lo_pct')), 2)} … {fmt(_f(x.get('reduction_hi_pct')), 2)}",
+             _f(x.get("fuel_economy_mpg")), _f(x.get("mpg_gain_pct")), _f(x.get("distance_vs_baseline_pct")),
+             _f(x.get("power_limited_s")), _f(x.get("rms_error_kph")))
+            for x in c.to_dict(orient="records")]
+    return data_table(f"All variants over {cycle} (this campaign)",
+                      ("variant", "label", "fuel [g]", "Δ [g]", "reduction [%]", "95 % band [%]",
+                       "fuel economy [mi/gal]", "gain [%]", "distance vs baseline [%]", "power-limited [s]",
+                       "speed RMS error [km/h]"), body,
+                      (0, 0, 1, 1, 0, 0, 2, 2, 1, 1, 2), collapsed=cycle != study_cycle,
+                      note="" if cycle == study_cycle else "The study ran FTP-72 only.")
+
+
+def _amt_sensitivity(sens) -> Table | None:
+    """The AMT section's table of what each assumption alone moves (None without rows)."""
+    body = [(str(x["variant"]), str(x["label"]), f"{_f(x['sd']):.4g} {x['unit']}".strip(),
+             _f(x["reduction_nominal_pct"]),
+             _f(x["reduction_at_low_pct"]), _f(x["reduction_at_high_pct"]), _f(x["swing_pct"]),
+             _f(x["mpg_gain_at_low_pct"]), _f(x["mpg_gain_at_high_pct"]), _f(x["sigmas_to_study"]))
+            for x in sens.to_dict(orient="records")]
+    if not body:
+        return None
+    return data_table(
+        f"What each assumption alone moves ({sens['cycle'].iloc[0]}, its 2.5 and 97.5 % values)",
+        ("variant", "assumption", "σ", "reduction [%]", "at 2.5 % [%]", "at 97.5 % [%]", "swing [%]",
+         "mi/gal gain at 2.5 % [%]", "at 97.5 % [%]", "σ of it alone to the study's figure"), body,
+        (0, 0, 0, 2, 2, 2, 2, 2, 2, 1), collapsed=True,
+        note="Each assumption of the variant's or the baseline's gearbox moved alone, as the band draws it (per "
+             "gearbox), the baseline run the same way where it is its gearbox; the widest swing first (figure "
+             "tornado_*.png).")
+
+
+def _amt_schedule(variant: str, d, sched) -> Table:
+    """The AMT section's comparison of a variant's optimized schedule with the study's (configs/shift_schedules)."""
+    up, down, up_rpm, down_rpm = {}, {}, {}, {}
+    for x in d.to_dict(orient="records"):
+        pair = (int(x["from_gear"]), int(x["to_gear"]))
+        is_up = str(x["direction"]) == "up"
+        (up if is_up else down)[pair] = {"value": _f(x["speed_kph"])}
+        (up_rpm if is_up else down_rpm)[pair] = {"value": _f(x.get("engine_speed_from_rpm"))}
+    rows = _pair_rows("up", up, sched.up_kph, {}, 2, "km/h") + _pair_rows("down", down, sched.down_kph, {},
+                                                                          2, "km/h")
+    if sched.up_rpm or sched.down_rpm:
+        rows += _pair_rows("engine speed before up", {p: up_rpm[p] for p in up_rpm if p in sched.up_rpm},
+                           sched.up_rpm, {}, 0, "rpm")
+        rows += _pair_rows("engine speed before down",
+                           {p: down_rpm[p] for p in down_rpm if p in sched.down_rpm}, sched.down_rpm, {}, 0,
+                           "rpm")
+    return comparison(f"Optimized schedule of {variant} against configs/shift_schedules/{sched.config}.toml", rows,
+                      collapsed=True, note="The campaign optimizes on its own fitted road load and fuel map (§7.1).")
+
+
 def _amt(inp: ReportInputs, study: StudyTables) -> Section:
     title = "AMT comparison (transmission variants, study §7, Figure 52)"
     keys = ("variants", "variant_schedules", "variant_sensitivity")
     got, missing = _present(inp, keys)
-    sv = study.values
     tables, paragraphs = [], []
     if "variants" in got:
         art = got["variants"]
@@ -903,107 +1016,21 @@ def _amt(inp: ReportInputs, study: StudyTables) -> Section:
                               f"{study.variant_study}.")
         if art.meta.get("model"):
             paragraphs.append(f"Model: {art.meta['model']}.")
-        study_cycle = study.correlation_cycle
-        base_study = sv.get(f"variants.{baseline}.fuel_g")
         for cycle in list(dict.fromkeys(t["cycle"].astype(str))):
             c = t[t["cycle"].astype(str) == cycle]
-            base = c[c["variant"].astype(str) == baseline]
-            base_mpg = _f(base["fuel_economy_mpg"].iloc[0]) if len(base) else None
-            base_axle = _f(base["axle_ratio_overall"].iloc[0]) if len(base) and "axle_ratio_overall" in c.columns \
-                else None
-            base_box = str(base["transmission"].iloc[0]) if len(base) and "transmission" in c.columns else ""
-            if cycle == study_cycle:
-                rows, groups = [], {"base": ([], []), "revised": ([], [])}
-                for x in c.to_dict(orient="records"):
-                    v = str(x["variant"])
-                    s_fuel = sv.get(f"variants.{v}.fuel_g")
-                    band = (f"95 % band {fmt(_f(x.get('reduction_lo_pct')), 2)} … "
-                            f"{fmt(_f(x.get('reduction_hi_pct')), 2)} %; distance "
-                            f"{fmt(_f(x.get('distance_vs_baseline_pct')), 1)} % against the baseline's")
-                    rows.append(Row(f"{v}: fuel", "g", _f(x["fuel_g"]), s_fuel, 1, str(x.get("label", ""))))
-                    if v == baseline:
-                        continue
-                    s_red = None
-                    if s_fuel is not None and base_study is not None:
-                        s_red = _derived(100.0 * (base_study.value - s_fuel.value) / base_study.value,
-                                         f"computed as (baseline − variant) / baseline from {s_fuel.source} and "
-                                         f"{base_study.source}")
-                    rows.append(Row(f"{v}: fuel-mass reduction against {baseline}", "%", _f(x["reduction_pct"]),
-                                    s_red, 2, band))
-                    gain_mpg = None if base_mpg is None else _f(x["fuel_economy_mpg"]) - base_mpg
-                    rows.append(Row(f"{v}: fuel-economy gain against {baseline}", "mi/gal", gain_mpg,
-                                    sv.get(f"amt.mpg_gain_mpg.{v}"), 2,
-                                    f"{fmt(_f(x.get('mpg_gain_pct')), 2)} % gain in mi/gal"))
-                    if str(x.get("transmission", "")) != base_box and v != baseline:
-                        same_axle = base_axle is not None and abs(_f(x.get("axle_ratio_overall")) - base_axle) < 1e-9
-                        groups["base" if same_axle else "revised"][0].append(_f(x["reduction_pct"]))
-                        if s_red is not None:
-                            groups["base" if same_axle else "revised"][1].append(s_red.value)
-                for g, key, what in (("base", "amt.average_reduction_base_axle_pct", "the base axle ratio"),
-                                     ("revised", "amt.average_reduction_revised_fd_pct", "the revised final drive")):
-                    camp_pct, study_pct = groups[g]
-                    if camp_pct:
-                        own = (f"; the mean of the study's own reductions of these variants is "
-                               f"{fmt(float(np.mean(study_pct)), 2)} %" if study_pct else "")
-                        rows.append(Row(f"AMT average fuel-mass reduction at {what}", "%", float(np.mean(camp_pct)),
-                                        sv[key], 2, f"mean of {len(camp_pct)} variants{own}"))
-                tables.append(comparison(f"Variants over {cycle} against study Figures 44/52", rows,
-                                         note="Reduction = (baseline − variant) / baseline fuel mass, as in Figure "
-                                              "52; the band is the campaign's 95 % paired band of the fitted "
-                                              "parameters and of what the model assumes (the converter, the AMTs' "
-                                              "shift and launch, the gearbox efficiencies)."))
-            body = [(str(x["variant"]), str(x.get("label", "")), _f(x["fuel_g"]), _f(x.get("delta_g")),
-                     _pm(_f(x["reduction_pct"]), None, 2),
-                     f"{fmt(_f(x.get('reduction_lo_pct')), 2)} … {fmt(_f(x.get('reduction_hi_pct')), 2)}",
-                     _f(x.get("fuel_economy_mpg")), _f(x.get("mpg_gain_pct")), _f(x.get("distance_vs_baseline_pct")),
-                     _f(x.get("power_limited_s")), _f(x.get("rms_error_kph")))
-                    for x in c.to_dict(orient="records")]
-            tables.append(data_table(f"All variants over {cycle} (this campaign)",
-                                     ("variant", "label", "fuel [g]", "Δ [g]", "reduction [%]", "95 % band [%]",
-                                      "fuel economy [mi/gal]", "gain [%]", "distance vs baseline [%]",
-                                      "power-limited [s]", "speed RMS error [km/h]"), body,
-                                     (0, 0, 1, 1, 0, 0, 2, 2, 1, 1, 2),
-                                     collapsed=cycle != study_cycle,
-                                     note="" if cycle == study_cycle else "The study ran FTP-72 only."))
+            if cycle == study.correlation_cycle:
+                tables.append(_amt_study_cycle(cycle, c, baseline, study))
+            tables.append(_amt_all_variants(cycle, c, study.correlation_cycle))
         paragraphs += [f"note recorded by variants: {n}" for n in art.meta.get("notes") or []]
     if "variant_sensitivity" in got:
-        sens = got["variant_sensitivity"].table
-        body = [(str(x["variant"]), str(x["label"]), f"{_f(x['sd']):.4g} {x['unit']}".strip(),
-                 _f(x["reduction_nominal_pct"]),
-                 _f(x["reduction_at_low_pct"]), _f(x["reduction_at_high_pct"]), _f(x["swing_pct"]),
-                 _f(x["mpg_gain_at_low_pct"]), _f(x["mpg_gain_at_high_pct"]), _f(x["sigmas_to_study"]))
-                for x in sens.to_dict(orient="records")]
-        if body:
-            tables.append(data_table(
-                f"What each assumption alone moves ({sens['cycle'].iloc[0]}, its 2.5 and 97.5 % values)",
-                ("variant", "assumption", "σ", "reduction [%]", "at 2.5 % [%]", "at 97.5 % [%]", "swing [%]",
-                 "mi/gal gain at 2.5 % [%]", "at 97.5 % [%]", "σ of it alone to the study's figure"), body,
-                (0, 0, 0, 2, 2, 2, 2, 2, 2, 1), collapsed=True,
-                note="Each assumption of the variant's or the baseline's gearbox moved alone, as the band draws it "
-                     "(per gearbox), the baseline run the same way where it is its gearbox; the widest swing first "
-                     "(figure tornado_*.png)."))
+        sens = _amt_sensitivity(got["variant_sensitivity"].table)
+        if sens is not None:
+            tables.append(sens)
     if "variant_schedules" in got:
         s = got["variant_schedules"].table
         for variant in [v for v in dict.fromkeys(s["variant"].astype(str)) if v in study.optimized_schedules]:
-            sched = study.optimized_schedules[variant]
-            d = s[s["variant"].astype(str) == variant]
-            up, down, up_rpm, down_rpm = {}, {}, {}, {}
-            for x in d.to_dict(orient="records"):
-                pair = (int(x["from_gear"]), int(x["to_gear"]))
-                is_up = str(x["direction"]) == "up"
-                (up if is_up else down)[pair] = {"value": _f(x["speed_kph"])}
-                (up_rpm if is_up else down_rpm)[pair] = {"value": _f(x.get("engine_speed_from_rpm"))}
-            rows = _pair_rows("up", up, sched.up_kph, {}, 2, "km/h") + _pair_rows("down", down, sched.down_kph, {},
-                                                                                  2, "km/h")
-            if sched.up_rpm or sched.down_rpm:
-                rows += _pair_rows("engine speed before up", {p: up_rpm[p] for p in up_rpm if p in sched.up_rpm},
-                                   sched.up_rpm, {}, 0, "rpm")
-                rows += _pair_rows("engine speed before down",
-                                   {p: down_rpm[p] for p in down_rpm if p in sched.down_rpm}, sched.down_rpm, {}, 0,
-                                   "rpm")
-            tables.append(comparison(f"Optimized schedule of {variant} against configs/shift_schedules/"
-                                     f"{sched.config}.toml", rows, collapsed=True,
-                                     note="The campaign optimizes on its own fitted road load and fuel map (§7.1)."))
+            tables.append(_amt_schedule(variant, s[s["variant"].astype(str) == variant],
+                                        study.optimized_schedules[variant]))
     return Section("amt", title, _status(len(got), len(keys)), missing, tuple(paragraphs), tuple(tables),
                    _figures_under(inp, "sim/variants/"))
 

@@ -77,3 +77,17 @@ def test_the_allowed_upward_imports_are_still_there():
     """An entry of ALLOWED_UP that no module needs any more is removed, so the list says what is left."""
     found = {(_module(p), target) for p in PACKAGE.rglob("*.py") for target, _ in _imports(p)}
     assert set(ALLOWED_UP) <= found, sorted(set(ALLOWED_UP) - found)
+
+
+def test_no_function_over_100_lines_but_the_compiled_kernels():
+    """Issue 20: a function of more than 100 lines does several jobs; the numba kernels (one loop over the time
+    steps each, compiled) are the exception. Counted from ``def`` to the last line, docstring included."""
+    long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno - node.lineno + 1 > 100:
+                compiled = any("njit" in ast.unparse(d) or "numba" in ast.unparse(d) for d in node.decorator_list)
+                if not compiled:
+                    long.append(f"{path.relative_to(PACKAGE.parent)}:{node.lineno} {node.name} "
+                                f"({node.end_lineno - node.lineno + 1} lines)")
+    assert not long, "functions over 100 lines:\n" + "\n".join(long)

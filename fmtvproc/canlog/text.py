@@ -363,9 +363,9 @@ class TextBlock:
                             channel=self.channel[idx], buses=buses), idx + self.first_line)
 
 
-def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: ReadContext) -> TextBlock:
-    """Parse a block of whole lines (see the module docstring); bad lines go to ``ctx.bad`` in line order."""
-    buf = np.frombuffer(block, np.uint8)
+def _line_bounds(buf: np.ndarray, block: bytes, stop_byte: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each line's start, its end (before a CR) and the length of its frame part: up to the layout's stop byte
+    where one follows a space (a comment or trailing fields), else the whole line."""
     nl = np.flatnonzero(buf == 10)
     ends = nl if (block.endswith(b"\n")) else np.append(nl, len(block))
     n = ends.size
@@ -376,8 +376,8 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
     has_cr = (ends > starts) & (buf[np.maximum(ends - 1, 0)] == 13)
     ends = ends - has_cr
     eff = ends.copy()
-    if parser.stop_byte is not None and block.find(bytes([parser.stop_byte])) >= 0:
-        pos = np.flatnonzero(buf == parser.stop_byte)
+    if stop_byte is not None and block.find(bytes([stop_byte])) >= 0:
+        pos = np.flatnonzero(buf == stop_byte)
         pos = pos[(pos > 0) & (buf[np.maximum(pos - 1, 0)] == 32)]
         if pos.size:
             line_of = np.searchsorted(starts, pos, side="right") - 1
@@ -385,7 +385,41 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
             first[1:] = line_of[1:] != line_of[:-1]
             lo, po = line_of[first], pos[first]
             eff[lo] = np.minimum(eff[lo], po)
-    lengths = eff - starts
+    return starts, ends, eff - starts
+
+
+def _parse_lines(rows: np.ndarray, block: bytes, starts: np.ndarray, ends: np.ndarray, parser: LineParser,
+                 out: TextBlock, ctx: ReadContext) -> None:
+    """The lines ``rows`` of the block one by one with the per-line parser, into ``out``; bad lines to ``ctx``."""
+    exp = parser.ts_exp
+    for r in rows.tolist():
+        text = block[starts[r]:ends[r]].decode("latin-1")
+        try:
+            res = parser.parse(text)
+            if isinstance(res, LineFrame):
+                if res.ts_text is not None:
+                    out.ts[r] = decimal_seconds(res.ts_text, exp)
+                out.is_frame[r] = True
+                out.can_id[r] = res.can_id
+                out.extended[r] = res.extended
+                out.dlc[r] = res.dlc
+                out.channel[r] = out.bus_code(res.bus)
+                if res.long_dlc:
+                    ctx.count("long_dlc")
+                out.data[r, :len(res.data)] = np.frombuffer(res.data, np.uint8)
+            else:
+                if res.ts_text is not None:
+                    out.ts[r] = decimal_seconds(res.ts_text, exp)
+                ctx.count(res.kind)
+        except BadLine as exc:
+            ctx.bad(out.first_line + r, f"{exc}: '{_excerpt(text)}'")
+
+
+def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: ReadContext) -> TextBlock:
+    """Parse a block of whole lines (see the module docstring); bad lines go to ``ctx.bad`` in line order."""
+    buf = np.frombuffer(block, np.uint8)
+    starts, ends, lengths = _line_bounds(buf, block, parser.stop_byte)
+    n = ends.size
 
     out = TextBlock(first_line, np.zeros(n, bool), np.full(n, np.nan), np.zeros(n, np.uint32), np.zeros(n, bool),
                     np.zeros(n, np.uint8), np.zeros((n, 8), np.uint8), np.zeros(n, np.uint16))
@@ -442,28 +476,7 @@ def parse_text_block(block: bytes, first_line: int, parser: LineParser, ctx: Rea
         slow.append(pending)
 
     rows = np.sort(np.concatenate(slow)) if slow else np.zeros(0, np.int64)
-    exp = parser.ts_exp
-    for r in rows.tolist():
-        text = block[starts[r]:ends[r]].decode("latin-1")
-        try:
-            res = parser.parse(text)
-            if isinstance(res, LineFrame):
-                if res.ts_text is not None:
-                    out.ts[r] = decimal_seconds(res.ts_text, exp)
-                out.is_frame[r] = True
-                out.can_id[r] = res.can_id
-                out.extended[r] = res.extended
-                out.dlc[r] = res.dlc
-                out.channel[r] = out.bus_code(res.bus)
-                if res.long_dlc:
-                    ctx.count("long_dlc")
-                out.data[r, :len(res.data)] = np.frombuffer(res.data, np.uint8)
-            else:
-                if res.ts_text is not None:
-                    out.ts[r] = decimal_seconds(res.ts_text, exp)
-                ctx.count(res.kind)
-        except BadLine as exc:
-            ctx.bad(first_line + r, f"{exc}: '{_excerpt(text)}'")
+    _parse_lines(rows, block, starts, ends, parser, out, ctx)
     return out
 
 

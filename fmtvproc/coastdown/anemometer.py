@@ -127,10 +127,81 @@ def _opposite(counts: dict) -> bool:
     return any((b + n // 2) % n in covered for b in covered)
 
 
-def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
-              sessions: list[RunInput] | None = None) -> CalibrationResult:
-    """Fit k_s, k_a, b and each day's wind (module docstring) on the sessions when given, else on the runs."""
-    items, data = (sessions, "sessions") if sessions else (runs, "runs")
+@dataclass(frozen=True)
+class _Fit:
+    """What the calibration's model and its derivatives need of the pooled samples (``calibrate``)."""
+
+    v: np.ndarray  # the vehicle's speed [m/s]
+    sin_h: np.ndarray  # of its heading
+    cos_h: np.ndarray
+    day_index: np.ndarray  # each sample's day
+    nd: int  # days
+    angle: bool  # the angle factor is fitted
+    prior: list  # days whose station wind is a prior on the cross-track wind
+    cross: np.ndarray  # per day, the (east, north) unit vector across the straights
+    onehot: np.ndarray  # sample x day
+    station_wind_sd_mps: float
+
+
+def _unpack(x: np.ndarray, g: _Fit):
+    """(k_s, k_a, b, the (east, north) wind per day) from the fit's vector."""
+    ks, b = x[0], x[1]
+    ka = x[2] if g.angle else 1.0
+    w = x[3:].reshape(g.nd, 2) if g.angle else x[2:].reshape(g.nd, 2)
+    return ks, ka, b, w
+
+
+def _predict(x: np.ndarray, g: _Fit):
+    """The anemometer's speed [m/s] and yaw [deg] the fit's vector predicts."""
+    ks, ka, b, w = _unpack(x, g)
+    we, wn = w[g.day_index, 0], w[g.day_index, 1]
+    u = g.v + wn * g.cos_h + we * g.sin_h
+    vv = we * g.cos_h - wn * g.sin_h
+    return ks * np.hypot(u, vv), ka * np.degrees(np.arctan2(vv, u)) + b
+
+
+def _jacobian(x: np.ndarray, g: _Fit, weight: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Analytic derivatives of the calibration's residuals: columns k_s, b, (k_a), then (east, north) wind per
+    day; rows the speed residuals, the yaw residuals, then the station's priors."""
+    ks, ka, _, w = _unpack(x, g)
+    we, wn = w[g.day_index, 0], w[g.day_index, 1]
+    cos_h, sin_h, onehot, nd = g.cos_h, g.sin_h, g.onehot, g.nd
+    u = g.v + wn * cos_h + we * sin_h
+    vv = we * cos_h - wn * sin_h
+    rr = np.maximum(np.hypot(u, vv), 1e-9)
+    ws, wy = weight[0] * keep, weight[1] * keep
+    deg = np.degrees(1.0)
+    # d|V_r|/d(we, wn) and dY/d(we, wn) through u and vv
+    dr_we, dr_wn = (u * sin_h + vv * cos_h) / rr, (u * cos_h - vv * sin_h) / rr
+    dy_we, dy_wn = (u * cos_h - vv * sin_h) / rr**2, (-u * sin_h - vv * cos_h) / rr**2
+    cols_s = [-rr * ws, np.zeros_like(rr)]
+    cols_y = [np.zeros_like(rr), -wy]
+    if g.angle:
+        cols_s.append(np.zeros_like(rr))
+        cols_y.append(-deg * np.arctan2(vv, u) * wy)
+    top = np.column_stack(cols_s)
+    bottom = np.column_stack(cols_y)
+    wind_s = np.empty((rr.size, 2 * nd))
+    wind_y = np.empty((rr.size, 2 * nd))
+    wind_s[:, 0::2] = onehot * (-ks * dr_we * ws)[:, None]
+    wind_s[:, 1::2] = onehot * (-ks * dr_wn * ws)[:, None]
+    wind_y[:, 0::2] = onehot * (-ka * deg * dy_we * wy)[:, None]
+    wind_y[:, 1::2] = onehot * (-ka * deg * dy_wn * wy)[:, None]
+    rows = [np.hstack([top, wind_s]), np.hstack([bottom, wind_y])]
+    if g.prior:
+        jp = np.zeros((len(g.prior), x.size))
+        first = 3 if g.angle else 2
+        for row, i in enumerate(g.prior):
+            jp[row, first + 2 * i] = g.cross[i, 0] / g.station_wind_sd_mps
+            jp[row, first + 2 * i + 1] = g.cross[i, 1] / g.station_wind_sd_mps
+        rows.append(jp)
+    return np.vstack(rows)
+
+
+def _pooled(items: list[RunInput], track: Track, settings: CoastdownSettings, data: str) -> tuple:
+    """The calibration's samples of every input pooled: (the days, each day's inputs' samples, the samples
+    concatenated (``v``, ``s``, ``y``, ``h``), each sample's day, where one input ends and the next begins, the
+    blocks numbered over all inputs so that an input's blocks never merge with another's)."""
     per_day: dict[str, list[dict]] = {}
     for item in items:
         smp = _samples(item, track, settings)
@@ -146,9 +217,14 @@ def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
     day_index = np.concatenate([np.full(s["v"].size, i) for i, d in enumerate(days) for s in per_day[d]])
     source = np.concatenate([np.full(s["v"].size, j) for j, s in enumerate(parts)])
     breaks = np.diff(source) != 0
-    # blocks numbered over all inputs: an input's blocks never merge with another's
     offsets = np.cumsum([0] + [int(s["block"].max()) + 1 for s in parts[:-1]])
     block = np.concatenate([s["block"] + o for s, o in zip(parts, offsets, strict=True)])
+    return days, per_day, cat, day_index, breaks, block
+
+
+def _day_coverage(days: list[str], cat: dict, day_index: np.ndarray, settings: CoastdownSettings) -> dict:
+    """Per day, the samples per heading, the straights' axis and the points on the curves; a day without data
+    in opposite directions is refused."""
     coverage = {}
     for i, d in enumerate(days):
         counts, axis, sweep = _coverage(cat["h"][day_index == i])
@@ -158,6 +234,40 @@ def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
                                 f"{', '.join(sorted(counts, key=int))} deg only",
                                 hint="add runs from the other straight, or set calibrate = false")
         coverage[d] = (counts, axis, sweep)
+    return coverage
+
+
+def _day_winds(days: list[str], w: np.ndarray, se_wind: np.ndarray, station: list, axis: np.ndarray,
+               coverage: dict, day_index: np.ndarray, notes: list[str]) -> list[DayWind]:
+    """Each day's fitted wind beside the station's; a day whose wind along the straights disagrees with the
+    station's beyond its uncertainty gets a note (``se_wind``: the (east, north) standard errors per day)."""
+    day_out = []
+    for i, d in enumerate(days):
+        st = station[i]
+        if st is not None:  # the along-track wind is the data's own: it must agree with the station's
+            along = np.array([np.sin(axis[i]), np.cos(axis[i])])
+            diff = float((w[i] - np.asarray(st)) @ along)
+            se_along = float(np.hypot(se_wind[2 * i] * along[0], se_wind[2 * i + 1] * along[1]))
+            allowed = max(3.0 * se_along, ALONG_WIND_TOLERANCE_MPS)
+            if abs(diff) > allowed:
+                notes.append(f"day {d}: the wind fitted along the straights differs from the station's by "
+                             f"{diff:+.2f} m/s (more than {allowed:.2f} m/s): check the track's lap_direction "
+                             "and ab_compass_heading_deg, and that the station stands by the track")
+        counts, _, sweep = coverage[d]
+        day_out.append(DayWind(day=d, wind_speed_mps=float(np.hypot(*w[i])),
+                               wind_from_deg=float(np.degrees(np.arctan2(*w[i])) % 360),
+                               station_wind_speed_mps=float(np.hypot(*st)) if st else float("nan"),
+                               station_wind_from_deg=float(np.degrees(np.arctan2(*st)) % 360) if st else float("nan"),
+                               n_points=int((day_index == i).sum()), points_per_heading=counts, sweep_points=sweep))
+    return day_out
+
+
+def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
+              sessions: list[RunInput] | None = None) -> CalibrationResult:
+    """Fit k_s, k_a, b and each day's wind (module docstring) on the sessions when given, else on the runs."""
+    items, data = (sessions, "sessions") if sessions else (runs, "runs")
+    days, per_day, cat, day_index, breaks, block = _pooled(items, track, settings, data)
+    coverage = _day_coverage(days, cat, day_index, settings)
     station = []
     for d in days:
         got = [s["station"] for s in per_day[d] if "station" in s]
@@ -176,67 +286,24 @@ def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
     sin_h, cos_h = np.sin(cat["h"]), np.cos(cat["h"])
     prior = [i for i, st in enumerate(station) if st is not None] if angle else []
 
-    def unpack(x):
-        ks, b = x[0], x[1]
-        ka = x[2] if angle else 1.0
-        w = x[3:].reshape(nd, 2) if angle else x[2:].reshape(nd, 2)
-        return ks, ka, b, w
-
-    def predict(x):
-        ks, ka, b, w = unpack(x)
-        we, wn = w[day_index, 0], w[day_index, 1]
-        u = cat["v"] + wn * cos_h + we * sin_h
-        vv = we * cos_h - wn * sin_h
-        return ks * np.hypot(u, vv), ka * np.degrees(np.arctan2(vv, u)) + b
+    g = _Fit(v=cat["v"], sin_h=sin_h, cos_h=cos_h, day_index=day_index, nd=nd, angle=angle, prior=prior,
+             cross=cross, onehot=(day_index[:, None] == np.arange(nd)[None, :]).astype(float),
+             station_wind_sd_mps=settings.station_wind_sd_mps)
 
     weight = np.array([1.0, 1.0])  # 1/residual scale (speed [m/s], yaw [deg]) x sqrt(deflation), set below
     keep = np.ones(cat["v"].size)  # 0 for samples trimmed as gross errors (a stuck vane, a wrong run)
 
     def residuals(x):
-        ps, py = predict(x)
+        ps, py = _predict(x, g)
         r = [(cat["s"] - ps) * weight[0] * keep, (cat["y"] - py) * weight[1] * keep]
         if prior:  # the cross-track wind from the station; the along-track wind is the data's own
-            _, _, _, w = unpack(x)
+            _, _, _, w = _unpack(x, g)
             dw = w[prior] - np.array([station[i] for i in prior])
             r.append((dw[:, 0] * cross[prior, 0] + dw[:, 1] * cross[prior, 1]) / settings.station_wind_sd_mps)
         return np.concatenate(r)
 
-    onehot = (day_index[:, None] == np.arange(nd)[None, :]).astype(float)  # sample x day
-
     def jacobian(x):
-        """Analytic derivatives of ``residuals``: columns k_s, b, (k_a), then (east, north) wind per day."""
-        ks, ka, _, w = unpack(x)
-        we, wn = w[day_index, 0], w[day_index, 1]
-        u = cat["v"] + wn * cos_h + we * sin_h
-        vv = we * cos_h - wn * sin_h
-        rr = np.maximum(np.hypot(u, vv), 1e-9)
-        ws, wy = weight[0] * keep, weight[1] * keep
-        deg = np.degrees(1.0)
-        # d|V_r|/d(we, wn) and dY/d(we, wn) through u and vv
-        dr_we, dr_wn = (u * sin_h + vv * cos_h) / rr, (u * cos_h - vv * sin_h) / rr
-        dy_we, dy_wn = (u * cos_h - vv * sin_h) / rr**2, (-u * sin_h - vv * cos_h) / rr**2
-        cols_s = [-rr * ws, np.zeros_like(rr)]
-        cols_y = [np.zeros_like(rr), -wy]
-        if angle:
-            cols_s.append(np.zeros_like(rr))
-            cols_y.append(-deg * np.arctan2(vv, u) * wy)
-        top = np.column_stack(cols_s)
-        bottom = np.column_stack(cols_y)
-        wind_s = np.empty((rr.size, 2 * nd))
-        wind_y = np.empty((rr.size, 2 * nd))
-        wind_s[:, 0::2] = onehot * (-ks * dr_we * ws)[:, None]
-        wind_s[:, 1::2] = onehot * (-ks * dr_wn * ws)[:, None]
-        wind_y[:, 0::2] = onehot * (-ka * deg * dy_we * wy)[:, None]
-        wind_y[:, 1::2] = onehot * (-ka * deg * dy_wn * wy)[:, None]
-        rows = [np.hstack([top, wind_s]), np.hstack([bottom, wind_y])]
-        if prior:
-            jp = np.zeros((len(prior), x.size))
-            first = 3 if angle else 2
-            for row, i in enumerate(prior):
-                jp[row, first + 2 * i] = cross[i, 0] / settings.station_wind_sd_mps
-                jp[row, first + 2 * i + 1] = cross[i, 1] / settings.station_wind_sd_mps
-            rows.append(jp)
-        return np.vstack(rows)
+        return _jacobian(x, g, weight, keep)
 
     x0 = np.concatenate(([1.0, 0.0], [1.0] if angle else [],
                          np.ravel([st if st is not None else (0.0, 0.0) for st in station])))
@@ -245,7 +312,7 @@ def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
         if not rounds_left:
             break
         x0 = sol.x
-        ps, py = predict(sol.x)
+        ps, py = _predict(sol.x, g)
         rs, ry = cat["s"] - ps, cat["y"] - py
         robust = [1.4826 * float(np.median(np.abs(r - np.median(r)))) for r in (rs, ry)]
         keep = ((np.abs(rs - np.median(rs)) <= TRIM_SD * max(robust[0], 1e-6))
@@ -259,30 +326,13 @@ def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
         notes.append(f"anemometer calibration: {trimmed} of {keep.size} samples beyond {TRIM_SD:g} robust standard "
                      "deviations of its fit left out")
     se = _cluster_se(sol.jac, sol.fun, block, cat["v"].size)
-    ks, ka, b, w = unpack(sol.x)
+    ks, ka, b, w = _unpack(sol.x, g)
     first = 3 if angle else 2
     if angle and not ANGLE_FACTOR_PLAUSIBLE[0] <= ka <= ANGLE_FACTOR_PLAUSIBLE[1]:
         notes.append(f"the anemometer angle factor came out {ka:.4g} ± {se[2]:.2g}, outside "
                      f"{ANGLE_FACTOR_PLAUSIBLE[0]:g}-{ANGLE_FACTOR_PLAUSIBLE[1]:g}, which no vane gives: the headings "
                      "are likely wrong; check the track's [layout] lap_direction and ab_compass_heading_deg")
-    day_out = []
-    for i, d in enumerate(days):
-        st = station[i]
-        if st is not None:  # the along-track wind is the data's own: it must agree with the station's
-            along = np.array([np.sin(axis[i]), np.cos(axis[i])])
-            diff = float((w[i] - np.asarray(st)) @ along)
-            se_along = float(np.hypot(se[first + 2 * i] * along[0], se[first + 2 * i + 1] * along[1]))
-            allowed = max(3.0 * se_along, ALONG_WIND_TOLERANCE_MPS)
-            if abs(diff) > allowed:
-                notes.append(f"day {d}: the wind fitted along the straights differs from the station's by "
-                             f"{diff:+.2f} m/s (more than {allowed:.2f} m/s): check the track's lap_direction "
-                             "and ab_compass_heading_deg, and that the station stands by the track")
-        counts, _, sweep = coverage[d]
-        day_out.append(DayWind(day=d, wind_speed_mps=float(np.hypot(*w[i])),
-                               wind_from_deg=float(np.degrees(np.arctan2(*w[i])) % 360),
-                               station_wind_speed_mps=float(np.hypot(*st)) if st else float("nan"),
-                               station_wind_from_deg=float(np.degrees(np.arctan2(*st)) % 360) if st else float("nan"),
-                               n_points=int((day_index == i).sum()), points_per_heading=counts, sweep_points=sweep))
+    day_out = _day_winds(days, w, se[first:], station, axis, coverage, day_index, notes)
     return CalibrationResult(calibration=Calibration(float(ks), float(ka), float(b)), speed_factor_se=float(se[0]),
                              angle_factor_se=float(se[2]) if angle else float("nan"),
                              angle_offset_se_deg=float(se[1]), angle_calibrated=angle, days=day_out,

@@ -124,30 +124,10 @@ def _names(node: Node) -> dict[str, str]:
     return out
 
 
-def load_study_tables(ref: str | Path = "study_tables") -> StudyTables:
-    """Load a report config and the configs its ``[reuse]`` names; every error names the file and the key."""
-    path = resolve("report", ref)
-    root = Node.from_file(path)
-    values: dict[str, StudyValue] = {}
-    configs: list[tuple[str, Path]] = [("report", path)]
-
-    def put(node: Node, key: str, kind: str = "number", **checks) -> None:
-        dotted = node.key_path(key)
-        if kind == "number":
-            v = node.number(key, **checks)
-        elif kind == "numbers":
-            v = node.numbers(key, **checks)
-        elif kind == "string":
-            v = node.string(key, sourced=True)
-        else:
-            v = node.strings(key)
-        values[dotted] = StudyValue(v, _origin_text(root, dotted))
-
-    name = root.string("name")
-    description = root.string("description")
-    reuse = root.child("reuse")
-
-    # -- reused configs ------------------------------------------------------------------------------------------
+def _reused(reuse: Node, values: dict, configs: list) -> tuple:
+    """The configs a report config's ``[reuse]`` names: the study's values they carry go into ``values`` (with
+    their sources), their files into ``configs``; returns (the measured schedule, as printed or None, the variant
+    study, its labels by variant, the optimized schedules by variant, the simulations by (model, cycle))."""
     vehicle = load_vehicle(reuse.string("vehicle"))
     configs.append(("vehicles", vehicle.path))
     for key, attr in (("f0_n", "road_load_f0_n"), ("f1_n_per_kph", "road_load_f1_n_per_kph"),
@@ -195,15 +175,11 @@ def load_study_tables(ref: str | Path = "study_tables") -> StudyTables:
                 sims.error(f"{cycle}.{model}", f"names no variant of {study.name}",
                            hint=f"use one of {', '.join(sorted(labels))}")
             simulations[(model, cycle)] = variant
+    return measured, printed, study, labels, optimized, simulations
 
-    # -- the report's own figures --------------------------------------------------------------------------------
-    rl = root.child("road_load")
-    put(rl, "effective_mass_kg", positive=True)
-    put(rl, "min_runs_per_day", integer=True, min=1)
 
-    cd = root.child("coastdown")
-    put(cd, "window_hi_kph", positive=True)
-    put(cd, "window_lo_kph", positive=True)
+def _coastdown_days(cd: Node, root: Node) -> list[CoastdownDay]:
+    """The study's coast-down times per day (``[[coastdown.day]]``), each date once."""
     days = []
     for node in cd.children("day"):
         date = node.string("date")
@@ -221,6 +197,45 @@ def load_study_tables(ref: str | Path = "study_tables") -> StudyTables:
                                  average_source=_origin_text(root, node.key_path("analytical_average_s"))))
     if len({d.date for d in days}) != len(days):
         cd.error("day", "a date repeats", hint="give each day once")
+    return days
+
+
+def load_study_tables(ref: str | Path = "study_tables") -> StudyTables:
+    """Load a report config and the configs its ``[reuse]`` names; every error names the file and the key."""
+    path = resolve("report", ref)
+    root = Node.from_file(path)
+    values: dict[str, StudyValue] = {}
+    configs: list[tuple[str, Path]] = [("report", path)]
+
+    def put(node: Node, key: str, kind: str = "number", **checks) -> None:
+        dotted = node.key_path(key)
+        if kind == "number":
+            v = node.number(key, **checks)
+        elif kind == "numbers":
+            v = node.numbers(key, **checks)
+        elif kind == "string":
+            v = node.string(key, sourced=True)
+        else:
+            v = node.strings(key)
+        values[dotted] = StudyValue(v, _origin_text(root, dotted))
+
+    name = root.string("name")
+    description = root.string("description")
+    reuse = root.child("reuse")
+
+    # -- reused configs ------------------------------------------------------------------------------------------
+    measured, printed, study, labels, optimized, simulations = _reused(reuse, values, configs)
+    variant_names = set(labels)
+
+    # -- the report's own figures --------------------------------------------------------------------------------
+    rl = root.child("road_load")
+    put(rl, "effective_mass_kg", positive=True)
+    put(rl, "min_runs_per_day", integer=True, min=1)
+
+    cd = root.child("coastdown")
+    put(cd, "window_hi_kph", positive=True)
+    put(cd, "window_lo_kph", positive=True)
+    days = _coastdown_days(cd, root)
 
     fe = root.child("fuel_economy")
     for key in ("tests", "without_outlier_tests"):

@@ -100,6 +100,50 @@ def decode_signals_to_table(signals: DecodedSignals, **kwargs) -> DecodedTest:
     return table_from_decoded([signals], **kwargs)
 
 
+def _clock_offset(speed: list, shift: float, lapdaq: LapdaqRecord, lap_length_m: float, search_s: float,
+                  warnings: list[str]) -> tuple[float, float]:
+    """The CAN clock's offset from the LapDAQ record's [s] and the speeds' rms difference after it [km/h], from
+    the wheel speed's series ``speed`` (its time less ``shift``) against d(LapDist)/dt; what looks wrong is
+    added to ``warnings``."""
+    lt = lapdaq.table
+    t_sp = np.concatenate([s.time_s for s in speed])
+    v_sp = np.concatenate([s.values for s in speed])
+    lap_speed = np.gradient(travelled_m(lt["lap_distance_m"].to_numpy(), lap_length_m), lt["time_s"]) * KPH_PER_MPS
+    offset, rms = estimate_offset_s(t_sp - shift, v_sp, lt["time_s"].to_numpy(), lap_speed, search_s=search_s)
+    if abs(offset) > OFFSET_REPORT_S:
+        warnings.append(f"CAN clock disagrees with the stated start by {offset:+.2f} s (estimated from wheel "
+                        f"speed against d(LapDist)/dt, rms {rms:.2f} km/h)")
+    if abs(offset) >= search_s - 0.05:
+        warnings.append(f"the clock offset {offset:+.2f} s is at the limit of the ±{search_s:g} s search: "
+                        "the CAN log may not belong to this LapDAQ record, or starts further off; the "
+                        "alignment is unreliable (check start_utc and the log's timestamps)")
+    if np.isfinite(rms) and rms > POOR_MATCH_KPH:
+        warnings.append(f"wheel speed and d(LapDist)/dt differ by {rms:.1f} km/h rms after alignment: check "
+                        "that the CAN log and the LapDAQ record are of the same test")
+    return offset, rms
+
+
+def _on_time_base(grid: np.ndarray, resamplers: dict, meta_of: dict, states: dict) -> tuple[pd.DataFrame, dict]:
+    """The resampled channels on the time base ``grid`` (the first signal of a column wins) and each channel's
+    source; the state-only columns by their counts."""
+    table = pd.DataFrame({"time_s": grid})
+    sources = {}
+    for key, r in resamplers.items():
+        s = meta_of[key]
+        column = s.column or key
+        if column in table.columns:
+            continue
+        table[column] = r.finish(grid.size)
+        sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
+                           "signal": f"{s.message}.{s.signal}", "chosen_by": s.chosen_by}
+    for column in NOT_IN_TABLE:
+        if states:
+            s = next(m for k, m in meta_of.items() if (m.column or k) == column)
+            sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
+                               "states": {str(k): v for k, v in sorted(states.items())}}
+    return table, sources
+
+
 def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_s: float | None,
                        lapdaq: LapdaqRecord | None, engine: EngineConfig, lap_length_m: float,
                        period_s: float = 0.1, can_path=None, describe=None,
@@ -131,22 +175,8 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
             shift = 0.0
         offset = 0.0
         if lapdaq is not None and "vehicle_speed_kph" in meta_of:
-            lt = lapdaq.table
-            t_sp = np.concatenate([s.time_s for c in buffered for k, s in c if k == "vehicle_speed_kph"])
-            v_sp = np.concatenate([s.values for c in buffered for k, s in c if k == "vehicle_speed_kph"])
-            lap_speed = np.gradient(travelled_m(lt["lap_distance_m"].to_numpy(), lap_length_m),
-                                    lt["time_s"]) * KPH_PER_MPS
-            offset, rms = estimate_offset_s(t_sp - shift, v_sp, lt["time_s"].to_numpy(), lap_speed, search_s=search_s)
-            if abs(offset) > OFFSET_REPORT_S:
-                warnings.append(f"CAN clock disagrees with the stated start by {offset:+.2f} s (estimated from wheel "
-                                f"speed against d(LapDist)/dt, rms {rms:.2f} km/h)")
-            if abs(offset) >= search_s - 0.05:
-                warnings.append(f"the clock offset {offset:+.2f} s is at the limit of the ±{search_s:g} s search: "
-                                "the CAN log may not belong to this LapDAQ record, or starts further off; the "
-                                "alignment is unreliable (check start_utc and the log's timestamps)")
-            if np.isfinite(rms) and rms > POOR_MATCH_KPH:
-                warnings.append(f"wheel speed and d(LapDist)/dt differ by {rms:.1f} km/h rms after alignment: check "
-                                "that the CAN log and the LapDAQ record are of the same test")
+            speed = [s for c in buffered for k, s in c if k == "vehicle_speed_kph"]
+            offset, rms = _clock_offset(speed, shift, lapdaq, lap_length_m, search_s, warnings)
         for chunk in buffered:
             feed(chunk)
         buffered.clear()
@@ -202,22 +232,7 @@ def table_from_decoded(chunks, *, frames_epoch: bool | None = None, start_epoch_
     if offset is None:
         set_offset()
     end_s = float(lapdaq.table["time_s"].iloc[-1]) if lapdaq is not None else t_max - shift - offset
-    grid = time_base(end_s, period_s)
-    table = pd.DataFrame({"time_s": grid})
-    sources = {}
-    for key, r in resamplers.items():
-        s = meta_of[key]
-        column = s.column or key
-        if column in table.columns:
-            continue
-        table[column] = r.finish(grid.size)
-        sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
-                           "signal": f"{s.message}.{s.signal}", "chosen_by": s.chosen_by}
-    for column in NOT_IN_TABLE:
-        if states:
-            s = next(m for k, m in meta_of.items() if (m.column or k) == column)
-            sources[column] = {"pgn": s.pgn, "spn": s.spn, "source_address": s.source_address,
-                               "states": {str(k): v for k, v in sorted(states.items())}}
+    table, sources = _on_time_base(time_base(end_s, period_s), resamplers, meta_of, states)
     finish_table(table, sources, engine=engine, lapdaq=lapdaq, lap_length_m=lap_length_m)
     for column, readers in STAGE_CHANNELS.items():
         if column not in table or not np.isfinite(table[column].to_numpy(float)).any():
