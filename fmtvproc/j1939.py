@@ -685,7 +685,9 @@ class DecodedSignals(Mapping[str, SignalSeries]):
         return len(self.series)
 
 
-def _as_database(db) -> J1939Database:
+def as_database(db) -> J1939Database:
+    """``db`` as the decoder's database: a J1939Database as it is, a cantools database prepared (the DBC read
+    once, then kept by the caller for every chunk of a log)."""
     if isinstance(db, J1939Database):
         return db
     import cantools
@@ -821,7 +823,7 @@ def decode(frames: FrameArrays, db, *, signals: Iterable[str] | None = None,
     bytes are within the frame's DLC (or the reassembled size) and its multiplexer, if any, selects it. Values are
     scale × raw + offset, with the J1939 ranges of the module doc applied to unsigned integer signals.
     """
-    jdb = _as_database(db)
+    jdb = as_database(db)
     specs = list(jdb.signals) if signals is None else jdb.resolve(signals)
     notes = list(jdb.notes)
     pgn_all, sa_all, _ = pgn_of(frames.can_id)

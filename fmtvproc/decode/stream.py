@@ -99,7 +99,7 @@ def decoded_chunks(path, db, *, skip_bad: bool = False, chunk_frames: int = CHUN
     decode, None for the one that carries the database's messages; ``channels``: the channel map's plan for this
     database, ``fmtvproc.decode.channel_map.plan``, None for the database's own §3 columns)."""
     counts = counts if counts is not None else StreamCounts(ReadReport(path=str(path)))
-    db = j1939._as_database(db)
+    db = j1939.as_database(db)
     choice = BusChoice(path, db, bus, counts)
     for chunk in iter_log(path, skip_bad=skip_bad, chunk_frames=chunk_frames, report=counts.report,
                           untimed_period_s=untimed_period_s):
