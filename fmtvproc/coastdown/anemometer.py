@@ -131,7 +131,7 @@ def _opposite(counts: dict) -> bool:
 class _Fit:
     """What the calibration's model and its derivatives need of the pooled samples (``calibrate``)."""
 
-    v: np.ndarray  # the vehicle's speed [m/s]
+    v_mps: np.ndarray  # the vehicle's speed
     sin_h: np.ndarray  # of its heading
     cos_h: np.ndarray
     day_index: np.ndarray  # each sample's day
@@ -155,7 +155,7 @@ def _predict(x: np.ndarray, g: _Fit):
     """The anemometer's speed [m/s] and yaw [deg] the fit's vector predicts."""
     ks, ka, b, w = _unpack(x, g)
     we, wn = w[g.day_index, 0], w[g.day_index, 1]
-    u = g.v + wn * g.cos_h + we * g.sin_h
+    u = g.v_mps + wn * g.cos_h + we * g.sin_h
     vv = we * g.cos_h - wn * g.sin_h
     return ks * np.hypot(u, vv), ka * np.degrees(np.arctan2(vv, u)) + b
 
@@ -166,7 +166,7 @@ def _jacobian(x: np.ndarray, g: _Fit, weight: np.ndarray, keep: np.ndarray) -> n
     ks, ka, _, w = _unpack(x, g)
     we, wn = w[g.day_index, 0], w[g.day_index, 1]
     cos_h, sin_h, onehot, nd = g.cos_h, g.sin_h, g.onehot, g.nd
-    u = g.v + wn * cos_h + we * sin_h
+    u = g.v_mps + wn * cos_h + we * sin_h
     vv = we * cos_h - wn * sin_h
     rr = np.maximum(np.hypot(u, vv), 1e-9)
     ws, wy = weight[0] * keep, weight[1] * keep
@@ -286,7 +286,7 @@ def calibrate(runs: list[RunInput], track: Track, settings: CoastdownSettings,
     sin_h, cos_h = np.sin(cat["h"]), np.cos(cat["h"])
     prior = [i for i, st in enumerate(station) if st is not None] if angle else []
 
-    g = _Fit(v=cat["v"], sin_h=sin_h, cos_h=cos_h, day_index=day_index, nd=nd, angle=angle, prior=prior,
+    g = _Fit(v_mps=cat["v"], sin_h=sin_h, cos_h=cos_h, day_index=day_index, nd=nd, angle=angle, prior=prior,
              cross=cross, onehot=(day_index[:, None] == np.arange(nd)[None, :]).astype(float),
              station_wind_sd_mps=settings.station_wind_sd_mps)
 

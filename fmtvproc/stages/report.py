@@ -194,8 +194,8 @@ class ReportResult:
     artifacts: int  # artifacts listed
 
 
-def run_report(build: Path | None = None, *, out: Path | None = None, study_tables: str = "study_tables",
-               manifest: Path | None = None, campaign: str | None = None) -> ReportResult:
+def run(campaign: str | None = None, build: Path | None = None, *, out: Path | None = None,
+        study_tables: str = "study_tables", manifest: Path | None = None) -> ReportResult:
     """The report of the build folder ``build`` (default: the ``campaign``'s) into ``out`` (default
     ``<build>/report``): ``index.html`` and ``summary.md``, beside the ``study_tables`` config's figures, with the
     hashes of the raw files ``manifest`` names (default: the campaign's manifest)."""
@@ -239,9 +239,3 @@ def run_report(build: Path | None = None, *, out: Path | None = None, study_tabl
                "artifacts": len(infos), **info}
     return ReportResult(report=rep, summary=summary, index=index, markdown=md, figures=len(figures),
                         artifacts=len(infos))
-
-
-def run(campaign: str | None = None, build: Path | None = None, *, out: Path | None = None,
-        study_tables: str = "study_tables", manifest: Path | None = None) -> ReportResult:
-    """``fmtvproc report``: :func:`run_report` of the ``campaign``'s build folder, or of ``build``."""
-    return run_report(build, out=out, study_tables=study_tables, manifest=manifest, campaign=campaign)

@@ -1,6 +1,6 @@
 """The simulation stage (study §5): a model config over a drive cycle, the 10 Hz trace with its fuel, distance,
 economy, trace following and energy balance. Moved out of ``fmtvproc simulate`` (issue 20): the command parses
-its options and prints what :func:`run_simulate` returns."""
+its options and prints what :func:`run` returns."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ METHODS = ("dynamic", "kinematic")
 #: the cycle the study's models are simulated over in a campaign's pipeline (study §6.4, §7.2)
 SIMULATE_CYCLE = "ftp72"
 # the pipeline's graph reads SIMULATE_CYCLE, and `fmtvproc batch --help` the graph: the tables' libraries are
-# imported by run_simulate, not here
+# imported by run, not here
 
 
 @dataclass(frozen=True)
@@ -38,8 +38,8 @@ def pipeline_trace(model_path: Path, cycle: str, cycle_path: Path, method: str) 
     return f"{stem}_{SIMULATE_CYCLE}.parquet"
 
 
-def run_simulate(model: str = "fmtv_allison_baseline", cycle: str = "ftp72", method: str = "dynamic", *,
-                 out: Path | None = None, campaign: str | None = None) -> SimulateRun:
+def run(campaign: str | None = None, *, model: str = "fmtv_allison_baseline", cycle: str = "ftp72",
+        method: str = "dynamic", out: Path | None = None) -> SimulateRun:
     """Simulate the ``model`` config over the ``cycle`` and write the trace to ``out``; by default where make all
     writes it (``build/<campaign>/sim/``) for a run make all makes (a model config over FTP-72, dynamic), else
     beside the campaign's folder (``build/files/sim/``), never in it."""
@@ -75,9 +75,3 @@ def run_simulate(model: str = "fmtv_allison_baseline", cycle: str = "ftp72", met
                           meta={"summary": summary})
     summary.update({"model": sim_model.name, "cycle": drive_cycle.name, "method": method, "trace": str(out)})
     return SimulateRun(summary=summary, balance_j=balance, trace=out, aside=aside)
-
-
-def run(campaign: str | None = None, *, model: str = "fmtv_allison_baseline", cycle: str = "ftp72",
-        method: str = "dynamic", out: Path | None = None) -> SimulateRun:
-    """``fmtvproc simulate``: :func:`run_simulate` for the ``campaign`` (where make all writes its traces)."""
-    return run_simulate(model, cycle, method, out=out, campaign=campaign)
