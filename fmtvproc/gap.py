@@ -75,7 +75,7 @@ from fmtvproc.progress import Progress, counted
 from fmtvproc.sim import effects as E
 from fmtvproc.sim.kernel import LOCKED, SLIP
 from fmtvproc.sim.params import SimParams, air_density_kg_m3
-from fmtvproc.sim.simulate import Driver, simulate_columns
+from fmtvproc.sim.simulate import Driver, KinematicRun, kinematic_run, refuelled_columns, simulate_columns
 
 #: [1/°C] K_m = 1 + 0.0081 (T - 20) (study §4.5): the road load is fitted at 20 °C
 MECH_TEMP_COEFF_PER_C = 0.0081
@@ -265,26 +265,34 @@ Trace = dict
 class Runs:
     kinematic: Trace | None
     dynamic: Trace | None
+    #: the kinematic run with its per-step state (``keep``): a candidate on the fuel alone is fuelled, not solved
+    kept: KinematicRun | None = None
 
 
 def simulate(p: SimParams, m: Measured, driver: Driver, dt_s: float, *, dynamic: bool = True,
-             kinematic: bool = True) -> Runs:
+             kinematic: bool = True, keep: bool = False) -> Runs:
     """The test's runs. The kinematic table gains ``meter_on_ecu_kgph``: the model's fuel-meter law applied to
     the truck's own ECU fuel rate (SPN 183), so the meter's dynamics are compared on the truck's consumption
-    and not on the model's (whose transients differ from the truck's in time by a fraction of a sample)."""
-    kin = None
+    and not on the model's (whose transients differ from the truck's in time by a fraction of a sample).
+    ``keep``: the kinematic run keeps its per-step state (``Runs.kept``)."""
+    kin, kept = None, None
     if kinematic:
         trace = DriveCycle(name=m.test, time_s=m.table["time_s"].to_numpy(),
                            speed_kph=m.table["vehicle_speed_kph"].to_numpy(), path=None)
-        kin = simulate_columns(p, trace, driver=driver, dt_s=dt_s, method="kinematic")
+        if keep:
+            kept = kinematic_run(p, trace, driver=driver, dt_s=dt_s)
+            kin = dict(kept.columns)
+        else:
+            kin = simulate_columns(p, trace, driver=driver, dt_s=dt_s, method="kinematic")
         kin["meter_on_ecu_kgph"] = ecu_meter(m, p.fuel_density_kg_per_l, p.fuel_meter_lag_s, len(kin["time_s"]))
     dyn = simulate_columns(p, m.cycle, driver=driver, dt_s=dt_s) if dynamic else None
-    return Runs(kinematic=kin, dynamic=dyn)
+    return Runs(kinematic=kin, dynamic=dyn, kept=kept)
 
 
 def _runs_for(name: str, p1: SimParams, m: Measured, base: Runs, driver: Driver, dt_s: float) -> Runs:
     """The runs a measure needs: the dynamic one for speed; for the meter's dynamics none (the meter law on the
-    truck's ECU fuel rate); the kinematic one otherwise."""
+    truck's ECU fuel rate); the kinematic one otherwise, fuelled again from the base's kept run where only the
+    fuel settings differ (bit for bit the same as solving it)."""
     if name == "speed":
         return simulate(p1, m, driver, dt_s, dynamic=True, kinematic=False)
     if name == "fuel_dynamics" and "meter_on_ecu_kgph" in base.kinematic and \
@@ -293,6 +301,10 @@ def _runs_for(name: str, p1: SimParams, m: Measured, base: Runs, driver: Driver,
         kin["meter_on_ecu_kgph"] = ecu_meter(m, p1.fuel_density_kg_per_l, p1.fuel_meter_lag_s,
                                              len(kin["meter_on_ecu_kgph"]))
         return Runs(kinematic=kin, dynamic=base.dynamic)
+    kin = refuelled_columns(base.kept, p1, driver, dt_s) if base.kept is not None else None
+    if kin is not None:
+        kin["meter_on_ecu_kgph"] = ecu_meter(m, p1.fuel_density_kg_per_l, p1.fuel_meter_lag_s, len(kin["time_s"]))
+        return Runs(kinematic=kin, dynamic=None)
     return simulate(p1, m, driver, dt_s, dynamic=False)
 
 
@@ -973,7 +985,7 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         def model_of(m, at_test=at_test):
             return at_test[m.test]
 
-        base_runs = [simulate(model_of(m), m, driver, dt_s) for m in tests]
+        base_runs = [simulate(model_of(m), m, driver, dt_s, keep=True) for m in tests]
         done = {a.name for a in accepted}
         todo = [cand for cand in lib if cand.name not in done]
 

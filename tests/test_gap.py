@@ -324,6 +324,32 @@ def test_the_second_search_reads_the_screening_the_first_kept(monkeypatch):
     assert with_cache < 0.5 * runs["n"], (with_cache, runs["n"])
 
 
+def test_the_fuel_cutoff_screened_on_the_kept_runs_is_the_screening_of_new_runs(monkeypatch):
+    """The fuel cut-off's grid is screened by fuelling the round's kept kinematic runs again (no new solve): the
+    candidates table is, to the bit, the one of a search that solves every point anew (one round of three
+    model-truth FTP-72 tests whose truck never cuts fuel), and the refuelled runs are those of the cut-off."""
+    sm = load_sim_model("fmtv_allison_baseline")
+    p = sm.params()
+    track = load_track("apg_oval")
+    c = hidden_campaign(p, load_cycle("ftp72"), track, "overrun_fuel_cutoff", seed=4)
+    args = (sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, track, G.GapSettings(max_rounds=1))
+    used = {"n": 0}
+    refuel = G.refuelled_columns
+
+    def counted(*a):
+        got = refuel(*a)
+        used["n"] += got is not None
+        return got
+
+    monkeypatch.setattr(G, "refuelled_columns", counted)
+    kept = G.search(p, c.tests, *args)
+    assert used["n"] >= 3 * len(c.tests)
+    monkeypatch.setattr(G, "refuelled_columns", lambda *a: None)
+    fresh = G.search(p, c.tests, *args)
+    pd.testing.assert_frame_equal(kept.candidates, fresh.candidates, check_exact=True)
+    assert "overrun_fuel_cutoff" in set(kept.candidates["effect"])
+
+
 def test_the_summary_gives_the_gap_of_the_totals():
     """The CLI's and JSON's gap per cycle is the report's: mean model over mean measured − 1 (issue 23: the CLI
     printed a mean of the tests' percentages, −8.08 % where the report showed −8.21 %); a test without a dynamic

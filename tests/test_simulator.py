@@ -418,3 +418,24 @@ def test_shift_inertia_share_moves_only_the_upshifts_and_the_book_still_closes(m
     book = zero.energy_balance()
     assert abs(book["residual"]) < 1e-4 * book["engine"]
     assert book["clutch_loss"] > one.energy_balance()["clutch_loss"]
+
+
+@pytest.mark.parametrize("fuel", [dict(overrun_fuel_cutoff=False),
+                                  dict(fuel_cutoff_min_rpm=1100.0, fuel_cutoff_delay_s=0.75),
+                                  dict(overrun_fuel_cutoff=False, overrun_fuel_kgph=1.6)])
+def test_a_kinematic_run_fuelled_again_is_a_new_run_bit_for_bit(model, params, fuel):
+    """``refuelled_columns`` (the gap's fuel cut-off candidates: the trace is imposed, so only the fuel changes)
+    gives exactly the channels of a kinematic run solved anew with the other fuel settings, on FTP-72 with the
+    converter; the fuel itself moves (the check is not of two equal runs), and a change that is not only the
+    fuel's (an accessory) is refused."""
+    cyc = load_cycle("ftp72")
+    kept = S.kinematic_run(params, cyc, driver=model.driver, dt_s=0.05)
+    p1 = params.with_(**fuel)
+    again = S.refuelled_columns(kept, p1, model.driver, 0.05)
+    new = S.simulate_columns(p1, cyc, driver=model.driver, dt_s=0.05, method="kinematic")
+    assert list(again) == list(new)
+    for name in new:
+        assert np.array_equal(again[name], new[name]), name
+    assert abs(new["fuel_cum_g"][-1] - kept.columns["fuel_cum_g"][-1]) > 5.0  # [g] of about 3250 g
+    assert S.refuelled_columns(kept, params.with_(accessory_power_w=1000.0), model.driver, 0.05) is None
+    assert S.refuelled_columns(kept, p1, model.driver, 0.1) is None

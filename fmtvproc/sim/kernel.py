@@ -41,6 +41,10 @@ N_SCALARS = S_SHIFT_INERTIA + 1  # the last slot's number + 1
  C_E_CONV, C_E_CLUTCH, C_E_SYNC, C_KE_VEH, C_KE_ENG, C_SHIFTING, C_FRICTION) = range(30)
 N_CHANNELS = 30
 
+# a kinematic run's per-step state (``run_kinematic``'s ``state``): engine speed [rad/s], brake torque [N·m], load
+ST_WE, ST_TBRAKE, ST_EFF = range(3)
+N_STATE = 3
+
 # coupling modes
 OPEN, CONVERTER, SLIP, LOCKED = 0, 1, 2, 3
 RPM = 30.0 / math.pi  # rad/s -> rpm
@@ -86,16 +90,22 @@ def interp2(x, xs, ys, zs):
 
 
 @njit(cache=True)
+def _cell(x, xs):
+    """The grid cell ``i`` of ``x`` in xs[0] <= x <= xs[-1]: :func:`_interval`, the last cell at the end. (Where x
+    is a node, the cell to its right: a bilinear weight of 0 there gives the value the cell to its left gives
+    with a weight of 1, to the bit.)"""
+    if x >= xs[xs.size - 2]:
+        return xs.size - 2
+    return _interval(x, xs)
+
+
+@njit(cache=True)
 def fuel_kgph(speed_rpm, torque_nm, fs, ft, table):
     """Bilinear fuel rate [kg/h] in the speed x brake-torque map, inputs clamped to the grid."""
     n = min(max(speed_rpm, fs[0]), fs[fs.size - 1])
     t = min(max(torque_nm, ft[0]), ft[ft.size - 1])
-    i = 0
-    while i < fs.size - 2 and fs[i + 1] < n:
-        i += 1
-    j = 0
-    while j < ft.size - 2 and ft[j + 1] < t:
-        j += 1
+    i = _cell(n, fs)
+    j = _cell(t, ft)
     u = (n - fs[i]) / (fs[i + 1] - fs[i])
     w = (t - ft[j]) / (ft[j + 1] - ft[j])
     return ((1 - u) * (1 - w) * table[i, j] + u * (1 - w) * table[i + 1, j] + (1 - u) * w * table[i, j + 1]
@@ -524,10 +534,13 @@ def _converter_engine_speed(wt, tt_need, s, sr_tab, tr_tab, k_tab):
 
 @njit(cache=True, nogil=True)
 def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, up, down, lockup, sr_tab, tr_tab,
-                  k_tab, grade_d, grade_f, target_kph, n_steps, stride):
+                  k_tab, grade_d, grade_f, target_kph, n_steps, stride, state):
     """Backward solver: the trace is imposed and the engine must deliver (study §5 'kinematic method'). The
     converter phase is quasi-static (engine at the speed where the converter passes the needed torque); the
-    engine-side inertia is accounted for through the change of its kinetic energy between steps."""
+    engine-side inertia is accounted for through the change of its kinetic energy between steps.
+
+    ``state`` (``n_steps`` x ``N_STATE`` or 0 rows: not kept) receives each step's engine speed, brake torque and
+    load, what :func:`kinematic_fuel` needs to fuel the same run again under other fuel settings."""
     dt = s[S_DT]
     r = s[S_RADIUS]
     m_out = s[S_MASS] + s[S_JWHEEL] / (r * r)
@@ -666,6 +679,8 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         overrun_s = overrun_s + dt if eff <= 0.0 else 0.0
         ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s)
         fuel_cum += ff / KGPH_S_PER_G * dt
+        if state.shape[0] > 0:
+            state[k, ST_WE], state[k, ST_TBRAKE], state[k, ST_EFF] = we, t_brake, eff
         # energy book
         _book(e, (t_e - t_inertia + t_acc) * we_mean * dt + (ke_eng - ke_eng_prev), t_acc, we_mean, f_rl, f_gr,
               f_brake, v_mean, t_c, t_p, win_mean, g_eff[gear - 1], f_wheel, mode == CONVERTER, dt)
@@ -689,3 +704,26 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
                         100.0 * grade, f_wheel, 1.0 if limited else 0.0, 1.0 if shift_timer > 0.0 else 0.0, fuel_cum,
                         0.5 * m_out * v_next * v_next, ke_eng)
     return out
+
+
+@njit(cache=True, nogil=True)
+def kinematic_fuel(s, fs, ft, ftab, state, fuel_kgph, fuel_cum_g, stride):
+    """Fuel a kinematic run again: ``fuel_kgph`` and ``fuel_cum_g`` (one value per output sample) get the fuel rate
+    and cumulative fuel that :func:`run_kinematic` would record under the fuel settings of ``s`` (cut-off, its
+    speed and delay, the fuelled-overrun rate), from the run's per-step ``state``. Nothing else of the run depends
+    on them (the trace is imposed and the fuel does not act back), and the arithmetic is the solver's in its order,
+    so the values are a new run's bit for bit."""
+    dt = s[S_DT]
+    n_out = fuel_kgph.size
+    fuel_cum = 0.0
+    overrun_s = 0.0
+    for k in range(state.shape[0]):
+        we, t_brake, eff = state[k, ST_WE], state[k, ST_TBRAKE], state[k, ST_EFF]
+        overrun_s = overrun_s + dt if eff <= 0.0 else 0.0
+        ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s)
+        fuel_cum += ff / KGPH_S_PER_G * dt
+        if (k + 1) % stride == 0 or k == 0:
+            row = (k + 1) // stride if k > 0 else 0
+            if row < n_out:
+                fuel_kgph[row] = ff
+                fuel_cum_g[row] = fuel_cum

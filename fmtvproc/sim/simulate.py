@@ -89,7 +89,7 @@ def trace_columns(p: SimParams, raw: np.ndarray) -> dict[str, np.ndarray]:
     each: what a caller running the solver thousands of times reads (the gap) without building a table."""
     torque = raw[:, K.C_TORQUE]
     friction = raw[:, K.C_FRICTION]
-    fuel_kgph = raw[:, K.C_FUEL]
+    fuel = _fuel_columns(p, raw[:, K.C_FUEL], raw[:, K.C_FUELCUM])
     return {
         "time_s": np.round(raw[:, K.C_TIME], 6),
         "vehicle_speed_kph": raw[:, K.C_SPEED],
@@ -100,20 +100,27 @@ def trace_columns(p: SimParams, raw: np.ndarray) -> dict[str, np.ndarray]:
         "engine_torque_pct": 100.0 * (torque + friction) / p.reference_torque_nm,
         "friction_torque_pct": 100.0 * friction / p.reference_torque_nm,
         "accel_pedal_pct": raw[:, K.C_PEDAL],
-        "fuel_rate_lph": fuel_kgph / p.fuel_density_kg_per_l,
-        "fuel_flow_kgph": first_order_lag(fuel_kgph, OUTPUT_PERIOD_S, p.fuel_meter_lag_s),
+        "fuel_rate_lph": fuel["fuel_rate_lph"],
+        "fuel_flow_kgph": fuel["fuel_flow_kgph"],
         "gear_selected": raw[:, K.C_GEAR].astype(np.int64),
         "gear_current": raw[:, K.C_GEAR].astype(np.int64),
         "tc_lockup": raw[:, K.C_LOCKUP].astype(np.int64),
         "grade_pct": raw[:, K.C_GRADE],
         "distance_m": raw[:, K.C_DIST],
-        "fuel_cum_g": raw[:, K.C_FUELCUM],
+        "fuel_cum_g": fuel["fuel_cum_g"],
         "wheel_force_n": raw[:, K.C_FWHEEL],
         "brake_force_n": raw[:, K.C_BRAKE],
         "at_full_load": raw[:, K.C_LIMITED].astype(np.int64),
         "shifting": raw[:, K.C_SHIFTING].astype(np.int64),
         "coupling_mode": raw[:, K.C_MODE].astype(np.int64),
     }
+
+
+def _fuel_columns(p: SimParams, fuel_kgph: np.ndarray, fuel_cum_g: np.ndarray) -> dict[str, np.ndarray]:
+    """The channels made of the solver's fuel rate [kg/h] and cumulative fuel [g]."""
+    return {"fuel_rate_lph": fuel_kgph / p.fuel_density_kg_per_l,
+            "fuel_flow_kgph": first_order_lag(fuel_kgph, OUTPUT_PERIOD_S, p.fuel_meter_lag_s),
+            "fuel_cum_g": fuel_cum_g}
 
 
 def trace_table(p: SimParams, raw: np.ndarray) -> pd.DataFrame:
@@ -167,15 +174,66 @@ def simulate_columns(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver
     return trace_columns(p, _run(p, cycle, driver, dt_s, method))
 
 
-def _run(p: SimParams, cycle: DriveCycle, driver: Driver, dt_s: float, method: str) -> np.ndarray:
+def _run(p: SimParams, cycle: DriveCycle, driver: Driver, dt_s: float, method: str,
+         state: np.ndarray | None = None) -> np.ndarray:
     target = target_trace(cycle, dt_s)
     stride = _stride(dt_s)
     scalars = pack_scalars(p, driver, dt_s, initial_speed_kph=float(cycle.speed_kph[0]))
     if method == "dynamic":
         return K.run_dynamic(*kernel_args(p, scalars, target, stride))
     if method == "kinematic":
-        return K.run_kinematic(*kernel_args(p, scalars, target, stride))
+        kept = np.zeros((0, K.N_STATE)) if state is None else state
+        return K.run_kinematic(*kernel_args(p, scalars, target, stride), kept)
     raise ValueError(f"unknown method {method!r}")
+
+
+#: the parameters that a kinematic run's fuel alone depends on: its trace is imposed and the fuel does not act back,
+#: so its speeds, torques, shifts and energy book are the same for any value of these
+KINEMATIC_FUEL_ONLY = frozenset({"overrun_fuel_cutoff", "fuel_cutoff_min_rpm", "fuel_cutoff_delay_s",
+                                 "overrun_fuel_kgph"})
+
+
+@dataclass(frozen=True, eq=False)
+class KinematicRun:
+    """A kinematic run kept with its per-step engine state, so that a parameter set that differs from its own
+    only in ``KINEMATIC_FUEL_ONLY`` is fuelled again (:func:`refuelled_columns`) instead of solved again."""
+
+    params: SimParams
+    driver: Driver
+    dt_s: float
+    raw: np.ndarray
+    state: np.ndarray
+    columns: dict
+    params_print: bytes
+
+    def same_solve(self, p: SimParams) -> bool:
+        """Whether ``p`` gives this run's solve: its fingerprint with the fuel-only parameters (and the effects'
+        labels, which the solvers never read) taken from this run's is this run's own."""
+        own = {f: getattr(self.params, f) for f in (*KINEMATIC_FUEL_ONLY, "effects")}
+        return p.with_(**own).fingerprint() == self.params_print
+
+
+def kinematic_run(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(), dt_s: float = 0.05) -> KinematicRun:
+    """:func:`simulate_columns`'s kinematic run, its per-step state kept."""
+    state = np.empty((target_trace(cycle, dt_s).size, K.N_STATE))
+    raw = _run(p, cycle, driver, dt_s, "kinematic", state)
+    raw.flags.writeable = False
+    state.flags.writeable = False
+    return KinematicRun(p, driver, dt_s, raw, state, trace_columns(p, raw), p.fingerprint())
+
+
+def refuelled_columns(run: KinematicRun, p: SimParams, driver: Driver, dt_s: float) -> dict[str, np.ndarray] | None:
+    """The kinematic run of ``p`` over ``run``'s cycle, bit for bit what :func:`simulate_columns` gives, when ``p``
+    differs from ``run.params`` only in ``KINEMATIC_FUEL_ONLY`` (and driver and step are ``run``'s): only its fuel is
+    computed again. None otherwise."""
+    if driver != run.driver or dt_s != run.dt_s or not run.same_solve(p):
+        return None
+    n_out = run.raw.shape[0]
+    fuel_kgph, fuel_cum_g = np.empty(n_out), np.empty(n_out)
+    K.kinematic_fuel(pack_scalars(p, driver, dt_s), np.ascontiguousarray(p.fuel_speed_rpm),
+                     np.ascontiguousarray(p.fuel_torque_nm), np.ascontiguousarray(p.fuel_kgph), run.state, fuel_kgph,
+                     fuel_cum_g, _stride(dt_s))
+    return {**run.columns, **_fuel_columns(p, fuel_kgph, fuel_cum_g)}
 
 
 def coastdown_trace(p: SimParams, *, start_kph: float, duration_s: float, dt_s: float = 0.05) -> SimResult:
