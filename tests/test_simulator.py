@@ -373,8 +373,8 @@ def test_every_scalar_slot_is_named_once_and_filled(model_name):
                                                                     if not np.isfinite(s[i])]
 
 
-def test_the_idle_bisection_reads_the_governors_torque_as_the_engine_model_gives_it(params):
-    """The governed idle's bisection evaluates the engine with the pedal released thirty times a call
+def test_the_idle_search_reads_the_governors_torque_as_the_engine_model_gives_it(params):
+    """The governed idle's root search evaluates the engine with the pedal released several times a call
     (``kernel._governor_spare``, without the slopes the dynamic solver needs): to the bit ``engine_torque``'s
     torque to the driveline, below the governor's band, inside it, at idle and above the rated speed."""
     from fmtvproc.sim import kernel as K
@@ -439,3 +439,35 @@ def test_a_kinematic_run_fuelled_again_is_a_new_run_bit_for_bit(model, params, f
     assert abs(new["fuel_cum_g"][-1] - kept.columns["fuel_cum_g"][-1]) > 5.0  # [g] of about 3250 g
     assert S.refuelled_columns(kept, params.with_(accessory_power_w=1000.0), model.driver, 0.05) is None
     assert S.refuelled_columns(kept, p1, model.driver, 0.1) is None
+
+
+def test_the_kinematic_root_searches_land_within_their_tolerance(params):
+    """The kinematic solver's two root searches (Illinois on a bracket, to ``ROOT_TOL_RAD_S``): the converter's
+    engine speed for a turbine torque, and the governed idle under the converter's load, each checked against
+    its own equation evaluated here, over turbine speeds from rest to above the lock-up and torques from creep to
+    stall. At the root the equation's miss is at most what the speed tolerance allows at the equation's local
+    slope (a central difference over ±1e-4 rad/s, four times over for the kinks of the tables; 1e-8 N·m at the
+    least), or the root sits at
+    its bracket's end where the equation has none inside."""
+    from fmtvproc.sim import kernel as K
+
+    s = S.pack_scalars(params, S.Driver(), 0.05)
+    eng = tuple(np.ascontiguousarray(a) for a in (params.wot_speed_rpm, params.wot_torque_nm,
+                                                   params.friction_speed_rpm, params.friction_torque_nm))
+    tc = tuple(np.ascontiguousarray(a) for a in (params.tc_speed_ratio, params.tc_torque_ratio,
+                                                  params.tc_capacity_factor))
+    band = (max(s[K.S_IDLE] - s[K.S_GOV_BAND], 1.0) / K.RPM, s[K.S_IDLE] / K.RPM)
+    inside = 0
+    for wt in np.linspace(0.0, 200.0, 41):
+        ends = (max(wt / tc[0][-1], 1.0), s[K.S_MAXRPM] * 1.2 / K.RPM)
+        for tt_need in (1.0, 50.0, 300.0, 900.0, 2000.0):
+            we = K._converter_engine_speed(wt, tt_need, s, *tc)
+            miss = K.converter(we, wt, *tc)[1] - tt_need
+            slope = (K.converter(we + 1e-4, wt, *tc)[1] - K.converter(we - 1e-4, wt, *tc)[1]) / 2e-4
+            assert abs(miss) <= 4.0 * abs(slope) * K.ROOT_TOL_RAD_S + 1e-8 or we in ends, (wt, tt_need, miss)
+            inside += we not in ends
+        w_idle = K._governed_idle(wt * 0.05, s, *eng, *tc, True)
+        spare = [K._idle_spare(w_idle + d, wt * 0.05, s, *eng, *tc, True) for d in (-1e-4, 0.0, 1e-4)]
+        slope = (spare[2] - spare[0]) / 2e-4
+        assert abs(spare[1]) <= 4.0 * abs(slope) * K.ROOT_TOL_RAD_S + 1e-8 or w_idle in band, (wt, spare)
+    assert inside > 100  # most are roots inside their bracket, not its ends

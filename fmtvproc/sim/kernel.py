@@ -48,6 +48,9 @@ N_STATE = 3
 # coupling modes
 OPEN, CONVERTER, SLIP, LOCKED = 0, 1, 2, 3
 RPM = 30.0 / math.pi  # rad/s -> rpm
+# the kinematic solver's root searches: to 1e-9 rad/s (1e-8 rpm), at most this many steps
+ROOT_TOL_RAD_S = 1e-9
+ROOT_ITERATIONS = 100
 
 
 @njit(cache=True)
@@ -200,7 +203,7 @@ def resistance(v, x, s, grade_d, grade_f):
     """Road load [N] (f0 + f1 V + f2 V², study §6.1, with the aero part on the relative wind and the tyre
     warm-up factor on f0 and f1), grade force [N] (study §4.2 D_g = M g dh/ds) and grade [fraction]."""
     vk = v * KPH_PER_MPS
-    warm = 1.0 + s[S_RRA] * math.exp(-x / s[S_RRD])
+    warm = 1.0 + s[S_RRA] * math.exp(-x / s[S_RRD]) if s[S_RRA] != 0.0 else 1.0  # (1.0 either way without it)
     vr = vk + s[S_WIND]
     f_rl = (s[S_F0] + s[S_F1] * vk) * warm + s[S_F2M] * vk * vk + s[S_F2A] * vr * abs(vr)
     pos = x + s[S_START]
@@ -480,24 +483,58 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
 
 
 @njit(cache=True)
+def _idle_spare(we, w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loaded):
+    """The governor's torque less friction, accessories and, when ``loaded``, the converter's pump torque at input
+    speed ``w_in`` [N·m]: it falls with engine speed ``we`` [rad/s]."""
+    spare = _governor_spare(we, s, wot_n, wot_t, fr_n, fr_t)
+    if loaded:
+        tp, _tt, _d = converter(we, w_in, sr_tab, tr_tab, k_tab)
+        spare -= tp
+    return spare
+
+
+@njit(cache=True)
 def _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loaded):
     """Engine speed [rad/s] where the idle governor (``engine_torque``'s proportional band) carries the engine's
     friction and accessories and, when ``loaded``, the converter's pump torque at input speed ``w_in``: the speed
-    the dynamic solver settles at, so that both solvers idle alike (bisection: the governor's torque falls and
-    the load rises with engine speed)."""
+    the dynamic solver settles at, so that both solvers idle alike (:func:`_falling_root` in the governor's band:
+    the governor's torque falls and the load rises with engine speed)."""
     lo = max(s[S_IDLE] - s[S_GOV_BAND], 1.0) / RPM
     hi = s[S_IDLE] / RPM
-    for _ in range(30):  # the 50 rpm band to 5e-8 rpm
-        mid = 0.5 * (lo + hi)
-        spare = _governor_spare(mid, s, wot_n, wot_t, fr_n, fr_t)  # the governor's torque less accessories
-        if loaded:
-            tp, _tt, _d = converter(mid, w_in, sr_tab, tr_tab, k_tab)
-            spare -= tp
-        if spare > 0.0:
-            lo = mid
+    f_lo = _idle_spare(lo, w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loaded)
+    if f_lo <= 0.0:
+        return lo
+    f_hi = _idle_spare(hi, w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loaded)
+    if f_hi > 0.0:
+        return hi
+    side = 0
+    for _ in range(ROOT_ITERATIONS):
+        x = _falsi(lo, hi, f_lo, f_hi)
+        fx = _idle_spare(x, w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loaded)
+        if fx > 0.0:
+            lo, f_lo = x, fx
+            if side == 1:
+                f_hi *= 0.5
+            side = 1
         else:
-            hi = mid
+            hi, f_hi = x, fx
+            if side == -1:
+                f_lo *= 0.5
+            side = -1
+        if fx == 0.0:
+            return x
+        if hi - lo <= ROOT_TOL_RAD_S:
+            break
     return 0.5 * (lo + hi)
+
+
+@njit(cache=True)
+def _falsi(lo, hi, f_lo, f_hi):
+    """The Illinois method's next point in [lo, hi] (where f changes sign), halfway where the secant leaves it."""
+    x = (lo * f_hi - hi * f_lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
+    if not (lo < x < hi):
+        x = 0.5 * (lo + hi)
+    return x
 
 
 @njit(cache=True)
@@ -519,16 +556,34 @@ def _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, t
 @njit(cache=True)
 def _converter_engine_speed(wt, tt_need, s, sr_tab, tr_tab, k_tab):
     """Engine speed [rad/s] at which the converter passes turbine torque ``tt_need`` at turbine speed ``wt``
-    (bisection: turbine torque rises with engine speed at fixed turbine speed)."""
+    (turbine torque rises with engine speed at fixed turbine speed: the Illinois method on a bracket, to
+    ``ROOT_TOL_RAD_S``; the bracket's end where the torque is not reached in it)."""
     lo = max(wt / sr_tab[sr_tab.size - 1], 1.0)
     hi = s[S_MAXRPM] * 1.2 / RPM
-    for _ in range(50):
-        mid = 0.5 * (lo + hi)
-        _tp, tt, _d = converter(mid, wt, sr_tab, tr_tab, k_tab)
-        if tt < tt_need:
-            lo = mid
+    f_lo = converter(lo, wt, sr_tab, tr_tab, k_tab)[1] - tt_need
+    if f_lo >= 0.0:
+        return lo
+    f_hi = converter(hi, wt, sr_tab, tr_tab, k_tab)[1] - tt_need
+    if f_hi < 0.0:
+        return hi
+    side = 0
+    for _ in range(ROOT_ITERATIONS):
+        x = _falsi(lo, hi, f_lo, f_hi)
+        fx = converter(x, wt, sr_tab, tr_tab, k_tab)[1] - tt_need
+        if fx < 0.0:
+            lo, f_lo = x, fx
+            if side == -1:
+                f_hi *= 0.5
+            side = -1
         else:
-            hi = mid
+            hi, f_hi = x, fx
+            if side == 1:
+                f_lo *= 0.5
+            side = 1
+        if fx == 0.0:
+            return x
+        if hi - lo <= ROOT_TOL_RAD_S:
+            break
     return 0.5 * (lo + hi)
 
 
