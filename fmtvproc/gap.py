@@ -70,6 +70,7 @@ from fmtvproc.config.track import Track
 from fmtvproc.constants import KGPH_S_PER_G, REFERENCE_BARO_KPA, REFERENCE_TEMP_C
 from fmtvproc.cycle_alignment import Alignment, align
 from fmtvproc.errors import InputDataError
+from fmtvproc.hac import long_run_sum
 from fmtvproc.lag import first_order_lag
 from fmtvproc.progress import Progress, counted
 from fmtvproc.sim import effects as E
@@ -470,10 +471,7 @@ def hac_slope(s: np.ndarray, r: np.ndarray, segments: np.ndarray, lags: int) -> 
         return 0.0, math.inf
     a = float(s @ r) / sxx
     u = s * (r - a * s)
-    var = float(u @ u)
-    for lag in range(1, lags + 1):
-        same = segments[lag:] == segments[:-lag]
-        var += 2.0 * (1.0 - lag / (lags + 1.0)) * float(np.sum(u[lag:] * u[:-lag] * same))
+    var = float(long_run_sum(u[:, None], segments, lags)[0, 0])
     return a, math.sqrt(max(var, 0.0)) / sxx
 
 

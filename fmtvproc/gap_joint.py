@@ -37,6 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fmtvproc.hac import long_run_sum
+
 MAX_SET = 3
 FOLDS = 5
 
@@ -128,11 +130,7 @@ def _hac_z(s: np.ndarray, r: np.ndarray, block: np.ndarray, cols: list[int], lag
     xtx = x.T @ x
     b = _solve(xtx, x.T @ r)
     u = x * (r - x @ b)[:, None]
-    meat = u.T @ u
-    for lag in range(1, lags + 1):
-        same = (block[lag:] == block[:-lag])[:, None]
-        c = (u[lag:] * same).T @ u[:-lag]
-        meat += (1.0 - lag / (lags + 1.0)) * (c + c.T)
+    meat = long_run_sum(u, block, lags)
     inv = np.linalg.pinv(xtx)
     se = np.sqrt(np.maximum(np.diag(inv @ meat @ inv), 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):

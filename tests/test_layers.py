@@ -11,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "fmtvproc"
 
 #: bottom up; a module's layer is that of its top-level name under fmtvproc
 LAYERS = (
-    ("base", ("__init__", "errors", "constants", "units", "progress", "lag", "atomic")),
+    ("base", ("__init__", "errors", "constants", "units", "progress", "lag", "hac", "atomic")),
     ("config", ("config",)),
     ("io", ("artifacts", "paths", "canlog", "j1939", "toml_out")),
     ("decode", ("decode",)),
