@@ -868,6 +868,16 @@ def _outside_row(rnd: int, group: list, ch: J.JointChoice, k: int | None, outsid
                       joint_holdout_gain=ch.holdout_gain)
 
 
+def _common_keys(keys: list[np.ndarray]) -> np.ndarray:
+    """The sample ids every pool has, increasing (each pool's ids are distinct and not negative)."""
+    if len(keys) == 1:
+        return keys[0]
+    seen = np.zeros(max(int(k.max()) + 1 if k.size else 0 for k in keys), dtype=np.int64)
+    for k in keys:
+        seen[k] += 1
+    return np.flatnonzero(seen == len(keys))
+
+
 def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSettings, rpm_by_key: np.ndarray,
                  nuisance_by_key: np.ndarray | None = None, torque_by_key: np.ndarray | None = None,
                  mass_kg: float = 0.0):
@@ -878,9 +888,7 @@ def _joint_trial(group: list[Screened], rnd: int, rows: list, settings: GapSetti
     library, never accepted) instead of giving its part to the wind or the accessories."""
     col_sc = [alt for sc in group for alt in (sc.alternatives or (sc,))]  # a column per candidate and value
     owner = np.array([c for c, sc in enumerate(group) for _ in (sc.alternatives or (sc,))])
-    keys = col_sc[0].pooled.key
-    for sc in col_sc[1:]:
-        keys = np.intersect1d(keys, sc.pooled.key)
+    keys = _common_keys([sc.pooled.key for sc in col_sc])
     if keys.size < 100:
         for sc in group:
             rows.append(_row(rnd, sc, 0.0, False))

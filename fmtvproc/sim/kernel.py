@@ -41,9 +41,10 @@ N_SCALARS = S_SHIFT_INERTIA + 1  # the last slot's number + 1
  C_E_CONV, C_E_CLUTCH, C_E_SYNC, C_KE_VEH, C_KE_ENG, C_SHIFTING, C_FRICTION) = range(30)
 N_CHANNELS = 30
 
-# a kinematic run's per-step state (``run_kinematic``'s ``state``): engine speed [rad/s], brake torque [N·m], load
-ST_WE, ST_TBRAKE, ST_EFF = range(3)
-N_STATE = 3
+# a kinematic run's per-step state (``run_kinematic``'s ``state``): engine speed [rad/s], brake torque [N·m], load,
+# fuel rate [kg/h]
+ST_WE, ST_TBRAKE, ST_EFF, ST_FUEL = range(4)
+N_STATE = 4
 
 # coupling modes
 OPEN, CONVERTER, SLIP, LOCKED = 0, 1, 2, 3
@@ -735,7 +736,7 @@ def run_kinematic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j
         ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s)
         fuel_cum += ff / KGPH_S_PER_G * dt
         if state.shape[0] > 0:
-            state[k, ST_WE], state[k, ST_TBRAKE], state[k, ST_EFF] = we, t_brake, eff
+            state[k, ST_WE], state[k, ST_TBRAKE], state[k, ST_EFF], state[k, ST_FUEL] = we, t_brake, eff, ff
         # energy book
         _book(e, (t_e - t_inertia + t_acc) * we_mean * dt + (ke_eng - ke_eng_prev), t_acc, we_mean, f_rl, f_gr,
               f_brake, v_mean, t_c, t_p, win_mean, g_eff[gear - 1], f_wheel, mode == CONVERTER, dt)
@@ -767,15 +768,17 @@ def kinematic_fuel(s, fs, ft, ftab, state, fuel_kgph, fuel_cum_g, stride):
     and cumulative fuel that :func:`run_kinematic` would record under the fuel settings of ``s`` (cut-off, its
     speed and delay, the fuelled-overrun rate), from the run's per-step ``state``. Nothing else of the run depends
     on them (the trace is imposed and the fuel does not act back), and the arithmetic is the solver's in its order,
-    so the values are a new run's bit for bit."""
+    so the values are a new run's bit for bit. A fuelled step's rate is the map's whatever those settings are: the
+    run's own is taken."""
     dt = s[S_DT]
     n_out = fuel_kgph.size
     fuel_cum = 0.0
     overrun_s = 0.0
     for k in range(state.shape[0]):
-        we, t_brake, eff = state[k, ST_WE], state[k, ST_TBRAKE], state[k, ST_EFF]
+        eff = state[k, ST_EFF]
         overrun_s = overrun_s + dt if eff <= 0.0 else 0.0
-        ff = fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s)
+        ff = state[k, ST_FUEL] if eff > 0.0 else fuel_rate(state[k, ST_WE], state[k, ST_TBRAKE], eff, s, fs, ft, ftab,
+                                                             overrun_s)
         fuel_cum += ff / KGPH_S_PER_G * dt
         if (k + 1) % stride == 0 or k == 0:
             row = (k + 1) // stride if k > 0 else 0

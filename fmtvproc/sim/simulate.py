@@ -8,7 +8,7 @@ internal time step, and returns a 10 Hz table with the decoded tables' channel n
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import pandas as pd
@@ -204,13 +204,28 @@ class KinematicRun:
     raw: np.ndarray
     state: np.ndarray
     columns: dict
-    params_print: bytes
 
     def same_solve(self, p: SimParams) -> bool:
-        """Whether ``p`` gives this run's solve: its fingerprint with the fuel-only parameters (and the effects'
-        labels, which the solvers never read) taken from this run's is this run's own."""
-        own = {f: getattr(self.params, f) for f in (*KINEMATIC_FUEL_ONLY, "effects")}
-        return p.with_(**own).fingerprint() == self.params_print
+        """Whether ``p`` gives this run's solve: every field but the fuel-only ones (and the effects' labels, which
+        the solvers never read) the same as this run's, as :meth:`SimParams.fingerprint` compares them (arrays by
+        dtype, shape and bytes, the rest by repr)."""
+        for f in fields(p):
+            if f.name in KINEMATIC_FUEL_ONLY or f.name == "effects":
+                continue
+            a, b = getattr(p, f.name), getattr(self.params, f.name)
+            if a is b:
+                continue
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if not _same_array(a, b):
+                    return False
+            elif repr(a) != repr(b):
+                return False
+        return True
+
+
+def _same_array(a, b) -> bool:
+    return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
+            and np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes())
 
 
 def kinematic_run(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(), dt_s: float = 0.05) -> KinematicRun:
@@ -219,7 +234,7 @@ def kinematic_run(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(),
     raw = _run(p, cycle, driver, dt_s, "kinematic", state)
     raw.flags.writeable = False
     state.flags.writeable = False
-    return KinematicRun(p, driver, dt_s, raw, state, trace_columns(p, raw), p.fingerprint())
+    return KinematicRun(p, driver, dt_s, raw, state, trace_columns(p, raw))
 
 
 def refuelled_columns(run: KinematicRun, p: SimParams, driver: Driver, dt_s: float) -> dict[str, np.ndarray] | None:
