@@ -976,6 +976,14 @@ class SearchResult:
     accepted: list  # Accepted, in the order they were added
 
 
+def _each(workers: int, run: Callable, tests: list) -> list:
+    """``run`` of each test, in their order, on ``workers`` threads (the solver releases the GIL)."""
+    if workers > 1 and len(tests) > 1:
+        with ThreadPoolExecutor(workers) as threads:
+            return list(threads.map(run, tests))
+    return [run(m) for m in tests]
+
+
 def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float, track: Track,
            settings: GapSettings = GapSettings(), progress: Progress | None = None,
            workers: int = 1, cache: ScreenCache | None = None) -> SearchResult:
@@ -991,7 +999,8 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         def model_of(m, at_test=at_test):
             return at_test[m.test]
 
-        base_runs = [simulate(model_of(m), m, driver, dt_s, keep=True) for m in tests]
+        base_runs = _each(workers, lambda m, model_of=model_of: simulate(model_of(m), m, driver, dt_s, keep=True),
+                          tests)
         done = {a.name for a in accepted}
         todo = [cand for cand in lib if cand.name not in done]
 
@@ -1034,7 +1043,8 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         for effects, trial_rows, _gain in sorted(trials, key=lambda x: -x[2])[:3]:
             name = effects[0].measure
             trial_of = model_with(base_p, [*accepted, *effects])
-            runs = [simulate(trial_of(m), m, driver, dt_s, dynamic=name == "speed") for m in tests]
+            runs = _each(workers, lambda m, trial_of=trial_of, name=name: simulate(trial_of(m), m, driver, dt_s,
+                                                                                   dynamic=name == "speed"), tests)
             before = own_measure_ss(name, tests, base_runs, fuel_kg_per_l, settings)
             after = own_measure_ss(name, tests, runs, fuel_kg_per_l, settings)
             gain = 1.0 - after / before if before > 0 else 0.0
