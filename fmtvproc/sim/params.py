@@ -147,14 +147,28 @@ class SimParams:
         floats): two parameter sets with one fingerprint give the solvers identical inputs."""
         h = hashlib.blake2b(digest_size=20)
         for f in fields(self):
-            v = getattr(self, f.name)
             h.update(f.name.encode())
-            if isinstance(v, np.ndarray):
-                h.update(f"{v.dtype.str}{v.shape}".encode())
-                h.update(np.ascontiguousarray(v).tobytes())
-            else:
-                h.update(repr(v).encode())
+            h.update(_value_key(getattr(self, f.name)))
         return h.digest()
+
+    def same_but(self, other: SimParams, names: frozenset[str]) -> bool:
+        """Whether every field outside ``names`` has the same value in ``other``, compared as
+        :meth:`fingerprint` digests them."""
+        for f in fields(self):
+            if f.name in names:
+                continue
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if a is not b and _value_key(a) != _value_key(b):
+                return False
+        return True
+
+
+def _value_key(v) -> bytes:
+    """A field's value as :meth:`SimParams.fingerprint` compares it: an array by dtype, shape and bytes, anything
+    else by repr."""
+    if isinstance(v, np.ndarray):
+        return f"{v.dtype.str}{v.shape}".encode() + np.ascontiguousarray(v).tobytes()
+    return repr(v).encode()
 
 
 def idle_set_point_rpm(p: SimParams, standing_rpm: float, standing_torque_nm: float) -> float:

@@ -8,7 +8,7 @@ internal time step, and returns a 10 Hz table with the decoded tables' channel n
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -165,25 +165,27 @@ def simulate_cycle(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver()
     """Simulate ``cycle``; ``method`` is "dynamic" (driver PID, study §5) or "kinematic" (trace imposed).
 
     The truck starts at the cycle's first speed, in the schedule's launch gear (it upshifts from there)."""
-    return _result(p, _run(p, cycle, driver, dt_s, method))
+    return _result(p, _run(p, cycle, driver, dt_s, method)[0])
 
 
 def simulate_columns(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(), dt_s: float = 0.05,
                      method: str = "dynamic") -> dict[str, np.ndarray]:
     """:func:`simulate_cycle`'s trace as arrays (:func:`trace_columns`), without its tables or energy book."""
-    return trace_columns(p, _run(p, cycle, driver, dt_s, method))
+    return trace_columns(p, _run(p, cycle, driver, dt_s, method)[0])
 
 
 def _run(p: SimParams, cycle: DriveCycle, driver: Driver, dt_s: float, method: str,
-         state: np.ndarray | None = None) -> np.ndarray:
+         keep_state: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The kernel's output rows, and (kinematic, ``keep_state``) its per-step state; the state has no rows
+    otherwise."""
     target = target_trace(cycle, dt_s)
     stride = _stride(dt_s)
     scalars = pack_scalars(p, driver, dt_s, initial_speed_kph=float(cycle.speed_kph[0]))
+    state = np.empty((target.size if keep_state else 0, K.N_STATE))
     if method == "dynamic":
-        return K.run_dynamic(*kernel_args(p, scalars, target, stride))
+        return K.run_dynamic(*kernel_args(p, scalars, target, stride)), state
     if method == "kinematic":
-        kept = np.zeros((0, K.N_STATE)) if state is None else state
-        return K.run_kinematic(*kernel_args(p, scalars, target, stride), kept)
+        return K.run_kinematic(*kernel_args(p, scalars, target, stride), state), state
     raise ValueError(f"unknown method {method!r}")
 
 
@@ -201,40 +203,21 @@ class KinematicRun:
     params: SimParams
     driver: Driver
     dt_s: float
-    raw: np.ndarray
     state: np.ndarray
     columns: dict
 
     def same_solve(self, p: SimParams) -> bool:
         """Whether ``p`` gives this run's solve: every field but the fuel-only ones (and the effects' labels, which
-        the solvers never read) the same as this run's, as :meth:`SimParams.fingerprint` compares them (arrays by
-        dtype, shape and bytes, the rest by repr)."""
-        for f in fields(p):
-            if f.name in KINEMATIC_FUEL_ONLY or f.name == "effects":
-                continue
-            a, b = getattr(p, f.name), getattr(self.params, f.name)
-            if a is b:
-                continue
-            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-                if not _same_array(a, b):
-                    return False
-            elif repr(a) != repr(b):
-                return False
-        return True
-
-
-def _same_array(a, b) -> bool:
-    return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape
-            and np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes())
+        the solvers never read) the same as this run's."""
+        return p.same_but(self.params, KINEMATIC_FUEL_ONLY | {"effects"})
 
 
 def kinematic_run(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(), dt_s: float = 0.05) -> KinematicRun:
     """:func:`simulate_columns`'s kinematic run, its per-step state kept."""
-    state = np.empty((target_trace(cycle, dt_s).size, K.N_STATE))
-    raw = _run(p, cycle, driver, dt_s, "kinematic", state)
-    raw.flags.writeable = False
+    raw, state = _run(p, cycle, driver, dt_s, "kinematic", keep_state=True)
+    raw.flags.writeable = False  # the columns' views of it are read-only too, as the refuelled copies share them
     state.flags.writeable = False
-    return KinematicRun(p, driver, dt_s, raw, state, trace_columns(p, raw))
+    return KinematicRun(p, driver, dt_s, state, trace_columns(p, raw))
 
 
 def refuelled_columns(run: KinematicRun, p: SimParams, driver: Driver, dt_s: float) -> dict[str, np.ndarray] | None:
@@ -243,7 +226,7 @@ def refuelled_columns(run: KinematicRun, p: SimParams, driver: Driver, dt_s: flo
     computed again. None otherwise."""
     if driver != run.driver or dt_s != run.dt_s or not run.same_solve(p):
         return None
-    n_out = run.raw.shape[0]
+    n_out = run.columns["time_s"].size
     fuel_kgph, fuel_cum_g = np.empty(n_out), np.empty(n_out)
     K.kinematic_fuel(pack_scalars(p, driver, dt_s), np.ascontiguousarray(p.fuel_speed_rpm),
                      np.ascontiguousarray(p.fuel_torque_nm), np.ascontiguousarray(p.fuel_kgph), run.state, fuel_kgph,
