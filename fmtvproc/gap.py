@@ -59,6 +59,7 @@ import math
 import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -976,20 +977,26 @@ class SearchResult:
     accepted: list  # Accepted, in the order they were added
 
 
-def _each(workers: int, run: Callable, tests: list) -> list:
-    """``run`` of each test, in their order, on ``workers`` threads (the solver releases the GIL)."""
-    if workers > 1 and len(tests) > 1:
-        with ThreadPoolExecutor(workers) as threads:
-            return list(threads.map(run, tests))
-    return [run(m) for m in tests]
+def _each(threads: ThreadPoolExecutor | None, run: Callable, items: list) -> list:
+    """``run`` of each item, in their order, on ``threads`` if given (the solver releases the GIL)."""
+    if threads is not None and len(items) > 1:
+        return list(threads.map(run, items))
+    return [run(m) for m in items]
 
 
 def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float, track: Track,
            settings: GapSettings = GapSettings(), progress: Progress | None = None,
            workers: int = 1, cache: ScreenCache | None = None) -> SearchResult:
     """Screen, confirm, accept, add and repeat until nothing passes (module docstring). ``workers`` threads
-    screen the candidates side by side (the solver releases the GIL; the result is the same for any number);
-    ``cache`` keeps the screened measures for another search over the same tests."""
+    run the round's solver runs and screen the candidates side by side (the solver releases the GIL; the result
+    is the same for any number); ``cache`` keeps the screened measures for another search over the same tests."""
+    with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as threads:
+        return _search(base_p, tests, driver, dt_s, fuel_kg_per_l, track, settings, progress, threads, cache)
+
+
+def _search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float,
+            track: Track, settings: GapSettings, progress: Progress | None, threads: ThreadPoolExecutor | None,
+            cache: ScreenCache | None) -> SearchResult:
     lib = library(track)
     accepted: list[Accepted] = []
     rows = []
@@ -999,7 +1006,7 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         def model_of(m, at_test=at_test):
             return at_test[m.test]
 
-        base_runs = _each(workers, lambda m, model_of=model_of: simulate(model_of(m), m, driver, dt_s, keep=True),
+        base_runs = _each(threads, lambda m, model_of=model_of: simulate(model_of(m), m, driver, dt_s, keep=True),
                           tests)
         done = {a.name for a in accepted}
         todo = [cand for cand in lib if cand.name not in done]
@@ -1008,11 +1015,8 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
             return screen(cand, model_of, tests, base_runs, driver, dt_s, fuel_kg_per_l, settings, cache)
 
         label = f"round {rnd}: screening candidates"
-        if workers > 1:
-            with ThreadPoolExecutor(workers) as threads:
-                got = list(counted(threads.map(screen_one, todo), len(todo), label, progress))
-        else:
-            got = list(counted(map(screen_one, todo), len(todo), label, progress))
+        got = list(counted((threads.map if threads is not None else map)(screen_one, todo), len(todo), label,
+                           progress))
         screened = [sc for sc in got if sc is not None]
         wins = win_rates([sc for sc in screened if sc.candidate.measure not in JOINT_MEASURES], settings)
         rpm_by_key = np.concatenate([m.table["engine_speed_rpm"].to_numpy(float) for m in tests])
@@ -1043,7 +1047,7 @@ def search(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: float
         for effects, trial_rows, _gain in sorted(trials, key=lambda x: -x[2])[:3]:
             name = effects[0].measure
             trial_of = model_with(base_p, [*accepted, *effects])
-            runs = _each(workers, lambda m, trial_of=trial_of, name=name: simulate(trial_of(m), m, driver, dt_s,
+            runs = _each(threads, lambda m, trial_of=trial_of, name=name: simulate(trial_of(m), m, driver, dt_s,
                                                                                    dynamic=name == "speed"), tests)
             before = own_measure_ss(name, tests, base_runs, fuel_kg_per_l, settings)
             after = own_measure_ss(name, tests, runs, fuel_kg_per_l, settings)
