@@ -24,12 +24,18 @@ def fmap():
     return config.load_fuel_map("cat_c7_willans")
 
 
+def stated_scale() -> float:
+    """The calibrated efficiency scale c as the map's `assumed` text states it."""
+    text = config.load_fuel_map("cat_c7_willans").provenance["grid.fuel_kgph"].text
+    return float(re.search(r"c = ([0-9.]+)", text).group(1))
+
+
 def willans_kgph(speed_rpm, torque_nm):
     """The Willans line as the map's `assumed` text states it, written out again from the configs it names."""
     engine, fuel = config.load_engine("cat_c7"), config.load_fuel("df2")
     n = np.asarray(speed_rpm, dtype=float)
     friction_nm = np.interp(n, engine.friction_speed_rpm, engine.friction_torque_nm)
-    eta = 0.46 - 0.03 * ((n - 1300.0) / 1000.0) ** 2
+    eta = stated_scale() * (0.46 - 0.03 * ((n - 1300.0) / 1000.0) ** 2)
     power_kw = (np.asarray(torque_nm, dtype=float) + friction_nm) * n * 2 * np.pi / 60.0 / 1000.0
     return power_kw * 3600.0 / (eta * fuel.lower_heating_value_mj_per_kg * 1000.0)
 
@@ -83,14 +89,35 @@ def test_minimum_bsfc_and_idle_fuel(fmap):
     speed = np.arange(800.0, 2601.0, 10.0)
     bsfc = fmap.bsfc_gpkwh_at(speed, engine.wot_torque_at(speed))  # minimum lies on the full-load curve
     k = int(np.argmin(bsfc))
-    # the brief expected 195-200 g/kWh; the stated formula gives 3600/(eta LHV) (1 + T_f/T) = 3600/(0.4597 42.8)
-    # (1 + 70.4/1169) = 194.0 g/kWh at 1200 rpm, so the band is widened to 190-200 and the value checked
-    assert 190.0 <= bsfc[k] <= 200.0 and speed[k] == 1200.0
-    assert bsfc[k] == pytest.approx(3600 / (0.4597 * 42.8) * (1 + 70.4 / 1168.715), abs=0.1)
+    # the stated formula gives 3600/(c eta LHV) (1 + T_f/T) = 3600/(c 0.4597 42.8) (1 + 70.4/1169) at 1200 rpm:
+    # 194.0 g/kWh before the calibration (the brief's 195-200 for a 2008 HD diesel), 194.0/c after it
+    c = stated_scale()
+    assert speed[k] == 1200.0
+    assert bsfc[k] == pytest.approx(3600 / (c * 0.4597 * 42.8) * (1 + 70.4 / 1168.715), abs=0.1)
     n, t = np.meshgrid(fmap.speed_rpm, fmap.torque_nm[1:], indexing="ij")
-    assert np.nanmin(fmap.bsfc_gpkwh_at(n, t)) >= 190.0  # also beyond the full-load curve
-    # idle, 750 rpm, zero brake torque: "about 1 kg/h"; formula 0.937 kg/h
-    assert 0.9 <= fmap.fuel_kgph_at(750, 0) <= 1.1
+    # beyond the full-load curve too, never below the indicated floor 3600/(c 0.46 LHV) (friction is > 0)
+    assert np.nanmin(fmap.bsfc_gpkwh_at(n, t)) >= 3600 / (c * 0.46 * 42.8)
+    # idle, 750 rpm, zero brake torque: the formula's 0.937/c kg/h ("about 1 kg/h" before the calibration)
+    assert fmap.fuel_kgph_at(750, 0) == pytest.approx(0.937 / c, abs=0.002)
+
+
+def test_the_calibrated_map_gives_the_study_baseline_result(fmap):
+    # Issue 22: the configs' assumed parts are calibrated so that the study's baseline model over FTP-72 uses the
+    # study's own GT-Drive result, 3921.26 g (section 6.4), within 2 %. The figure is the study's, not ours; the
+    # calibration's scale is what the map states. Within 2 % as the issue asks; it lands within 0.01 % because
+    # the scale is solved for (fuel is proportional to 1/c) and only the map's 0.001 kg/h rounding is left.
+    from fmtvproc.config.cycle import load_cycle
+    from fmtvproc.sim.model import load_sim_model
+    from fmtvproc.sim.simulate import simulate_cycle
+
+    model = load_sim_model("fmtv_allison_baseline")
+    assert model.fuel_map.path == fmap.path
+    run = simulate_cycle(model.params(), load_cycle("ftp72"), driver=model.driver, dt_s=model.time_step_s)
+    fuel_g = float(run.table["fuel_cum_g"].iloc[-1])
+    assert fuel_g == pytest.approx(3921.26, rel=0.02)
+    # and the scale is a calibration, not an efficiency a real C7 has: the map says so
+    assert "CALIBRATED, not measured" in fmap.provenance["grid.fuel_kgph"].text
+    assert 0.5 < stated_scale() < 1.0  # the study's model used more fuel than the uncalibrated form
 
 
 def test_generator_writes_the_committed_file(tmp_path):
@@ -112,13 +139,20 @@ def _row(text: str, speed_rpm: int, edit) -> str:
     return re.sub(rf"(?m)^(.*)(# {speed_rpm} rpm)$", lambda m: edit(m.group(1)) + m.group(2), text)
 
 
+def _nth(row: str, k: int, new: str) -> str:
+    """The row with its ``k``-th number (and the comma after it) replaced by ``new``."""
+    numbers = list(re.finditer(r"[0-9.]+,", row))
+    m = numbers[k]
+    return row[:m.start()] + new + row[m.end():]
+
+
 @pytest.mark.parametrize(("edit", "key", "what"), [
-    (lambda t: _row(t, 900, lambda r: r.replace(" 2.891,", " 1.000,")), "grid.fuel_kgph[3][2]", "not decrease"),
-    (lambda t: _row(t, 900, lambda r: r.replace(" 2.891,", "")), "grid.fuel_kgph[3]", "27 numbers"),
+    (lambda t: _row(t, 900, lambda r: _nth(r, 2, "1.000,")), "grid.fuel_kgph[3][2]", "not decrease"),
+    (lambda t: _row(t, 900, lambda r: _nth(r, 2, "")), "grid.fuel_kgph[3]", "27 numbers"),
     (lambda t: re.sub(r"(?m)^.*# 2600 rpm\n", "", t), "grid.fuel_kgph", "21 rows"),
     (lambda t: re.sub(r"(?m)^torque_nm = .*\n", "", t), "grid.torque_nm", "missing key"),
     (lambda t: t.replace("torque_nm = [0, ", "torque_nm = [10, "), "grid.torque_nm[0]", "must be 0"),
-    (lambda t: _row(t, 900, lambda r: r.replace(" 1.149,", ' "x",')), "grid.fuel_kgph[3][0]", "must be a number"),
+    (lambda t: _row(t, 900, lambda r: _nth(r, 0, '"x",')), "grid.fuel_kgph[3][0]", "must be a number"),
 ])
 def test_bad_map_names_file_and_key(tmp_path, edit, key, what):
     path = _edited(tmp_path, edit)
