@@ -4,7 +4,8 @@ efficiency is CALIBRATED to the study's own model result.
 The study's own map (§4.4 Figure 12) is not recoverable: its Appendix 1 regression prints the N·Trq², N²·Trq and
 N²·Trq² coefficients as 0.000000. This map is therefore a stated form:
 
-    fuel_kgph = 3600 · (P_brake_kw + P_friction_kw) / (c · eta_ind(N) · LHV_kj_per_kg),   P_kw = T_nm · N_rpm · π/30 / 1000
+    fuel_kgph = 3600 · (P_brake_kw + P_friction_kw) / (c · eta_ind(N) · LHV_kj_per_kg)
+    P_kw = T_nm · N_rpm · π/30 / 1000
     eta_ind(N) = 0.46 − 0.03 · ((N − 1300)/1000)²    (assumed for a 2008 HD diesel)
 
 with the friction torque of configs/engines/cat_c7.toml [friction] (linear in speed) and the LHV of
