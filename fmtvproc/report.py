@@ -716,12 +716,13 @@ def _simulations(inp: ReportInputs, study: StudyTables) -> Section:
                                 study.values["correlation.model_mpg"], 2))
     tables = []
     if rows:
+        calibrated = study.values[f"variants.{study.correlation_variant}.fuel_g"]
         tables.append(comparison("Models over the study's cycle against the study's GT-Drive results", rows,
                                  note="simulate runs the configs' parameters (not the campaign's fits) with the "
                                       "study's printed schedules. The configs' fuel map has its efficiency "
-                                      "calibrated so that the baseline model gives the study's 3921.26 g over "
-                                      "FTP-72: that row agrees by construction, and the others keep their "
-                                      "ratios to it."))
+                                      "calibrated so that the baseline model gives the study's "
+                                      f"{fmt_study(calibrated)} g over {study.correlation_cycle}: that "
+                                      "row agrees by construction, and the others keep their ratios to it."))
     tables.append(data_table("Simulated traces (this campaign)", ("artifact", "model", "cycle", "method", "fuel [g]",
                                                                   "distance [km]", "fuel economy [mi/gal]",
                                                                   "speed RMS error [km/h]", "power-limited [s]"),

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -124,6 +126,18 @@ def test_generator_writes_the_committed_file(tmp_path):
     out = tmp_path / "map.toml"
     subprocess.run([sys.executable, str(REPO / "pipelines" / "make_fuel_map.py"), str(out)], check=True)
     assert out.read_bytes() == MAP_TOML.read_bytes()
+
+
+def test_generator_rewrites_a_damaged_map(tmp_path):
+    # the calibration run takes the grid being written, never the file it replaces: a configs copy whose map
+    # is damaged (here not TOML at all) gets the committed bytes back
+    configs = tmp_path / "configs"
+    shutil.copytree(REPO / "configs", configs)
+    damaged = configs / "fuel_maps" / MAP_TOML.name
+    damaged.write_text("not a map\n", encoding="utf-8")
+    subprocess.run([sys.executable, str(REPO / "pipelines" / "make_fuel_map.py")], check=True,
+                   env={**os.environ, "FMTVPROC_CONFIGS": str(configs)})
+    assert damaged.read_bytes() == MAP_TOML.read_bytes()
 
 
 def _edited(tmp_path, edit) -> Path:

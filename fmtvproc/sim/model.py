@@ -41,7 +41,9 @@ class SimModel:
         return apply_all(base, (*self.effects, *extra_effects))
 
 
-def load_sim_model(ref: str | Path) -> SimModel:
+def load_sim_model(ref: str | Path, *, fuel_map: FuelMap | None = None) -> SimModel:
+    """The model config ``ref``; ``fuel_map`` in place of the map it names (one being written, which cannot be
+    read yet: pipelines/make_fuel_map.py)."""
     path = resolve("models", ref)
     root = Node.from_file(path)
     name = root.string("name")
@@ -53,7 +55,9 @@ def load_sim_model(ref: str | Path) -> SimModel:
                        transmission=resolve("transmissions", transmission, referenced_from=path)
                        if transmission else None,
                        schedule=resolve("shift_schedules", schedule, referenced_from=path) if schedule else None)
-    fuel_map = load_fuel_map(resolve("fuel_maps", root.string("fuel_map"), referenced_from=path))
+    map_ref = root.string("fuel_map")
+    if fuel_map is None:
+        fuel_map = load_fuel_map(resolve("fuel_maps", map_ref, referenced_from=path))
     fuel = load_fuel(resolve("fuels", root.string("fuel"), referenced_from=path))
     axle = None
     dl = root.child("driveline", optional=True)
