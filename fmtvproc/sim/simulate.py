@@ -165,28 +165,33 @@ def simulate_cycle(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver()
     """Simulate ``cycle``; ``method`` is "dynamic" (driver PID, study §5) or "kinematic" (trace imposed).
 
     The truck starts at the cycle's first speed, in the schedule's launch gear (it upshifts from there)."""
-    return _result(p, _run(p, cycle, driver, dt_s, method)[0])
+    return _result(p, _run(p, cycle, driver, dt_s, method))
 
 
 def simulate_columns(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(), dt_s: float = 0.05,
                      method: str = "dynamic") -> dict[str, np.ndarray]:
     """:func:`simulate_cycle`'s trace as arrays (:func:`trace_columns`), without its tables or energy book."""
-    return trace_columns(p, _run(p, cycle, driver, dt_s, method)[0])
+    return trace_columns(p, _run(p, cycle, driver, dt_s, method))
 
 
 def _run(p: SimParams, cycle: DriveCycle, driver: Driver, dt_s: float, method: str,
-         keep_state: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """The kernel's output rows, and (kinematic, ``keep_state``) its per-step state; the state has no rows
-    otherwise."""
+         state: np.ndarray | None = None) -> np.ndarray:
+    """The kernel's output rows; a kinematic run fills ``state`` (one row per step, :func:`state_rows`) with its
+    per-step engine state when given."""
     target = target_trace(cycle, dt_s)
     stride = _stride(dt_s)
     scalars = pack_scalars(p, driver, dt_s, initial_speed_kph=float(cycle.speed_kph[0]))
-    state = np.empty((target.size if keep_state else 0, K.N_STATE))
     if method == "dynamic":
-        return K.run_dynamic(*kernel_args(p, scalars, target, stride)), state
+        return K.run_dynamic(*kernel_args(p, scalars, target, stride))
     if method == "kinematic":
-        return K.run_kinematic(*kernel_args(p, scalars, target, stride), state), state
+        return K.run_kinematic(*kernel_args(p, scalars, target, stride),
+                               np.empty((0, K.N_STATE)) if state is None else state)
     raise ValueError(f"unknown method {method!r}")
+
+
+def state_rows(cycle: DriveCycle, dt_s: float) -> int:
+    """The solver's step count over ``cycle`` at ``dt_s``: the rows of a kinematic run's per-step state."""
+    return target_trace(cycle, dt_s).size
 
 
 #: the parameters that a kinematic run's fuel alone depends on: its trace is imposed and the fuel does not act back,
@@ -214,7 +219,8 @@ class KinematicRun:
 
 def kinematic_run(p: SimParams, cycle: DriveCycle, *, driver: Driver = Driver(), dt_s: float = 0.05) -> KinematicRun:
     """:func:`simulate_columns`'s kinematic run, its per-step state kept."""
-    raw, state = _run(p, cycle, driver, dt_s, "kinematic", keep_state=True)
+    state = np.empty((state_rows(cycle, dt_s), K.N_STATE))
+    raw = _run(p, cycle, driver, dt_s, "kinematic", state)
     raw.flags.writeable = False  # the columns' views of it are read-only too, as the refuelled copies share them
     state.flags.writeable = False
     return KinematicRun(p, driver, dt_s, state, trace_columns(p, raw))
