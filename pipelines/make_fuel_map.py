@@ -32,6 +32,7 @@ from types import MappingProxyType
 import numpy as np
 
 from fmtvproc import config
+from fmtvproc.errors import ConfigError
 
 ENGINE, FUEL, NAME = "cat_c7", "df2", "cat_c7_willans"
 ETA_PEAK, ETA_CURVATURE, ETA_PEAK_SPEED_RPM, ETA_SPEED_SCALE_RPM = 0.46, 0.03, 1300.0, 1000.0  # assumed
@@ -85,21 +86,14 @@ def calibration_target() -> Calibration:
 def calibration_fuel_g(grid_kgph: np.ndarray, target: Calibration) -> float:
     """The calibration run's fuel [g]: the target's model with this map grid in place of the map file (which
     this script is rewriting, so it is never read), dynamic, over the target's cycle."""
-    import tomllib
-
     from fmtvproc.config.cycle import load_cycle
     from fmtvproc.config.fuel_map import FuelMap
-    from fmtvproc.config.registry import resolve
     from fmtvproc.sim.model import load_sim_model
     from fmtvproc.sim.simulate import simulate_columns
 
-    path = resolve("models", target.model)
-    named = tomllib.loads(path.read_text(encoding="utf-8")).get("fuel_map")
-    if named != NAME:
-        raise SystemExit(f"{path}: the calibration model runs fuel map {named!r}, not {NAME!r} that this script "
-                         "writes")
     grid = FuelMap(name=NAME, description="being written", speed_rpm=SPEED_RPM, torque_nm=TORQUE_NM,
-                   fuel_kgph=np.asarray(grid_kgph, dtype=float), provenance=MappingProxyType({}), path=path)
+                   fuel_kgph=np.asarray(grid_kgph, dtype=float), provenance=MappingProxyType({}),
+                   path=Path(f"{NAME}.toml"))
     model = load_sim_model(target.model, fuel_map=grid)
     run = simulate_columns(model.params(), load_cycle(target.cycle), driver=model.driver, dt_s=model.time_step_s,
                            method="dynamic")
@@ -164,7 +158,11 @@ def render(engine, fuel) -> str:
 def main(argv: list[str]) -> int:
     out = Path(argv[0]) if argv else config.configs_root() / "fuel_maps" / f"{NAME}.toml"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(render(config.load_engine(ENGINE), config.load_fuel(FUEL)), encoding="utf-8")
+    try:
+        text = render(config.load_engine(ENGINE), config.load_fuel(FUEL))
+    except ConfigError as exc:  # a config the calibration reads is wrong: its one-line message, no traceback
+        raise SystemExit(str(exc)) from None
+    out.write_text(text, encoding="utf-8")
     return 0
 
 

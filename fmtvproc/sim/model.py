@@ -42,8 +42,8 @@ class SimModel:
 
 
 def load_sim_model(ref: str | Path, *, fuel_map: FuelMap | None = None) -> SimModel:
-    """The model config ``ref``; ``fuel_map`` in place of the map it names (one being written, which cannot be
-    read yet: pipelines/make_fuel_map.py)."""
+    """The model config ``ref``; ``fuel_map`` in place of the map it names, which must carry that name (one being
+    written, which cannot be read yet: pipelines/make_fuel_map.py)."""
     path = resolve("models", ref)
     root = Node.from_file(path)
     name = root.string("name")
@@ -58,6 +58,9 @@ def load_sim_model(ref: str | Path, *, fuel_map: FuelMap | None = None) -> SimMo
     map_ref = root.string("fuel_map")
     if fuel_map is None:
         fuel_map = load_fuel_map(resolve("fuel_maps", map_ref, referenced_from=path))
+    elif fuel_map.name != map_ref:
+        root.error("fuel_map", f"names '{map_ref}', not the map '{fuel_map.name}' handed in its place",
+                   hint="hand in the map the model names")
     fuel = load_fuel(resolve("fuels", root.string("fuel"), referenced_from=path))
     axle = None
     dl = root.child("driveline", optional=True)

@@ -78,10 +78,15 @@ def _stride(dt_s: float) -> int:
     return stride
 
 
+def state_rows(cycle: DriveCycle, dt_s: float) -> int:
+    """The solver's step count over ``cycle`` at ``dt_s``: the points of :func:`target_trace`, the rows of a
+    kinematic run's per-step state."""
+    return int(round(cycle.duration_s / dt_s)) + 1
+
+
 def target_trace(cycle: DriveCycle, dt_s: float) -> np.ndarray:
     """The cycle's speed [km/h] at every internal step, linear between its points."""
-    n = int(round(cycle.duration_s / dt_s)) + 1
-    return np.interp(np.arange(n) * dt_s, cycle.time_s, cycle.speed_kph)
+    return np.interp(np.arange(state_rows(cycle, dt_s)) * dt_s, cycle.time_s, cycle.speed_kph)
 
 
 def trace_columns(p: SimParams, raw: np.ndarray) -> dict[str, np.ndarray]:
@@ -187,11 +192,6 @@ def _run(p: SimParams, cycle: DriveCycle, driver: Driver, dt_s: float, method: s
         return K.run_kinematic(*kernel_args(p, scalars, target, stride),
                                np.empty((0, K.N_STATE)) if state is None else state)
     raise ValueError(f"unknown method {method!r}")
-
-
-def state_rows(cycle: DriveCycle, dt_s: float) -> int:
-    """The solver's step count over ``cycle`` at ``dt_s``: the rows of a kinematic run's per-step state."""
-    return target_trace(cycle, dt_s).size
 
 
 #: the parameters that a kinematic run's fuel alone depends on: its trace is imposed and the fuel does not act back,
