@@ -150,7 +150,7 @@ def _calibration_on_seed(seed: int) -> dict:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="20 synthesised coast-down campaigns (about 4 min):"
+@pytest.mark.skipif(not os.environ.get("FMTVPROC_SLOW"), reason="20 synthesised coast-down campaigns (about 1 min):"
                     " set FMTVPROC_SLOW=1 to run it")
 def test_calibration_error_is_what_it_says(show):
     """Over 20 emulator seeds (other trucks' anemometer factors, other days' weather, never the sample's seed):

@@ -7,8 +7,9 @@ import json
 import math
 import os
 import tomllib
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -160,22 +161,30 @@ def test_gap_refuses_what_it_cannot_use(tmp_path, capsys):
     assert "no decoded table found" in capsys.readouterr().err
 
 
+def _acceptance_job(job: tuple) -> tuple:
+    """One regression campaign, searched in a process of its own: (effect, seed, the accepted effects)."""
+    effect, seed = job
+    sm = load_sim_model("fmtv_allison_baseline")
+    track = load_track("apg_oval")
+    c = hidden_campaign(sm.params(), load_cycle("ftp72"), track, effect, seed)
+    r = G.search(sm.params(), c.tests, sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, track)
+    return effect, seed, [Named(a.name, a.shrink_pct) for a in r.accepted]
+
+
+class Named(NamedTuple):
+    """What the regression reads of an accepted effect (an ``Accepted`` holds closures, which do not pickle)."""
+
+    name: str
+    shrink_pct: float
+
+
 @pytest.fixture(scope="module")
 def acceptance(show):
-    """Every effect hidden in each acceptance seed, and controls with nothing hidden (2 threads)."""
-    sm = load_sim_model("fmtv_allison_baseline")
-    p = sm.params()
-    cycle, track = load_cycle("ftp72"), load_track("apg_oval")
-
-    def one(job):
-        effect, seed = job
-        c = hidden_campaign(p, cycle, track, effect, seed)
-        r = G.search(p, c.tests, sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l, track)
-        return effect, seed, r.accepted
-
+    """Every effect hidden in each acceptance seed, and controls with nothing hidden, on 2 processes (the search
+    is Python under the GIL outside its solver runs, so 2 threads gained little)."""
     jobs = [(e, s) for e in [None, *EFFECTS] for s in ACCEPTANCE_SEEDS]
-    with ThreadPoolExecutor(2) as pool:
-        results = list(pool.map(one, jobs))
+    with ProcessPoolExecutor(2) as pool:
+        results = list(pool.map(_acceptance_job, jobs))
     names = ["none", *EFFECTS]
     matrix = pd.DataFrame(0, index=names, columns=[*names, "more"])
     for effect, _, acc in results:

@@ -179,9 +179,10 @@ def _files(folder: Path) -> dict[str, bytes]:
 def test_make_and_batch_give_the_same_bytes(tmp_path):
     """The whole pipeline on the shipped campaign by make and by fmtvproc batch on a 2-worker LocalCluster, in two
     working folders: every file under build/<campaign>/ (tables, figures, report, configs written by gap) is
-    the same bytes. Then a second make (and a second batch) does nothing, and after touching one recording make
-    runs exactly that test's chain and gives the same bytes again. (The chain is read from what make runs, not
-    from make -n: make 4.3 does not carry a dry run through grouped targets.)"""
+    the same bytes. Then a second make (and a second batch) does nothing. What make reruns after a touched file
+    is test_make_reruns_exactly_what_depends_on_a_touched_file's (the real rules, a stand-in for the steps), and
+    that a stage run again over a built folder gives make's bytes is test_readme's (every stage's command after
+    make all): a third whole pipeline here would check neither more, at a third of this test's time."""
     pytest.importorskip("dask.distributed")
     by_make, by_batch = tmp_path / "make", tmp_path / "batch"
     by_make.mkdir()
@@ -201,14 +202,6 @@ def test_make_and_batch_give_the_same_bytes(tmp_path):
     again = subprocess.run([str(FMTVPROC), "--json", "batch", str(folder)], cwd=by_batch, capture_output=True,
                            text=True)
     assert again.returncode == 0 and '"up to date"' in again.stdout and '"done"' not in again.stdout
-    time.sleep(0.02)
-    (folder / "021709_0003.blf").touch()
-    proc = subprocess.run(cmd, cwd=by_make, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    ran = sorted(re.findall(r"--campaign \S+ (\S+)(?: --csv --tests (\S+))?", proc.stdout))
-    assert ran == [("bsfc", ""), ("converter", ""), ("decode", "021709_0003"), ("economy", ""), ("gap", ""),
-                   ("report", ""), ("shifts", ""), ("variants", "")]
-    assert _files(by_make / "build" / "camp") == b  # rebuilt, the same bytes again
 
 
 def test_the_readme_query_runs_across_campaigns(tmp_path):

@@ -65,6 +65,30 @@ def test_relative_wind_geometry():
     assert speed[0] == pytest.approx(10 * math.sqrt(2) * 3.6) and yaw[0] == pytest.approx(45.0)
 
 
+@pytest.mark.parametrize("direction", ["counterclockwise", "clockwise"])
+def test_the_coasts_one_sample_track_and_wind_are_the_array_functions_bit_for_bit(direction):
+    """The coast integrator's one-sample heading, grade and relative wind (``coast._Lap``, kept for speed: the
+    array functions cost 70 us a call there) give the bits of ``Track.heading_deg``, ``Track.grade_pct`` and
+    ``relative_wind`` at lap distances over three laps (each point A-D exactly too) and random winds."""
+    import dataclasses
+
+    from fmtvproc.synth.coast import _Lap
+
+    track = dataclasses.replace(T.track(T.sample_truth(7)), lap_direction=direction)
+    lap = _Lap(track)
+    rng = np.random.default_rng(3)
+    points = np.array(list(track.point_distance_m.values()) + [track.lap_length_m])
+    s = np.concatenate([points, points + track.lap_length_m, rng.uniform(0.0, 3 * track.lap_length_m, 3000)])
+    heading = track.heading_deg(s)
+    assert [float(lap.heading_deg(x)) for x in s] == heading.tolist()
+    assert [lap.grade_pct(x) for x in s] == track.grade_pct(s).tolist()
+    v, w, wd = rng.uniform(0, 100, s.size), rng.uniform(0, 12, s.size), rng.uniform(0, 360, s.size)
+    speed, yaw = relative_wind(v, heading, w, wd)
+    east, north = -w * np.sin(np.radians(wd)), -w * np.cos(np.radians(wd))
+    one = [lap.relative_wind(v[k], heading[k], east[k], north[k]) for k in range(s.size)]
+    assert [float(a) for a, _ in one] == speed.tolist() and [float(b) for _, b in one] == yaw.tolist()
+
+
 def test_wind_sensor_conversions():
     """1.25 mph per Hz; below the 1.2 mph threshold the cups stand still; vane 0-5 V over 0-355 deg, aft."""
     truth = T.sample_truth(3, {"anemometer_speed_factor": 1.0, "anemometer_angle_factor": 1.0,
