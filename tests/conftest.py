@@ -10,6 +10,11 @@ from pathlib import Path
 import pytest
 import study_text
 
+# before numpy loads: fmtvproc sets one BLAS thread (fmtvproc/__init__.py), as every fmtvproc command has it. A
+# test module that imported numpy first left the suite on OpenBLAS's own threads, whose locks and spinning
+# made the gap's searches on 2 threads or processes 1.6-2.3 times slower (docs/speed.md)
+import fmtvproc  # noqa: F401
+
 REPO = Path(__file__).resolve().parents[1]
 
 
