@@ -1364,6 +1364,52 @@ def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, 
 ANOMALY_FORCE_N = 150.0
 
 
+#: [%] the largest road-load level at the tests' conditions that the comparison after takes in. The causes of such
+#: a level that the model leaves open, each at its size here: the coast-down's fit (about 0.5 %, docs/coastdown.md),
+#: the drag's law at a test's temperature (the study's K_m against a tyre's own: up to 2.5 % at 5 °C on the
+#: independent truck) and the driveline efficiency (1 %, the configs' estimate): 4 %, rounded up. A larger level is
+#: another effect's misfit (a head wind's of 10 % on the independent truck), reported and not taken in.
+ROAD_LOAD_LEVEL_MAX_PCT = 5.0
+
+
+def road_load_level(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float,
+                    settings: GapSettings) -> dict:
+    """The road load's level at the tests' conditions once the accepted effects are in: the least-squares slope
+    [%] of the torque residual (measured − model, on the torque measure's samples) on the engine torque of 1 % more
+    rolling resistance (``rolling_columns``, every test's in one column), with its Newey-West SE within each test.
+    Like the grade, a condition of the tests and not of the truck: the comparison after takes it in where its z
+    reaches ``z_min`` and it is within ``ROAD_LOAD_LEVEL_MAX_PCT`` (``applied``); the new model config never."""
+    runs = [simulate(model_of(m), m, driver, dt_s, dynamic=False) for m in tests]
+    column = rolling_columns(tests, model_of, runs).sum(axis=1)
+    residual, mask = [], []
+    for m, r in zip(tests, runs, strict=True):
+        model, ok = measure("torque", m, r, fuel_kg_per_l)
+        residual.append(measured_value("torque", m, fuel_kg_per_l) - model)
+        mask.append(ok)
+    res = np.concatenate(residual) if residual else np.array([])
+    ok = (np.concatenate(mask) if mask else np.array([], bool)) & np.isfinite(res) & np.isfinite(column)
+    test_of = np.repeat(np.arange(len(tests)), [len(m.table) for m in tests])
+    level, se = hac_slope(column[ok], res[ok], test_of[ok], settings.hac_lags) if ok.any() else (0.0, math.inf)
+    z = level / se if 0.0 < se < math.inf else 0.0
+    why = (f"|z| under {settings.z_min:g}" if abs(z) < settings.z_min else
+           f"beyond ±{ROAD_LOAD_LEVEL_MAX_PCT:g} %, another effect's misfit" if abs(level) > ROAD_LOAD_LEVEL_MAX_PCT
+           else "")
+    return {"level_pct": level, "se_pct": se, "z": z, "interval_pct": [level - 1.96 * se, level + 1.96 * se],
+            "samples": int(ok.sum()), "max_pct": ROAD_LOAD_LEVEL_MAX_PCT, "applied": not why, "not_applied_why": why}
+
+
+def with_road_load_level(model_of: Callable, level: dict) -> Callable[[Measured], SimParams]:
+    """``model_of`` with the rolling resistance (f0, f1) at ``level`` where it is ``applied``."""
+    if not level.get("applied"):
+        return model_of
+    k = 1.0 + level["level_pct"] / 100.0
+
+    def at(m: Measured) -> SimParams:
+        p = model_of(m)
+        return p.with_(road_load_f0_n=p.road_load_f0_n * k, road_load_f1_n_per_kph=p.road_load_f1_n_per_kph * k)
+    return at
+
+
 def anomalies(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: float, fuel_kg_per_l: float,
               settings: GapSettings) -> list[dict]:
     """Tests whose torque residual carries a constant force of their own: each test's force-like size (the
@@ -1407,6 +1453,7 @@ class GapReport:
     traces_after: dict
     unexplained: dict = field(default_factory=dict)  # what the accepted effects leave (``unexplained``)
     anomalies: list = field(default_factory=list)  # test-specific anomalies, left out of the search
+    road_load_level: dict = field(default_factory=dict)  # the tests' road-load level (``road_load_level``)
 
     @staticmethod
     def summary(table: pd.DataFrame) -> dict:
@@ -1444,9 +1491,11 @@ def analyse(base_p: SimParams, tests: list[Measured], driver: Driver, dt_s: floa
         fit_tests = [m for m in fit_tests if m.test not in {a["test"] for a in odd}]
         result = search(base_p, fit_tests, driver, dt_s, fuel_kg_per_l, track, settings, progress, workers, cache)
     before, reg_b, tr_b = comparison(model_with(base_p, []), tests, driver, dt_s, fuel_kg_per_l, settings)
-    after, reg_a, tr_a = comparison(model_with(base_p, result.accepted), tests, driver, dt_s, fuel_kg_per_l, settings)
-    left = unexplained(model_with(base_p, result.accepted), fit_tests, after, tr_a, fuel_kg_per_l, settings)
+    level = road_load_level(model_with(base_p, result.accepted), fit_tests, driver, dt_s, fuel_kg_per_l, settings)
+    corrected = with_road_load_level(model_with(base_p, result.accepted), level)
+    after, reg_a, tr_a = comparison(corrected, tests, driver, dt_s, fuel_kg_per_l, settings)
+    left = unexplained(corrected, fit_tests, after, tr_a, fuel_kg_per_l, settings)
     return GapReport(search=result, primary_cycle=primary, before=before, after=after, regions_before=reg_b,
                      regions_after=reg_a, windows=windows(tests, tr_b, fuel_kg_per_l, settings),
                      windows_after=windows(tests, tr_a, fuel_kg_per_l, settings), traces_before=tr_b, traces_after=tr_a,
-                     unexplained=left, anomalies=odd)
+                     unexplained=left, anomalies=odd, road_load_level=level)

@@ -832,6 +832,14 @@ def _gap_cycle(cycle: str, c, got: dict, study: StudyTables) -> Table:
         text = "; ".join(f"{x['effect']} ({x['params']})" for x in acc.to_dict(orient="records")) or "none"
         rows.append(Row("effects accepted", "", text, st(sv["correlation.accepted_effects"]), 0,
                         compare=False))
+        level = got["gap_accepted"].meta.get("road_load_level") or {}
+        if level:
+            text = (f"{fmt(_f(level['level_pct']), 2)} % ± {fmt(1.96 * _f(level['se_pct']), 2)} "
+                    f"(z {fmt(_f(level['z']), 1)}), "
+                    + ("taken into 'after'" if level.get("applied") else
+                       f"not taken in: {level.get('not_applied_why', '')}"))
+            rows.append(Row("rolling resistance at the tests' conditions, after the effects", "", text, None, 0,
+                            compare=False))
     if "gap_windows" in got:
         w = got["gap_windows"].table
         w = w[w["cycle"].astype(str) == cycle]
@@ -896,7 +904,9 @@ def _gap(inp: ReportInputs, study: StudyTables) -> Section:
         params = ("the campaign's fitted road load, fuel map and measured schedule" if cfg.get("fitted", True)
                   else "the configs' parameters (--no-fitted)")
         paragraphs.append(f"Model: {cfg.get('model', 'the analysis model')} with {params}, at each test's own "
-                          "conditions (weather, mass); 'after' adds the accepted effects.")
+                          "conditions (weather, mass); 'after' adds the accepted effects, and the rolling "
+                          "resistance's level at the tests' conditions where the data fix it (a condition of the "
+                          "tests, like the grade: it is not in the model config the gap writes).")
     return Section("gap", title, _status(len(got), len(keys)), missing, tuple(paragraphs), tuple(tables),
                    _figures_under(inp, "gap/"))
 

@@ -112,9 +112,27 @@ def test_shipped_campaign_end_to_end(sample_gap):
     assert abs(after["fuel_gap_pct"]) < abs(before["fuel_gap_pct"]) / 3
     assert abs(summary["unexplained"]["fuel_gap_pct"]) < 1.0  # the six fitted tests
     assert after["torque_rmse_nm"] < before["torque_rmse_nm"]
-    assert set(summary) >= {"accepted", "gap_before", "gap_after", "windows", "unexplained", "anomalies"}
+    assert set(summary) >= {"accepted", "gap_before", "gap_after", "windows", "unexplained", "anomalies",
+                            "road_load_level"}
     for a in summary["accepted"]:
         assert a["win_rate"] >= 0.9 and set(a["interval"])
+
+
+def test_the_samples_road_load_level_is_the_coastdowns_and_not_taken_in(sample_gap):
+    """The sample's truck keeps the model's road-load law on its drive days (the emulator's truth), so the level
+    the drive tests' torque asks of the coast-down's road load is that fit's own error: within 1 % (the coast-down
+    recovers the sample's still-air force within 0.15 %, docs/coastdown.md, and the level's SE here is about 0.2 %:
+    1 % is the fit's error plus four SEs; measured −0.16 ± 0.21 %), its z under the search's 5, so 'after' is the
+    accepted effects' alone; the CLI says so and why."""
+    from fmtvproc.cli.gap_cmd import _lines
+
+    _, summary = sample_gap
+    level = summary["road_load_level"]
+    assert abs(level["level_pct"]) < 1.0 and level["samples"] > 10_000, level
+    assert level["interval_pct"][0] < level["level_pct"] < level["interval_pct"][1]
+    assert not level["applied"] and level["not_applied_why"] == "|z| under 5", level
+    said = [line for line in _lines(summary, True) if line.startswith("rolling resistance at the tests'")]
+    assert len(said) == 1 and said[0].endswith("not taken in (|z| under 5)"), said
 
 
 def test_gap_artifacts_and_the_new_model_config(sample_gap, check_artifact):
@@ -357,6 +375,29 @@ def test_the_fuel_cutoff_screened_on_the_kept_runs_is_the_screening_of_new_runs(
     fresh = G.search(p, c.tests, *args)
     pd.testing.assert_frame_equal(kept.candidates, fresh.candidates, check_exact=True)
     assert "overrun_fuel_cutoff" in set(kept.candidates["effect"])
+
+
+@pytest.mark.parametrize("scale,applied", [(1.0, True), (1.04, True), (0.97, True), (1.10, False)])
+def test_the_road_load_level_is_recovered_and_taken_in_within_its_bound(scale, applied):
+    """Model-truth campaigns (3 FTP-72 tests each, seeds 40-42) whose truck's rolling resistance (f0, f1) is
+    ``scale`` times the model's on top of the campaign's own spread (f0, f1, f2 each × N(1, 0.5 %), which the level
+    also takes up: f2 through the torque shape it shares): the level is within 1.2 % of the planted one (measured:
+    the planted levels within 0.6 %, the control up to 1.02 % away, the spread's own), taken in where it is within
+    ±5 %, and never at 10 %. Its SE (about 0.04 % here) is tiny where the model's form is the truck's, so on
+    such campaigns the bound decides."""
+    sm = load_sim_model("fmtv_allison_baseline")
+    p = sm.params()
+    truck = p.with_(road_load_f0_n=p.road_load_f0_n * scale, road_load_f1_n_per_kph=p.road_load_f1_n_per_kph * scale)
+    for seed in (40, 41, 42):
+        c = hidden_campaign(truck, load_cycle("ftp72"), load_track("apg_oval"), None, seed)
+        level = G.road_load_level(G.model_with(p, []), c.tests, sm.driver, sm.time_step_s, sm.fuel.density_kg_per_l,
+                                  G.GapSettings())
+        assert level["level_pct"] == pytest.approx(100.0 * (scale - 1.0), abs=1.2), (seed, level)
+        assert abs(level["z"]) >= 5.0 and level["applied"] is applied, (seed, level)
+        assert level["not_applied_why"] == ("" if applied else "beyond ±5 %, another effect's misfit"), level
+        corrected = G.with_road_load_level(G.model_with(p, []), level)(c.tests[0])
+        k = 1.0 + level["level_pct"] / 100.0 if applied else 1.0
+        assert corrected.road_load_f0_n == pytest.approx(G.test_params(p, c.tests[0]).road_load_f0_n * k)
 
 
 def test_the_summary_gives_the_gap_of_the_totals():

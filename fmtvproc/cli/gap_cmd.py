@@ -68,6 +68,12 @@ def _lines(summary: dict, fitted: bool) -> list[str]:
     for a in summary["anomalies"]:
         lines.append(f"test {a['test']}: a load of its own, {a['size_n']:+.0f} N at the wheels against the other tests "
                      "(a dragging brake, a load switched on): left out of the search, its gap shown with the others")
+    level = summary["road_load_level"]
+    if level:
+        lines.append(f"rolling resistance at the tests' conditions, after the effects: {level['level_pct']:+.2f} % "
+                     f"(95 % {level['interval_pct'][0]:+.2f}..{level['interval_pct'][1]:+.2f}; z {level['z']:.1f}): "
+                     + ("taken into the comparison after" if level["applied"] else
+                        f"not taken in ({level['not_applied_why']})"))
     left = summary["unexplained"]
     if left.get("unexplained"):
         shape = left["shapes"].get(left["signature"], {})

@@ -195,7 +195,8 @@ def run_gap(files: list[Path], *, folder: Path, model: str, track: str, params_d
                               config=config),
         artifacts.write_table(acc_table, folder / "accepted.parquet", schema="gap_accepted/1", sources=src,
                               config=config, meta={"accepted": accepted, "unexplained": rep.unexplained,
-                                                   "anomalies": rep.anomalies}),
+                                                   "anomalies": rep.anomalies,
+                                                   "road_load_level": rep.road_load_level}),
         artifacts.write_table(per_test, folder / "gap_per_test.parquet", schema="gap_per_test/1", sources=src,
                               config=config),
         artifacts.write_table(regions, folder / "regions.parquet", schema="gap_regions/1", sources=src,
@@ -206,7 +207,7 @@ def run_gap(files: list[Path], *, folder: Path, model: str, track: str, params_d
     before, after = rep.summary(rep.before), rep.summary(rep.after)
     wins = rep.windows[rep.windows.significant].to_dict(orient="records")
     summary = {"accepted": accepted, "gap_before": before, "gap_after": after, "windows": wins,
-               "unexplained": rep.unexplained, "anomalies": rep.anomalies,
+               "unexplained": rep.unexplained, "anomalies": rep.anomalies, "road_load_level": rep.road_load_level,
                "model_config": str(model_path) if model_path else None,
                "artifacts": [str(w) for w in written], "figure": str(figure)}
     summary.update(converter=converter, transmission=box, primary_cycle=rep.primary_cycle, folder=str(folder))
