@@ -1322,6 +1322,14 @@ def _shapes(p: SimParams, m: Measured, kin: Trace, n: int) -> dict[str, np.ndarr
                 "speed-like": per_newton * (v / 100.0) ** 2, "engine-speed-like": (rpm / 2000.0) ** 2}
 
 
+def _torque_residual_nm(m: Measured, kin: Trace, fuel_kg_per_l: float) -> tuple[np.ndarray, np.ndarray]:
+    """The engine torque residual [N·m], measured − model, of a kinematic run, and the torque measure's samples
+    where it is finite."""
+    model, ok = measure("torque", m, Runs(kinematic=kin, dynamic=None), fuel_kg_per_l)
+    r = measured_value("torque", m, fuel_kg_per_l) - model
+    return r, ok & np.isfinite(r)
+
+
 def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, traces: dict, fuel_kg_per_l: float,
                 settings: GapSettings) -> dict:
     """What the accepted effects leave: the fuel gap (model − measured) of the fitted cycle's tests, and the
@@ -1335,11 +1343,10 @@ def unexplained(model_of: Callable, tests: list[Measured], after: pd.DataFrame, 
     for m in tests:
         kin = traces[m.test]
         n = len(m.table)
-        y, mk = measure("torque", m, Runs(kinematic=kin, dynamic=None), fuel_kg_per_l)
-        r = y - m.table["engine_torque_nm"].to_numpy(float)  # model − measured
+        r, mk = _torque_residual_nm(m, kin, fuel_kg_per_l)
         shapes = _shapes(model_of(m), m, kin, n)
-        ok = mk & np.isfinite(r) & np.all([np.isfinite(v) for v in shapes.values()], axis=0)
-        r_all.append(r[ok])
+        ok = mk & np.all([np.isfinite(v) for v in shapes.values()], axis=0)
+        r_all.append(-r[ok])  # model − measured
         for k, v in shapes.items():
             x_all[k].append(v[ok])
     r = np.concatenate(r_all) if r_all else np.array([])
@@ -1381,13 +1388,9 @@ def road_load_level(model_of: Callable, tests: list[Measured], driver: Driver, d
     reaches ``z_min`` and it is within ``ROAD_LOAD_LEVEL_MAX_PCT`` (``applied``); the new model config never."""
     runs = [simulate(model_of(m), m, driver, dt_s, dynamic=False) for m in tests]
     column = rolling_columns(tests, model_of, runs).sum(axis=1)
-    residual, mask = [], []
-    for m, r in zip(tests, runs, strict=True):
-        model, ok = measure("torque", m, r, fuel_kg_per_l)
-        residual.append(measured_value("torque", m, fuel_kg_per_l) - model)
-        mask.append(ok)
-    res = np.concatenate(residual) if residual else np.array([])
-    ok = (np.concatenate(mask) if mask else np.array([], bool)) & np.isfinite(res) & np.isfinite(column)
+    pairs = [_torque_residual_nm(m, r.kinematic, fuel_kg_per_l) for m, r in zip(tests, runs, strict=True)]
+    res = np.concatenate([r for r, _ in pairs]) if pairs else np.array([])
+    ok = (np.concatenate([k for _, k in pairs]) if pairs else np.array([], bool)) & np.isfinite(column)
     test_of = np.repeat(np.arange(len(tests)), [len(m.table) for m in tests])
     level, se = hac_slope(column[ok], res[ok], test_of[ok], settings.hac_lags) if ok.any() else (0.0, math.inf)
     z = level / se if 0.0 < se < math.inf else 0.0
@@ -1421,10 +1424,9 @@ def anomalies(model_of: Callable, tests: list[Measured], driver: Driver, dt_s: f
     for m in tests:
         p = model_of(m)
         kin = simulate(p, m, driver, dt_s, dynamic=False).kinematic
-        y, mk = measure("torque", m, Runs(kinematic=kin, dynamic=None), fuel_kg_per_l)
-        r = m.table["engine_torque_nm"].to_numpy(float) - y
+        r, mk = _torque_residual_nm(m, kin, fuel_kg_per_l)
         x = _shapes(p, m, kin, len(m.table))["force-like"]
-        ok = mk & np.isfinite(r) & np.isfinite(x)
+        ok = mk & np.isfinite(x)
         if ok.sum() >= 100:
             sizes[m.test] = float(x[ok] @ r[ok]) / float(x[ok] @ x[ok])
     if len(sizes) < 3:
