@@ -47,7 +47,8 @@ on it. Acceptance, all of:
 The torque candidates compete for one residual and are chosen together (``fmtvproc.gap_joint``; criteria 1-4
 apply to the chosen set's joint fit, the bootstrap's to how often a member is in the chosen set). Their 95 %
 intervals carry a model-form term (``_model_form_intervals``): refits beside the campaign's and each test's
-rolling-resistance scale, and the driveline efficiency and test mass off by their stated uncertainty; a member
+rolling-resistance scale, and the rolling resistance's level, the driveline efficiency and the test mass off by
+their stated uncertainty; a member
 whose interval holds zero (the per-test refit aside) is not named.
 
 Pure computation: no files, no printing.
@@ -113,6 +114,11 @@ class GapSettings:
     # transmissions ... engineering judgment", §3)
     mass_uncertainty: float = 0.005
     efficiency_uncertainty: float = 0.01
+    # [fraction] the campaign's rolling resistance (f0, f1) at the tests' conditions against the coast-down's, a
+    # 95 % half-width the joint members' intervals carry too: the coast-down's fit (about 0.5 %) and the drag's law
+    # at a test's temperature (the study's K_m against a tyre's own: up to 2.5 %); the efficiency has its own. A
+    # coast-down off by more than that can still be taken for a small wind (docs/gap.md)
+    rolling_level_uncertainty: float = 0.03
     bootstrap: int = 200
     seed: int = 9
     max_rounds: int = 6
@@ -817,8 +823,10 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
       exponentials at several distances, not one; a wind seen from both sides). The model's law is not the
       truck's, and a small second member that only takes up the first's misfit in form is not named;
     - the model's inputs off by their stated uncertainty (``GapSettings``), added in quadrature to each side:
-      the driveline efficiency scales the model's torque, the test mass moves it as the payload's signature
-      does (which loads the tyres as well: a slight overstatement)."""
+      the rolling resistance's level (the campaign's column), the driveline efficiency, which scales the
+      model's torque, and the test mass, which moves it as the payload's signature does (which loads the tyres
+      as well: a slight overstatement). The level is also free in the refit above; stated, it also widens the
+      interval that decides the name (the zero rule leaves out the per-test refit only)."""
     intervals = ch.intervals.copy()
     if not ch.members:
         return intervals
@@ -839,6 +847,8 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
             intervals[rest, 0] = np.minimum(intervals[rest, 0], alt[rest, 0])
             intervals[rest, 1] = np.maximum(intervals[rest, 1], alt[rest, 1])
     moved = []
+    if specs and settings.rolling_level_uncertainty > 0.0:  # the campaign's column is 1 % of f0 + f1·v
+        moved.append(J.shift(sens, ch.members, 100.0 * settings.rolling_level_uncertainty * specs[0][:, 0]))
     if torque_by_key is not None and np.all(np.isfinite(torque_by_key[keys])):
         moved.append(J.shift(sens, ch.members, settings.efficiency_uncertainty * torque_by_key[keys]))
     mass = next((sc for sc in group if sc.candidate.name == "payload"), None)

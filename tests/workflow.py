@@ -5,6 +5,8 @@ aligned on its cycle (``gap.from_decoded``), the converter stage's curve, then t
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 
@@ -97,12 +99,26 @@ def run_gap(c: Campaign, *, settings: G.GapSettings | None = None, converter: bo
 BACKGROUND = ("fuel_meter_lag", "grade", "overrun_fuel_cutoff", "tc_lockup", "shift_inertia")
 
 
-def outcome(seed: int, hidden: tuple[str, ...] = (), *, fault: bool = False, n_tests: int = 3) -> dict:
+def with_coastdown_off(c: Campaign, off: float) -> Campaign:
+    """The campaign with a coast-down whose rolling resistance (f0, f1) is ``1 / (1 + off)`` of what the truck's
+    coast-downs gave: the tests' road load is ``off`` above the one the analysis is given (another day's tyres,
+    a coast-down misfit), a truth the analysis does not know."""
+    rl = dict(c.road_load)
+    rl["f0_n"] /= 1.0 + off
+    rl["f1_n_per_kph"] /= 1.0 + off
+    return replace(c, road_load=rl)
+
+
+def outcome(seed: int, hidden: tuple[str, ...] = (), *, fault: bool = False, n_tests: int = 3,
+            coastdown_off: float = 0.0) -> dict:
     """One independent campaign through the workflow: what was hidden and found, with intervals, the fuel gap
-    before and after (model − measured, %), and the cycle alignment's errors."""
+    before and after (model − measured, %), the road load's level, and the cycle alignment's errors;
+    ``coastdown_off``: the coast-down's rolling resistance off by that share (``with_coastdown_off``)."""
     from fmtvproc.synth.independent import campaign
 
     c = campaign(seed, hidden, fault=fault, n_tests=n_tests)
+    if coastdown_off:
+        c = with_coastdown_off(c, coastdown_off)
     rep, tests = run_gap(c)
     before = rep.before.set_index("test")
     after = rep.after.set_index("test")
@@ -116,4 +132,5 @@ def outcome(seed: int, hidden: tuple[str, ...] = (), *, fault: bool = False, n_t
                           for m, t in zip(tests, c.tests, strict=True)],
         "unexplained": {k: v for k, v in rep.unexplained.items() if k != "shapes"},
         "anomalies": [a["test"] for a in rep.anomalies],
+        "road_load_level": rep.road_load_level,
     }
