@@ -6,12 +6,13 @@ campaign's own tables, the coast-down's road load, each test aligned on its cycl
 Seeds 200-229 are the acceptance seeds; the thresholds were set on seeds 1-6 and never on these. CI
 (FMTVPROC_SLOW=1) runs seed 200 of every scenario (11 campaigns, about 1 minute on 2 cores) and the controls of
 seeds 200-203 with the coast-down off (8 campaigns);
-FMTVPROC_SLOW=independent runs seeds 200-204, FMTVPROC_SLOW=full all 30 (about 2 hours), FMTVPROC_SLOW=205-214
+FMTVPROC_SLOW=independent runs seeds 200-204, FMTVPROC_SLOW=full all 30 (about 35 minutes), FMTVPROC_SLOW=205-214
 a range of them; FMTVPROC_INDEPENDENT_CSV=path writes the per-campaign rows (docs/acceptance/ keeps those
 measured). docs/gap.md has the tables. The floors sit under issue 18's targets where the workflow does not
 reach them yet: the named share (80 %, issue 18 asks 90 %), the outside effect's clean share (80 %) and the
-torque effects' interval coverage (60 % pooled, 85 % asked) and the remaining fuel gap (1 % pooled over the
-campaigns, 2.5 % in any one; issue 18 asks 1 % in each, docs/gap.md: what is open)."""
+torque effects' interval coverage (60 % pooled, 85 % asked), the remaining fuel gap (1 % pooled over the
+campaigns, 2.5 % in any one not reported as unexplained, 3.5 % in any; issue 18 asks 1 % in each, docs/gap.md:
+what is open) and the controls' clean share with the coast-down off (75 %, 95 % asked)."""
 
 from __future__ import annotations
 
