@@ -832,7 +832,9 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
         return intervals
     if nuis is not None:
         nuis = nuis[:, np.any(nuis != 0, axis=0) & np.all(np.isfinite(nuis), axis=0)]
-    specs = [] if nuis is None or not nuis.shape[1] else [nuis.sum(1, keepdims=True)] + ([nuis] if per_test else [])
+    # the campaign's column: the engine torque of 1 % more f0 + f1·v on every test
+    campaign = None if nuis is None or not nuis.shape[1] else nuis.sum(1, keepdims=True)
+    specs = [] if campaign is None else [campaign] + ([nuis] if per_test else [])
     for cols in specs:  # the campaign's rolling resistance scale, and each test's
         alt = J.refit(sens, r, block, ch.members, cols, settings.hac_lags)
         intervals[:, 0] = np.minimum(intervals[:, 0], alt[:, 0])
@@ -847,8 +849,8 @@ def _model_form_intervals(ch: J.JointChoice, sens, r, block, nuis, group, keys, 
             intervals[rest, 0] = np.minimum(intervals[rest, 0], alt[rest, 0])
             intervals[rest, 1] = np.maximum(intervals[rest, 1], alt[rest, 1])
     moved = []
-    if specs and settings.rolling_level_uncertainty > 0.0:  # the campaign's column is 1 % of f0 + f1·v
-        moved.append(J.shift(sens, ch.members, 100.0 * settings.rolling_level_uncertainty * specs[0][:, 0]))
+    if campaign is not None and settings.rolling_level_uncertainty > 0.0:
+        moved.append(J.shift(sens, ch.members, 100.0 * settings.rolling_level_uncertainty * campaign[:, 0]))
     if torque_by_key is not None and np.all(np.isfinite(torque_by_key[keys])):
         moved.append(J.shift(sens, ch.members, settings.efficiency_uncertainty * torque_by_key[keys]))
     mass = next((sc for sc in group if sc.candidate.name == "payload"), None)
