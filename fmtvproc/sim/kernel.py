@@ -22,6 +22,12 @@ from numba import njit
 
 from fmtvproc.constants import KGPH_S_PER_G, KPH_PER_MPS
 
+#: the decorator of the solvers' helpers: compiled without numba's reference counting, which they do not need
+#: (they allocate nothing; a helper that did would fail to compile). With it, every array a helper takes costs an
+#: atomic incref and decref per call, and the calls of a step made two thirds of a dynamic run's time
+#: (``perf`` on FTP-72, 2026-12-25: 6.7 -> 2.4 ms a run, the traces bit-equal).
+helper = njit(cache=True, _nrt=False)
+
 # --- scalar slots ---------------------------------------------------------------------------------------------
 # one name per slot of the scalar vector (``simulate.pack_scalars`` fills every one): numbered by their order here,
 # so a new parameter is a new name at the end and two can never share a slot
@@ -54,7 +60,7 @@ ROOT_TOL_RAD_S = 1e-9
 ROOT_ITERATIONS = 100
 
 
-@njit(cache=True)
+@helper
 def _interval(x, xs):
     """The interval ``lo`` with xs[lo] <= x < xs[lo + 1] (bisection), for xs[0] < x < xs[-1]."""
     lo, hi = 0, xs.size - 1
@@ -67,7 +73,7 @@ def _interval(x, xs):
     return lo
 
 
-@njit(cache=True)
+@helper
 def interp1(x, xs, ys):
     """Linear interpolation, held at the ends."""
     n = xs.size
@@ -80,7 +86,7 @@ def interp1(x, xs, ys):
     return ys[lo] + w * (ys[lo + 1] - ys[lo])
 
 
-@njit(cache=True)
+@helper
 def interp2(x, xs, ys, zs):
     """:func:`interp1` of two tables on one grid, the interval searched once (the same values as two calls)."""
     n = xs.size
@@ -93,7 +99,7 @@ def interp2(x, xs, ys, zs):
     return ys[lo] + w * (ys[lo + 1] - ys[lo]), zs[lo] + w * (zs[lo + 1] - zs[lo])
 
 
-@njit(cache=True)
+@helper
 def _cell(x, xs):
     """The grid cell ``i`` of ``x`` in xs[0] <= x <= xs[-1]: :func:`_interval`, the last cell at the end. (Where x
     is a node, the cell to its right: a bilinear weight of 0 there gives the value the cell to its left gives
@@ -103,7 +109,7 @@ def _cell(x, xs):
     return _interval(x, xs)
 
 
-@njit(cache=True)
+@helper
 def fuel_kgph(speed_rpm, torque_nm, fs, ft, table):
     """Bilinear fuel rate [kg/h] in the speed x brake-torque map, inputs clamped to the grid."""
     n = min(max(speed_rpm, fs[0]), fs[fs.size - 1])
@@ -116,7 +122,7 @@ def fuel_kgph(speed_rpm, torque_nm, fs, ft, table):
             + u * w * table[i + 1, j + 1])
 
 
-@njit(cache=True)
+@helper
 def converter(we, wt, sr_tab, tr_tab, k_tab):
     """Torque converter law: pump torque [N·m] on the engine, turbine torque [N·m] on the gearbox, and the pump
     torque's slope d(T_p)/d(w_e) [N·m·s] for the implicit engine update. K = N_pump/sqrt(T_pump) [rpm/√(N·m)]."""
@@ -133,7 +139,7 @@ def converter(we, wt, sr_tab, tr_tab, k_tab):
     return tt, tt, 0.0
 
 
-@njit(cache=True)
+@helper
 def _governor_spare(we, s, wot_n, wot_t, fr_n, fr_t):
     """:func:`engine_torque`'s torque to the driveline with the pedal released (the idle governor's alone), the
     same arithmetic without the slopes: what the idle-speed bisection evaluates thirty times a call."""
@@ -153,7 +159,7 @@ def _governor_spare(we, s, wot_n, wot_t, fr_n, fr_t):
     return (eff * span - tfr) - t_acc
 
 
-@njit(cache=True)
+@helper
 def engine_torque(we, pedal, s, wot_n, wot_t, fr_n, fr_t):
     """Engine torque to the driveline [N·m] after accessories, its brake torque [N·m], friction [N·m], effective
     pedal [0-1] (driver or idle governor), the governor's stiffness -dT/dw [N·m·s] (study §5.1 idle control) and
@@ -184,7 +190,7 @@ def engine_torque(we, pedal, s, wot_n, wot_t, fr_n, fr_t):
     return t_brake - t_acc, t_brake, tfr, eff, k_gov, k_curve
 
 
-@njit(cache=True)
+@helper
 def fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s):
     """Fuel rate [kg/h]: the map at (speed, brake torque) while fuelled; on overrun (``overrun_s`` [s] into it)
     zero with the cut-off on (study §5.1) above its engine speed and after its delay, otherwise the fuelled-overrun
@@ -199,7 +205,7 @@ def fuel_rate(we, t_brake, eff, s, fs, ft, ftab, overrun_s):
     return fuel_kgph(n, max(t_brake, 0.0), fs, ft, ftab)
 
 
-@njit(cache=True)
+@helper
 def resistance(v, x, s, grade_d, grade_f):
     """Road load [N] (f0 + f1 V + f2 V², study §6.1, with the aero part on the relative wind and the tyre
     warm-up factor on f0 and f1), grade force [N] (study §4.2 D_g = M g dh/ds) and grade [fraction]."""
@@ -214,7 +220,7 @@ def resistance(v, x, s, grade_d, grade_f):
     return f_rl, s[S_MASS] * s[S_G] * grade, grade
 
 
-@njit(cache=True)
+@helper
 def _shift_logic(gear, shift_timer, wait_s, vk, s, up, down, load):
     """Speed-based schedule with the hysteresis of its up/down speeds; one shift at a time (study §4.4). A shift
     starts once its speed has been passed for ``S_SHIFT_DELAY_S`` (the gearbox's hold before it requests; 0: at
@@ -237,7 +243,7 @@ def _shift_logic(gear, shift_timer, wait_s, vk, s, up, down, load):
     return gear, 0.0, 0.0, False
 
 
-@njit(cache=True)
+@helper
 def _book(e, engine_j, t_acc, w_mean, f_rl, f_gr, f_brake, v_mean, t_c, t_p, win_mean, gear_eff, f_wheel,
           converter_mode, dt):
     """Add one step to the energy book [J], each term from its own law at the step's mean speeds: engine work,
@@ -258,7 +264,7 @@ def _book(e, engine_j, t_acc, w_mean, f_rl, f_gr, f_brake, v_mean, t_c, t_p, win
         e[C_E_CLUTCH] += t_p * (w_mean - win_mean) * dt
 
 
-@njit(cache=True)
+@helper
 def _record(o, e, time_s, speed_kph, target_kph, rpm, torque_nm, friction_nm, pedal_pct, brake_n, fuel_kgph, gear,
             lockup, mode, dist_m, grade_pct, wheel_n, limited, shifting, fuel_cum_g, ke_vehicle_j, ke_engine_j):
     """Write one output sample (10 Hz row) of the solvers."""
@@ -483,7 +489,7 @@ def run_dynamic(s, wot_n, wot_t, fr_n, fr_t, fs, ft, ftab, g_ratio, g_eff, g_j, 
     return out
 
 
-@njit(cache=True)
+@helper
 def _idle_spare(we, w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loaded):
     """The governor's torque less friction, accessories and, when ``loaded``, the converter's pump torque at input
     speed ``w_in`` [N·m]: it falls with engine speed ``we`` [rad/s]."""
@@ -494,7 +500,7 @@ def _idle_spare(we, w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, lo
     return spare
 
 
-@njit(cache=True)
+@helper
 def _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loaded):
     """Engine speed [rad/s] where the idle governor (``engine_torque``'s proportional band) carries the engine's
     friction and accessories and, when ``loaded``, the converter's pump torque at input speed ``w_in``: the speed
@@ -529,7 +535,7 @@ def _governed_idle(w_in, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, loa
     return 0.5 * (lo + hi)
 
 
-@njit(cache=True)
+@helper
 def _falsi(lo, hi, f_lo, f_hi):
     """The Illinois method's next point in [lo, hi] (where f changes sign), halfway where the secant leaves it."""
     x = (lo * f_hi - hi * f_lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (lo + hi)
@@ -538,7 +544,7 @@ def _falsi(lo, hi, f_lo, f_hi):
     return x
 
 
-@njit(cache=True)
+@helper
 def _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, tr_tab, k_tab, w_stand):
     """Kinematic converter phase: (engine speed [rad/s], turbine torque [N·m]). The engine idles (at its governed
     speed under the converter's load; ``w_stand`` [rad/s] is that speed at rest, computed once per run) when the
@@ -554,7 +560,7 @@ def _quasi_static_converter(w_in, t_need, s, wot_n, wot_t, fr_n, fr_t, sr_tab, t
     return _converter_engine_speed(w_in, t_need, s, sr_tab, tr_tab, k_tab), t_need
 
 
-@njit(cache=True)
+@helper
 def _converter_engine_speed(wt, tt_need, s, sr_tab, tr_tab, k_tab):
     """Engine speed [rad/s] at which the converter passes turbine torque ``tt_need`` at turbine speed ``wt``
     (turbine torque rises with engine speed at fixed turbine speed: the Illinois method on a bracket, to

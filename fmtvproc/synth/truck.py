@@ -128,7 +128,7 @@ class Conditions:
     rolling_factor: float = 1.0  # the test's own tyre state
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # no reference counting: fmtvproc.sim.kernel.helper says why
 def _interp(x, xs, ys):
     if x <= xs[0]:
         return ys[0]
@@ -139,13 +139,13 @@ def _interp(x, xs, ys):
     return ys[i] + (ys[i + 1] - ys[i]) * (x - xs[i]) / (xs[i + 1] - xs[i])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # no reference counting: fmtvproc.sim.kernel.helper says why
 def _eta(rpm, t_ind, peak, curv, part, part_t):
     dn = (rpm - 1300.0) / 1000.0
     return peak * (1.0 - curv * dn * dn) * (1.0 - part * math.exp(-max(t_ind, 0.0) / part_t))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # no reference counting: fmtvproc.sim.kernel.helper says why
 def _governor(rpm, idle, load):
     """The idle governor's indicated torque [N·m] at ``rpm`` against the engine's own ``load`` (friction,
     accessories, losses): it carries the load below idle + 150 rpm and pushes up below idle + 20."""
