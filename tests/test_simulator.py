@@ -471,3 +471,19 @@ def test_the_kinematic_root_searches_land_within_their_tolerance(params):
         slope = (spare[2] - spare[0]) / 2e-4
         assert abs(spare[1]) <= 4.0 * abs(slope) * K.ROOT_TOL_RAD_S + 1e-8 or w_idle in band, (wt, spare)
     assert inside > 100  # most are roots inside their bracket, not its ends
+
+
+def test_the_solvers_helpers_are_compiled_without_reference_counting():
+    """Issue 24: with numba's reference counting, every array a compiled helper takes costs an atomic incref and
+    decref per call, and those made two thirds of a dynamic run's time. Every compiled function of the kernel but
+    the solvers themselves (which allocate their output) is compiled with ``kernel.helper`` (no reference
+    counting), so a new helper declared with a plain ``njit`` is caught here, not by a slower bench."""
+    from numba.core.registry import CPUDispatcher
+
+    from fmtvproc.sim import kernel as K
+
+    compiled = {n: f for n, f in vars(K).items() if isinstance(f, CPUDispatcher)}
+    solvers = {"run_dynamic", "run_kinematic", "kinematic_fuel"}
+    assert solvers <= set(compiled)
+    counted = [n for n, f in compiled.items() if n not in solvers and f.targetoptions.get("_nrt", True)]
+    assert not counted, f"compiled with reference counting: {counted}; declare them with @helper"
