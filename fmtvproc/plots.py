@@ -330,7 +330,10 @@ def optimizer_curves(points, curves, title: str, path: Path) -> Path:
         ax.set_ylabel("fuel - best [g]", fontsize=7)
         ax.tick_params(labelsize=7)
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    # fixed margins for the fixed panel size: tight_layout draws the whole grid once more to measure it, a third
+    # of the figure's time with 22 panels (issue 24)
+    fig.subplots_adjust(left=0.25 / cols, right=1.0 - 0.01 / cols, bottom=0.25 / rows, top=1.0 - 0.32 / rows,
+                        wspace=0.38, hspace=0.75)
     return _save(fig, path)
 
 
