@@ -46,8 +46,15 @@ Map outside the data (:func:`build_map`), on the grid 600..2600 rpm x 0..1300 N�
   the emulator's and the simulator's rule, study §5.1; with SPN 513 at hand only where the indicated torque
   reads 0 %) is a rule, recorded in the artifact's metadata and applied by :func:`trace_fuel_kgph`.
 
-Finally every speed row is made non-decreasing in torque (running maximum) so the map passes
-:func:`fmtvproc.config.fuel_map.load_fuel_map`.
+Then the map is anchored where the truck stands (:func:`anchor_standing_idle`): stopped in drive with the pedal
+released, the truck holds one operating point for about a quarter of a drive cycle, and the low-torque plane
+need not pass through it (on the independent truck the map was 1-6 % off there, of either sign). The four grid
+nodes around the standing samples' median speed and torque move by one amount, so that the samples' mean
+residual is zero. Only where the meter's lag is compensated: as logged, the first seconds of every stop read the
+lagged fuel of the deceleration before it. On the sample campaign: +0.031 kg/h on the nodes 700/800 rpm x
+150/200 N·m; on the independent truck's 30 acceptance seeds the gap's fuel gap after the workflow goes from 0.51
+to 0.47 % pooled with the same names (docs/gap.md). Finally every speed row is made non-decreasing in torque
+(running maximum) so the map passes :func:`fmtvproc.config.fuel_map.load_fuel_map`.
 
 The engine's idle speed (:func:`standing_idle`): the median engine speed where the truck stands with the pedal
 released in the drive-cycle tests, which is what it idles at in the cycle's stops (in drive, against the
@@ -63,7 +70,7 @@ Computation only: nothing here reads files, prints or plots.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import product
 from typing import TYPE_CHECKING
 
@@ -170,6 +177,7 @@ class FitResult:
     fitted_kgph: np.ndarray = None
     residuals_kgph: np.ndarray = None
     covariance_scaled_hac: np.ndarray = None  # [(kg/h)^2] of coef_scaled, Newey-West with HAC_MAXLAGS
+    standing_anchor: dict | None = None  # what anchor_standing_idle did to the map (None: nothing)
 
     def predict(self, speed_rpm, torque_nm) -> np.ndarray:
         """Fuel rate [kg/h] of the polynomial at engine speed [rpm] and brake torque [N·m] (scaled form)."""
@@ -178,7 +186,8 @@ class FitResult:
     def summary(self) -> dict:
         return {"s_kgph": self.s_kgph, "r_squared": self.r_squared, "r_squared_adj": self.r_squared_adj,
                 "n_obs": self.n_obs, "condition_number_scaled": self.condition_number_scaled,
-                "condition_number_raw": self.condition_number_raw, "warnings": list(self.warnings)}
+                "condition_number_raw": self.condition_number_raw, "warnings": list(self.warnings),
+                "standing_anchor": self.standing_anchor}
 
 
 def _scaled(speed_rpm, torque_nm):
@@ -542,6 +551,51 @@ def standing_idle(tables: list[tuple[str, pd.DataFrame]]) -> StandingIdle | None
         torques))), samples=int(x.size))
 
 
+def anchor_standing_idle(table: pd.DataFrame, combined: pd.DataFrame) -> tuple[pd.DataFrame, dict | None]:
+    """The map with its idle cells at the standing idle moved so that the map gives the measured fuel there.
+
+    The truck stands in drive, pedal released, for about a quarter of a drive cycle, all of it at one operating
+    point that the low-torque plane (fitted on every steady light-load sample) need not hit. The mean fitted
+    response of the standing samples against the map's bilinear value at their (N, T) is put, as one amount A,
+    on the grid nodes within one step of their median speed and torque (the four that carry them), with A such
+    that the standing samples' mean residual is zero. Returns the map and what was done (None: too few standing
+    samples, or most of them outside those nodes' cells)."""
+    v = combined["vehicle_speed_kph"].to_numpy(float)
+    pedal = combined["accel_pedal_pct"].to_numpy(float)
+    n = combined["engine_speed_rpm"].to_numpy(float)
+    t = combined["engine_torque_nm"].to_numpy(float)
+    y = _response(combined)
+    k = (v < IDLE_STANDING_MAX_KPH) & (pedal <= IDLE_PEDAL_MAX_PCT) & (n > IDLE_RUNNING_MIN_RPM) & (t >= 0) \
+        & np.isfinite(y) & np.isfinite(n) & np.isfinite(t)
+    if k.sum() < IDLE_MIN_SAMPLES:
+        return table, None
+    s, q, fuel, _ = map_grid(table)
+    fuel = np.array(fuel, float)
+    nk, tk = np.clip(n[k], s[0], s[-1]), np.clip(t[k], q[0], q[-1])
+    centre_rpm, centre_nm = float(np.median(nk)), float(np.median(tk))
+    hat = ((np.abs(s - centre_rpm) < s[1] - s[0])[:, None] & (np.abs(q - centre_nm) < q[1] - q[0])[None, :]) \
+        .astype(float)
+    from scipy.interpolate import RegularGridInterpolator
+
+    def at(grid):
+        return RegularGridInterpolator((s, q), grid)(np.column_stack([nk, tk]))
+
+    reach = float(np.mean(at(hat)))
+    before = float(np.mean(y[k] - at(fuel)))
+    if reach < 0.5:
+        return table, None
+    amount = before / reach
+    fuel = np.maximum.accumulate(np.maximum(fuel + amount * hat, 0.0), axis=1)
+    out = table.copy()
+    out["fuel_kgph"] = np.round(fuel.ravel(), 6)
+    power_kw = out["engine_speed_rpm"].to_numpy(float) * out["engine_torque_nm"].to_numpy(float) * _KW_PER_NM_RPM
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out["bsfc_gpkwh"] = np.round(np.where(power_kw > 0, out["fuel_kgph"] * 1000.0 / power_kw, np.nan), 4)
+    return out, {"samples": int(k.sum()), "speed_rpm": centre_rpm, "torque_nm": centre_nm,
+                 "residual_before_kgph": before, "amount_kgph": amount,
+                 "residual_after_kgph": float(np.mean(y[k] - at(fuel)))}
+
+
 def analyse(tables: list[tuple[str, pd.DataFrame]], *, meter_lag_s: float | None = None,
             **thresholds) -> tuple[FilterResult, FitResult, pd.DataFrame]:
     """Steps 1-6 and the map: (filter result, fit, map table). ``thresholds`` go to :func:`filter_steady`.
@@ -564,4 +618,8 @@ def analyse(tables: list[tuple[str, pd.DataFrame]], *, meter_lag_s: float | None
     if lag.time_constant_s <= 0.0 and lag.source.startswith("none: no test"):
         fit.warnings.append(lag.source)
     idle = fit_low_torque(filt.low_torque)
-    return filt, fit, build_map(fit, filt.filtered, idle)
+    table = build_map(fit, filt.filtered, idle)
+    if lag.time_constant_s <= 0.0:  # the meter as logged (the study's procedure): its stops carry the lag
+        return filt, fit, table
+    anchored, anchor = anchor_standing_idle(table, combined)
+    return filt, replace(fit, standing_anchor=anchor), anchored

@@ -246,3 +246,43 @@ def test_no_standing_idle_without_standing_samples():
     t = pd.DataFrame({"vehicle_speed_kph": np.full(500, 30.0), "accel_pedal_pct": 0.0,
                       "engine_speed_rpm": 1200.0, "engine_torque_nm": 50.0})
     assert B.standing_idle([("a", t)]) is None
+
+
+@pytest.mark.parametrize("seed", (202, 225, 263))
+def test_the_map_gives_the_independent_trucks_own_fuel_where_it_stands(seed):
+    """Issue 18: stopped in drive, the truck holds one operating point for about a quarter of a drive cycle, and
+    the low-torque plane the map's idle cells come from missed it by 1-5 % on the independent truck (seeds 202,
+    225, 263: +5.1, -2.8, +3.1 % of the standing fuel at the samples' median speed and torque). The map is now
+    anchored there (``bsfc.anchor_standing_idle``). The truth is the truck's own physics
+    (``synth/truck.py``): at its standing speed (the existing idle test's fixed point) its indicated torque is
+    the converter's stall load (n / K_stall)² plus its friction, accessories and speed losses, and its fuel that
+    torque's power over its own efficiency law (``truck._eta``) and the LHV. The map read at the ECU's median
+    speed and torque of the standing samples gives that fuel within 0.5 % (the meter is the truth lagged, with
+    0.05 kg/h of noise over thousands of samples; what is left is the governor entering and leaving each stop:
+    0.00-0.04 % on these seeds)."""
+    import math
+
+    from scipy.interpolate import RegularGridInterpolator
+
+    from fmtvproc.synth import truck as TR
+    from fmtvproc.synth.independent import campaign
+
+    c = campaign(seed, ())
+    _, fit, table = B.analyse([(t.test, t.table) for t in c.tests])
+    tk = c.truck
+    n = tk.idle_speed_rpm
+    for _ in range(60):  # the standing speed: the governor's push against the stall load (a contraction)
+        n = tk.idle_speed_rpm + 20.0 - (n / tk.k_stall_rpm_per_sqrt_nm) ** 2 / 4.0
+    we = n * math.pi / 30.0
+    fr = tk.friction_nm
+    t_ind = ((n / tk.k_stall_rpm_per_sqrt_nm) ** 2 + fr[0] + fr[1] * n / 1000.0 + fr[2] * (n / 1000.0) ** 2
+             + tk.accessory_w / we + tk.speed_loss_nm_per_krpm2 * (n / 1000.0) ** 2)
+    eta = TR._eta(n, t_ind, tk.eta_peak, tk.eta_speed_curvature, tk.eta_part_load, tk.eta_part_load_torque_nm)
+    true_kgph = t_ind * we / (eta * TR.LHV_J_PER_KG) * 3600.0
+    anchor = fit.standing_anchor
+    assert anchor is not None and anchor["samples"] > 1000
+    s, q, fuel, _ = B.map_grid(table)
+    mapped = float(RegularGridInterpolator((s, q), np.asarray(fuel, float))([[anchor["speed_rpm"],
+                                                                               anchor["torque_nm"]]])[0])
+    assert mapped == pytest.approx(true_kgph, rel=0.005)
+    assert abs(anchor["amount_kgph"]) / true_kgph > 0.01  # the plane alone was off by more than 1 % here

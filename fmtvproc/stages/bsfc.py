@@ -82,7 +82,8 @@ def run_bsfc(files: list[Path], *, folder: Path, campaign: str, meter_lag_s: flo
                                   "idle + band the T = 0 value (fmtvproc.bsfc.trace_fuel_kgph)",
                           "idle_speed_rpm": B.IDLE_SPEED_RPM, "band_rpm": B.OVERRUN_BAND_RPM,
                           "cutoff_indicated_pct": B.CUTOFF_INDICATED_PCT},
-              "idle": idle.as_dict() if idle else None}, keys={"campaign": campaign})
+              "idle": idle.as_dict() if idle else None, "standing_anchor": fit.standing_anchor},
+        keys={"campaign": campaign})
     return BsfcResult(filtered=filt, fit=fit, table=table, idle=idle,
                       written={"bsfc_map": map_path, "bsfc_fit": fit_path, "bsfc_residuals": residuals,
                                "bsfc_contour": contour})
