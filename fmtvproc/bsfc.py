@@ -21,7 +21,7 @@ the meter with free gain and offset (:func:`estimate_meter_lag`); the meter is t
 inverse of the discrete lag (:func:`compensate_meter_lag`) and that is the regression's (and the idle model's)
 response, ``FIT_COLUMN``. ``analyse(meter_lag_s=0)`` fits the meter as logged, as the study did. On the sample
 campaign: tau = 1.651 s (truth 1.649 s), and the map's error against the emulator's truth drops from 9.6 % to
-1.8 % (docs/bsfc.md).
+1.8 % (1.6 % with the standing anchor below; docs/bsfc.md).
 
 The study's printed equation (Appendix 1) cannot be evaluated: four of its nine coefficients print as
 0.000000 (N·Trq², N²·Trq, N²·Trq²; and -0.000005 N² to one digit), and the torque's unit (N·m, lb-ft, %) is
