@@ -372,11 +372,11 @@ def bench_coastdown(n_runs: int = 50) -> dict:
     runs' whole tests (5 of them), filters,
     per-run / per-day / campaign fits with HAC errors, analytical check — against the simplest road-load fit
     (one numpy quadratic of M_e dV/dt on V per run, no wind, no filter) on the same runs."""
-    from fmtvproc.cli.coastdown_cmd import read_run
     from fmtvproc.cli.main import run
     from fmtvproc.coastdown import stage as S
     from fmtvproc.coastdown.fit import VehicleMass
     from fmtvproc.coastdown.run import RunInput
+    from fmtvproc.stages.coastdown import read_run
 
     sample = Path(__file__).resolve().parents[1] / "sample_logs" / "fmtv_m1078_2009" / "manifest.toml"
     with tempfile.TemporaryDirectory() as tmp:

@@ -91,3 +91,26 @@ def test_no_function_over_100_lines_but_the_compiled_kernels():
                     long.append(f"{path.relative_to(PACKAGE.parent)}:{node.lineno} {node.name} "
                                 f"({node.end_lineno - node.lineno + 1} lines)")
     assert not long, "functions over 100 lines:\n" + "\n".join(long)
+
+
+def test_every_name_the_pipelines_scripts_import_from_fmtvproc_exists():
+    """`make bench`'s coast-down section imported ``read_run`` from the command's module after issue 20 had moved
+    it to ``fmtvproc.stages.coastdown``, and the whole bench stopped there. The scripts under pipelines/ run
+    rarely (the bench takes 25 min), so every ``from fmtvproc... import name`` in them, at module level or inside a
+    function, is resolved here."""
+    import importlib
+
+    scripts = sorted((PACKAGE.parent / "pipelines").glob("*.py"))
+    assert scripts
+    missing = []
+    for script in scripts:
+        for node in ast.walk(ast.parse(script.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.split(".")[0] == "fmtvproc":
+                module = importlib.import_module(node.module)
+                for alias in node.names:
+                    if not hasattr(module, alias.name):
+                        try:
+                            importlib.import_module(f"{node.module}.{alias.name}")
+                        except ImportError:
+                            missing.append(f"{script.name}:{node.lineno}: {node.module}.{alias.name}")
+    assert not missing, missing
