@@ -427,7 +427,6 @@ def build_map(fit: FitResult, filtered: pd.DataFrame, idle_coef, *, speed_grid_r
               torque_grid_nm=TORQUE_GRID_NM) -> pd.DataFrame:
     """The map in long format: engine_speed_rpm, engine_torque_nm, fuel_kgph, bsfc_gpkwh, cell (one of
     ``CELL_FLAGS``), sorted by speed then torque (rules in the module docstring)."""
-    import pandas as pd
     from scipy.spatial import Delaunay
 
     s = np.asarray(speed_grid_rpm, float)
@@ -478,13 +477,22 @@ def build_map(fit: FitResult, filtered: pd.DataFrame, idle_coef, *, speed_grid_r
         row = (1 - w) * fuel[k[0]] + w * fuel[k[1]]
         fuel[i, 1:] = np.maximum(row[1:], 0.0)
         cell[i, 1:] = "extrapolated"
+    return _map_frame(s, q, fuel, cell)
+
+
+def _map_frame(s: np.ndarray, q: np.ndarray, fuel: np.ndarray, cell: np.ndarray) -> pd.DataFrame:
+    """The long-format map of the grid ``s`` [rpm] x ``q`` [N·m] with fuel [kg/h] (2-D), each speed row made
+    non-decreasing in torque (running maximum, fuel >= 0), and its BSFC [g/kWh]."""
+    import pandas as pd
+
+    ns, nt = np.meshgrid(s, q, indexing="ij")
     fuel = np.maximum.accumulate(np.maximum(fuel, 0.0), axis=1)
     power_kw = ns * nt * _KW_PER_NM_RPM
     with np.errstate(divide="ignore", invalid="ignore"):
         bsfc = np.where(power_kw > 0, fuel * 1000.0 / power_kw, np.nan)
     return pd.DataFrame({"engine_speed_rpm": ns.ravel(), "engine_torque_nm": nt.ravel(),
                          "fuel_kgph": np.round(fuel.ravel(), 6), "bsfc_gpkwh": np.round(bsfc.ravel(), 4),
-                         "cell": cell.ravel().astype(str)})
+                         "cell": np.asarray(cell).ravel().astype(str)})
 
 
 def map_grid(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -530,6 +538,12 @@ class StandingIdle:
                 "samples": self.samples}
 
 
+def _standing(speed_kph: np.ndarray, pedal_pct: np.ndarray, engine_speed_rpm: np.ndarray) -> np.ndarray:
+    """Where the truck stands with the pedal released and its engine running (the standing idle's samples)."""
+    return (speed_kph < IDLE_STANDING_MAX_KPH) & (pedal_pct <= IDLE_PEDAL_MAX_PCT) \
+        & (engine_speed_rpm > IDLE_RUNNING_MIN_RPM)
+
+
 def standing_idle(tables: list[tuple[str, pd.DataFrame]]) -> StandingIdle | None:
     """The idle speed of the drive-cycle tests (module docstring); None with fewer than ``IDLE_MIN_SAMPLES``
     standing samples (or without the speed, pedal and engine-speed channels)."""
@@ -539,8 +553,7 @@ def standing_idle(tables: list[tuple[str, pd.DataFrame]]) -> StandingIdle | None
             continue
         v, pedal = t["vehicle_speed_kph"].to_numpy(float), t["accel_pedal_pct"].to_numpy(float)
         rpm, torque = t["engine_speed_rpm"].to_numpy(float), t["engine_torque_nm"].to_numpy(float)
-        k = (v < IDLE_STANDING_MAX_KPH) & (pedal <= IDLE_PEDAL_MAX_PCT) & (rpm > IDLE_RUNNING_MIN_RPM) \
-            & np.isfinite(torque)
+        k = _standing(v, pedal, rpm) & np.isfinite(torque)
         speeds.append(rpm[k])
         torques.append(torque[k])
     x = np.concatenate(speeds) if speeds else np.array([])
@@ -565,11 +578,10 @@ def anchor_standing_idle(table: pd.DataFrame, combined: pd.DataFrame) -> tuple[p
     n = combined["engine_speed_rpm"].to_numpy(float)
     t = combined["engine_torque_nm"].to_numpy(float)
     y = _response(combined)
-    k = (v < IDLE_STANDING_MAX_KPH) & (pedal <= IDLE_PEDAL_MAX_PCT) & (n > IDLE_RUNNING_MIN_RPM) & (t >= 0) \
-        & np.isfinite(y) & np.isfinite(n) & np.isfinite(t)
+    k = _standing(v, pedal, n) & (t >= 0) & np.isfinite(y) & np.isfinite(n) & np.isfinite(t)
     if k.sum() < IDLE_MIN_SAMPLES:
         return table, None
-    s, q, fuel, _ = map_grid(table)
+    s, q, fuel, cell = map_grid(table)
     fuel = np.array(fuel, float)
     nk, tk = np.clip(n[k], s[0], s[-1]), np.clip(t[k], q[0], q[-1])
     centre_rpm, centre_nm = float(np.median(nk)), float(np.median(tk))
@@ -585,12 +597,8 @@ def anchor_standing_idle(table: pd.DataFrame, combined: pd.DataFrame) -> tuple[p
     if reach < 0.5:
         return table, None
     amount = before / reach
-    fuel = np.maximum.accumulate(np.maximum(fuel + amount * hat, 0.0), axis=1)
-    out = table.copy()
-    out["fuel_kgph"] = np.round(fuel.ravel(), 6)
-    power_kw = out["engine_speed_rpm"].to_numpy(float) * out["engine_torque_nm"].to_numpy(float) * _KW_PER_NM_RPM
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out["bsfc_gpkwh"] = np.round(np.where(power_kw > 0, out["fuel_kgph"] * 1000.0 / power_kw, np.nan), 4)
+    out = _map_frame(s, q, fuel + amount * hat, cell)
+    fuel = map_grid(out)[2]
     return out, {"samples": int(k.sum()), "speed_rpm": centre_rpm, "torque_nm": centre_nm,
                  "residual_before_kgph": before, "amount_kgph": amount,
                  "residual_after_kgph": float(np.mean(y[k] - at(fuel)))}
